@@ -1,0 +1,302 @@
+//! Physical parameters of the actuator (physics.md §1 and §6) and their validation.
+//!
+//! Names follow the paper's symbols so that a field maps to an equation: `a_p` is A_p, `v_b0`
+//! is V_b at the centre, `c_l` is C_L, and so on. Units are SI throughout and stated once here.
+
+use serde::{Deserialize, Serialize};
+
+/// A parameter outside its allowed range. `key` is the full dotted key as it appears in a rig
+/// file (`actuator.a_p`), so the message tells the user exactly what to change.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} = {value}: must be {allowed}")]
+pub struct ParamError {
+    pub key: String,
+    pub value: f64,
+    pub allowed: String,
+}
+
+/// Collects the first violation while walking a parameter tree.
+pub(crate) struct Check<'a> {
+    prefix: &'a str,
+}
+
+impl<'a> Check<'a> {
+    pub(crate) fn new(prefix: &'a str) -> Self {
+        Self { prefix }
+    }
+
+    fn key(&self, name: &str) -> String {
+        if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{name}", self.prefix)
+        }
+    }
+
+    pub(crate) fn that(
+        &self,
+        name: &str,
+        value: f64,
+        ok: bool,
+        allowed: impl Into<String>,
+    ) -> Result<(), ParamError> {
+        if ok && value.is_finite() {
+            Ok(())
+        } else {
+            Err(ParamError {
+                key: self.key(name),
+                value,
+                allowed: allowed.into(),
+            })
+        }
+    }
+
+    pub(crate) fn positive(&self, name: &str, value: f64, unit: &str) -> Result<(), ParamError> {
+        self.that(name, value, value > 0.0, format!("> 0 {unit}"))
+    }
+
+    pub(crate) fn non_negative(
+        &self,
+        name: &str,
+        value: f64,
+        unit: &str,
+    ) -> Result<(), ParamError> {
+        self.that(name, value, value >= 0.0, format!(">= 0 {unit}"))
+    }
+}
+
+/// Servovalve rating. The valve coefficient of Eq (4) follows from it:
+/// C_v = q_r / (i_r·sqrt(dp_r/2)).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValveRating {
+    /// Rated flow Q_r, m³/s, at the rated total pressure drop.
+    pub q_r: f64,
+    /// Rated total pressure drop Δp_r across both lands, Pa.
+    pub dp_r: f64,
+    /// Rated current i_r, A. Commands saturate here.
+    pub i_r: f64,
+}
+
+impl Default for ValveRating {
+    fn default() -> Self {
+        Self {
+            q_r: 6.333e-4,
+            dp_r: 6.895e6,
+            i_r: 0.050,
+        }
+    }
+}
+
+impl ValveRating {
+    /// Valve coefficient C_v, m³/(s·A·√Pa).
+    pub fn c_v(&self) -> f64 {
+        self.q_r / (self.i_r * (self.dp_r / 2.0).sqrt())
+    }
+
+    pub fn validate(&self, prefix: &str) -> Result<(), ParamError> {
+        let c = Check::new(prefix);
+        c.positive("q_r", self.q_r, "m³/s")?;
+        c.positive("dp_r", self.dp_r, "Pa")?;
+        c.positive("i_r", self.i_r, "A")
+    }
+}
+
+/// The symmetric (double-rod) cylinder, its oil and its supply (physics.md §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorParams {
+    /// Effective piston area A_p = A_b = A_t, m².
+    pub a_p: f64,
+    /// Moving mass m_p, kg.
+    pub m_p: f64,
+    /// Effective bulk modulus β_e, Pa.
+    pub beta_e: f64,
+    /// Bottom chamber volume at the centre (x = 0), including dead volume, m³.
+    pub v_b0: f64,
+    /// Top chamber volume at the centre, m³.
+    pub v_t0: f64,
+    /// Half stroke: the end stops sit at x = ±x_max, m.
+    pub x_max: f64,
+    /// Laminar cross-piston leakage coefficient C_L, m³/(s·Pa).
+    pub c_l: f64,
+    /// Supply pressure p_s, Pa.
+    pub p_s: f64,
+    /// Return pressure p_R, Pa.
+    pub p_r: f64,
+    /// Gravity along the axis (up positive, acting down), m/s².
+    pub g: f64,
+    pub valve: ValveRating,
+}
+
+impl Default for ActuatorParams {
+    fn default() -> Self {
+        Self {
+            a_p: 1.235e-3,
+            m_p: 11.0,
+            beta_e: 6.89e8,
+            v_b0: 8.27e-5,
+            v_t0: 8.27e-5,
+            x_max: 0.0508,
+            c_l: 5e-13,
+            p_s: 20.7e6,
+            p_r: 0.345e6,
+            g: 9.81,
+            valve: ValveRating::default(),
+        }
+    }
+}
+
+impl ActuatorParams {
+    pub fn validate(&self, prefix: &str) -> Result<(), ParamError> {
+        let c = Check::new(prefix);
+        c.positive("a_p", self.a_p, "m²")?;
+        c.positive("m_p", self.m_p, "kg")?;
+        c.positive("beta_e", self.beta_e, "Pa")?;
+        c.positive("v_b0", self.v_b0, "m³")?;
+        c.positive("v_t0", self.v_t0, "m³")?;
+        c.positive("x_max", self.x_max, "m")?;
+        // Both chambers must keep a positive volume at either end stop, or the capacitance of
+        // Eq (3) diverges inside the stroke.
+        let swept = self.a_p * self.x_max;
+        c.that(
+            "v_b0",
+            self.v_b0,
+            self.v_b0 > swept,
+            format!("> a_p·x_max = {swept:.4e} m³ (positive volume over the whole stroke)"),
+        )?;
+        c.that(
+            "v_t0",
+            self.v_t0,
+            self.v_t0 > swept,
+            format!("> a_p·x_max = {swept:.4e} m³ (positive volume over the whole stroke)"),
+        )?;
+        c.non_negative("c_l", self.c_l, "m³/(s·Pa)")?;
+        c.non_negative("p_r", self.p_r, "Pa")?;
+        c.that(
+            "p_s",
+            self.p_s,
+            self.p_s > self.p_r,
+            format!("> p_r = {} Pa", self.p_r),
+        )?;
+        c.non_negative("g", self.g, "m/s²")?;
+        self.valve.validate(&join(prefix, "valve"))
+    }
+
+    /// Chamber volumes (V_b + A x, V_t − A x) at position x, m³. x is clamped to the stroke so
+    /// that an end-stop penetration never produces a zero or negative volume.
+    pub fn volumes(&self, x: f64) -> (f64, f64) {
+        let x = x.clamp(-self.x_max, self.x_max);
+        (self.v_b0 + self.a_p * x, self.v_t0 - self.a_p * x)
+    }
+
+    /// Capacitance factor c(x) = 1/(V_b + A x) + 1/(V_t − A x), 1/m³ (physics.md §3.1).
+    pub fn capacitance(&self, x: f64) -> f64 {
+        let (vb, vt) = self.volumes(x);
+        1.0 / vb + 1.0 / vt
+    }
+
+    /// Hydraulic natural frequency ω_h(x) = sqrt(β A² c(x) / m), rad/s (physics.md §7.1).
+    pub fn hydraulic_frequency(&self, x: f64) -> f64 {
+        (self.beta_e * self.a_p * self.a_p * self.capacitance(x) / self.m_p).sqrt()
+    }
+}
+
+pub(crate) fn join(prefix: &str, name: &str) -> String {
+    if prefix.is_empty() {
+        name.to_string()
+    } else {
+        format!("{prefix}.{name}")
+    }
+}
+
+/// External load F_L(x, v) = k x + c v (tensile positive, Eq 7), N. Zero by default (the
+/// paper's 11 kg mass without specimen).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoadParams {
+    /// Specimen stiffness k, N/m.
+    pub stiffness: f64,
+    /// Specimen damping c, N·s/m.
+    pub damping: f64,
+}
+
+impl LoadParams {
+    pub fn force(&self, x: f64, v: f64) -> f64 {
+        self.stiffness * x + self.damping * v
+    }
+
+    /// Ḟ_L = k v + c a.
+    pub fn force_rate(&self, v: f64, a: f64) -> f64 {
+        self.stiffness * v + self.damping * a
+    }
+
+    pub fn validate(&self, prefix: &str) -> Result<(), ParamError> {
+        let c = Check::new(prefix);
+        c.non_negative("stiffness", self.stiffness, "N/m")?;
+        c.non_negative("damping", self.damping, "N·s/m")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn valve_coefficient_matches_physics_md() {
+        let c_v = ValveRating::default().c_v();
+        assert!((c_v - 6.822e-6).abs() / 6.822e-6 < 1e-3, "{c_v}");
+    }
+
+    #[test]
+    fn defaults_validate() {
+        ActuatorParams::default().validate("actuator").unwrap();
+    }
+
+    #[test]
+    fn bad_values_name_key_value_and_range() {
+        let p = ActuatorParams {
+            a_p: -1.0,
+            ..Default::default()
+        };
+        let e = p.validate("actuator").unwrap_err();
+        assert_eq!(e.key, "actuator.a_p");
+        assert_eq!(e.value, -1.0);
+        assert!(e.to_string().contains("> 0"), "{e}");
+
+        let p = ActuatorParams {
+            p_s: 1e5,
+            ..Default::default()
+        };
+        assert_eq!(p.validate("actuator").unwrap_err().key, "actuator.p_s");
+
+        // A stroke longer than the chamber can hold.
+        let p = ActuatorParams {
+            x_max: 0.1,
+            ..Default::default()
+        };
+        assert_eq!(p.validate("actuator").unwrap_err().key, "actuator.v_b0");
+
+        let mut p = ActuatorParams::default();
+        p.valve.i_r = 0.0;
+        assert_eq!(
+            p.validate("actuator").unwrap_err().key,
+            "actuator.valve.i_r"
+        );
+
+        let p = ActuatorParams {
+            m_p: f64::NAN,
+            ..Default::default()
+        };
+        assert_eq!(p.validate("actuator").unwrap_err().key, "actuator.m_p");
+    }
+
+    #[test]
+    fn volumes_stay_positive_beyond_the_stroke() {
+        let p = ActuatorParams::default();
+        for x in [-1.0, -0.06, 0.0, 0.06, 1.0] {
+            let (vb, vt) = p.volumes(x);
+            assert!(vb > 0.0 && vt > 0.0);
+        }
+    }
+}

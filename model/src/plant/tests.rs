@@ -1,0 +1,364 @@
+//! physics.md §7 checks 1-4 on the plant alone.
+
+use super::*;
+use crate::friction::{FrictionLaw, StribeckSet};
+
+fn frictionless() -> PlantConfig {
+    PlantConfig {
+        friction: PlantFriction {
+            model: FrictionLaw::None,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
+}
+
+/// Times of the upward zero crossings of a sampled signal (linear interpolation).
+fn up_crossings(dt: f64, y: &[f64]) -> Vec<f64> {
+    let mut out = Vec::new();
+    for k in 1..y.len() {
+        if y[k - 1] < 0.0 && y[k] >= 0.0 {
+            out.push(dt * ((k - 1) as f64 + y[k - 1] / (y[k - 1] - y[k])));
+        }
+    }
+    out
+}
+
+/// Free ringing of the valve-closed actuator from p_L(0) = 0.1 MPa; returns velocity samples.
+fn ringing(model: HydraulicModel, act: &ActuatorParams, cfg: &PlantConfig, x0: f64) -> Vec<f64> {
+    let cfg = PlantConfig {
+        model,
+        substeps: 1,
+        ..cfg.clone()
+    };
+    let p_l = 0.1e6;
+    let init = PlantState {
+        x: x0,
+        p_b: (act.p_s + act.p_r + p_l) / 2.0,
+        p_t: (act.p_s + act.p_r - p_l) / 2.0,
+        ..Default::default()
+    };
+    let mut plant = Plant::new(act, &cfg, 1e-6, &init).unwrap();
+    (0..40_000)
+        .map(|_| {
+            plant.step(0.0);
+            plant.state().v
+        })
+        .collect()
+}
+
+/// §7.1: the hydraulic natural frequency, at the centre and off-centre.
+#[test]
+fn hydraulic_natural_frequency() {
+    let act = ActuatorParams {
+        c_l: 0.0,
+        g: 0.0,
+        ..Default::default()
+    };
+    let expected = act.hydraulic_frequency(0.0);
+    assert!((expected - 1520.0).abs() / 1520.0 < 5e-3, "{expected}");
+    for model in [HydraulicModel::ThreeState, HydraulicModel::FourState] {
+        for x0 in [0.0, 0.03] {
+            let v = ringing(model, &act, &frictionless(), x0);
+            let t = up_crossings(1e-6, &v);
+            let period = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+            let omega = 2.0 * std::f64::consts::PI / period;
+            let want = act.hydraulic_frequency(x0);
+            assert!(
+                (omega - want).abs() / want < 5e-3,
+                "{model:?} x0={x0}: ω = {omega}, expected {want}"
+            );
+        }
+    }
+    // Minimal at the centre.
+    assert!(act.hydraulic_frequency(0.03) > expected);
+}
+
+/// §7.2: logarithmic decrement with leakage and viscous friction only.
+#[test]
+fn hydraulic_damping() {
+    let act = ActuatorParams {
+        g: 0.0,
+        ..Default::default()
+    };
+    let viscous = StribeckSet {
+        f_v: 1500.0,
+        f_c: 0.0,
+        f_s: 0.0,
+        c_s: 1.0,
+        delta: 1.0,
+    };
+    let cfg = PlantConfig {
+        friction: PlantFriction {
+            model: FrictionLaw::Viscous,
+            up: viscous,
+            down: viscous,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let v_tot = act.v_b0 + act.v_t0;
+    let expected = act.c_l / act.a_p * (act.beta_e * act.m_p / v_tot).sqrt()
+        + 1500.0 / (4.0 * act.a_p) * (v_tot / (act.beta_e * act.m_p)).sqrt();
+    assert!((expected - 0.048).abs() < 0.001, "{expected}");
+    let v = ringing(HydraulicModel::FourState, &act, &cfg, 0.0);
+    // Positive peaks of the velocity.
+    let peaks: Vec<f64> = (1..v.len() - 1)
+        .filter(|&k| v[k] > v[k - 1] && v[k] >= v[k + 1] && v[k] > 0.0)
+        .map(|k| v[k])
+        .collect();
+    let n = 4;
+    let delta = (peaks[0] / peaks[n]).ln() / n as f64;
+    let zeta = delta / (4.0 * std::f64::consts::PI.powi(2) + delta * delta).sqrt();
+    assert!(
+        (zeta - expected).abs() / expected < 0.10,
+        "ζ = {zeta}, expected {expected}"
+    );
+}
+
+/// Independent root-solve of C_v i sqrt((p_s − p_R − p_L)/2) = A v + C_L p_L with
+/// p_L = (F_f(v) + m g)/A (physics.md §7.3).
+fn steady_velocity(act: &ActuatorParams, friction: &Friction, i: f64) -> (f64, f64) {
+    let c_v = act.valve.c_v();
+    let residual = |v: f64| {
+        let p_l = (friction.steady(v) + act.m_p * act.g) / act.a_p;
+        c_v * i * ((act.p_s - act.p_r - p_l) / 2.0).sqrt() - act.a_p * v - act.c_l * p_l
+    };
+    let (mut lo, mut hi) = (0.0, 1.0);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if residual(mid) > 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let v = 0.5 * (lo + hi);
+    (v, (friction.steady(v) + act.m_p * act.g) / act.a_p)
+}
+
+fn run_open_loop(model: HydraulicModel, cfg: &PlantConfig, i: f64, seconds: f64) -> Plant {
+    let act = ActuatorParams::default();
+    let cfg = PlantConfig {
+        model,
+        ..cfg.clone()
+    };
+    let init = Plant::equilibrium(&act, &cfg, -0.04, 0.0, 0.0);
+    let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+    for _ in 0..(seconds / 2e-4) as usize {
+        plant.step(i);
+    }
+    plant
+}
+
+/// §7.3: open-loop constant current behaves as a velocity source.
+#[test]
+fn open_loop_steady_velocity() {
+    let act = ActuatorParams::default();
+    let cfg = PlantConfig::default();
+    let i = 0.1 * act.valve.i_r;
+    let (v_ref, p_l_ref) = steady_velocity(&act, &Friction::new(&cfg.friction), i);
+    // physics.md quotes 0.087089 m/s from C_v rounded to 6.822e-6; the exact C_v of the rating
+    // gives 0.087084 m/s.
+    assert!((v_ref - 0.087089).abs() / 0.087089 < 1e-4, "{v_ref}");
+    assert!((p_l_ref - 0.3965e6).abs() < 100.0, "{p_l_ref}");
+    for model in [HydraulicModel::ThreeState, HydraulicModel::FourState] {
+        let plant = run_open_loop(model, &cfg, i, 0.3);
+        let s = plant.state();
+        assert!(
+            (s.v - v_ref).abs() / v_ref < 1e-6,
+            "{model:?}: {} vs {v_ref}",
+            s.v
+        );
+        assert!((plant.load_pressure() - p_l_ref).abs() / p_l_ref < 1e-5);
+    }
+    // Frictionless, no load: v = C_v i sqrt((p_s − p_R)/2)/A, linear in i. Leakage stays in: it
+    // damps the ringing of the step and carries no flow once p_L settles at 0.
+    let free = frictionless();
+    let act0 = ActuatorParams {
+        g: 0.0,
+        c_l: 5e-12,
+        ..act.clone()
+    };
+    for k in [0.1, 0.2] {
+        let i = k * act.valve.i_r;
+        let init = PlantState {
+            x: -0.05,
+            p_b: (act.p_s + act.p_r) / 2.0,
+            p_t: (act.p_s + act.p_r) / 2.0,
+            ..Default::default()
+        };
+        let mut plant = Plant::new(&act0, &free, 2e-4, &init).unwrap();
+        for _ in 0..1_500 {
+            plant.step(i);
+        }
+        let want = act.valve.c_v() * i * ((act.p_s - act.p_r) / 2.0).sqrt() / act.a_p;
+        assert!(
+            (plant.state().v - want).abs() / want < 1e-4,
+            "{}",
+            plant.state().v
+        );
+        if k == 0.1 {
+            assert!((want - 0.0881).abs() < 1e-4);
+        }
+    }
+}
+
+/// §7.3: against a stall load the piston stops where p_L reaches p_s − p_R.
+#[test]
+fn stall_against_a_stiff_load() {
+    let act = ActuatorParams {
+        c_l: 0.0,
+        ..Default::default()
+    };
+    let cfg = PlantConfig {
+        load: LoadParams {
+            stiffness: 1e6,
+            damping: 2e4,
+        },
+        ..Default::default()
+    };
+    let init = Plant::equilibrium(&act, &cfg, 0.0, 0.0, 0.0);
+    let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+    for _ in 0..10_000 {
+        plant.step(act.valve.i_r);
+    }
+    let s = plant.state();
+    assert!(s.v.abs() < 1e-5, "{}", s.v);
+    let stall = act.p_s - act.p_r;
+    assert!(
+        (plant.load_pressure() - stall).abs() / stall < 2e-3,
+        "{}",
+        plant.load_pressure()
+    );
+}
+
+/// End stops: driving into a stop at full current never gives a NaN or a negative volume.
+#[test]
+fn end_stop_contact_is_finite() {
+    let act = ActuatorParams::default();
+    for model in [HydraulicModel::ThreeState, HydraulicModel::FourState] {
+        for i in [act.valve.i_r, -act.valve.i_r] {
+            let cfg = PlantConfig {
+                model,
+                ..Default::default()
+            };
+            let init = Plant::equilibrium(&act, &cfg, 0.0, 0.0, 0.0);
+            let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+            for _ in 0..5_000 {
+                plant.step(i);
+                let s = plant.state();
+                let t = plant.truth();
+                assert!(s.x.is_finite() && s.v.is_finite() && t.a.is_finite());
+                assert!(s.x.abs() < act.x_max + 1e-3, "x = {}", s.x);
+                let (vb, vt) = act.volumes(s.x);
+                assert!(vb > 0.0 && vt > 0.0);
+                assert!(s.p_b >= 0.0 && s.p_t >= 0.0);
+            }
+            assert!(plant.state().v.abs() < 1e-3);
+        }
+    }
+}
+
+#[test]
+fn spool_dynamics_follow_the_command() {
+    let act = ActuatorParams::default();
+    for (kind, settle) in [
+        (SpoolModel::FirstOrder, 0.01),
+        (SpoolModel::SecondOrder, 0.02),
+    ] {
+        let cfg = PlantConfig {
+            valve: ValveDynamics {
+                kind,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let init = Plant::equilibrium(&act, &cfg, -0.04, 0.0, 0.0);
+        let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+        plant.step(0.01);
+        let first = plant.truth().spool;
+        assert!(first < 0.2, "{kind:?} spool moved instantly: {first}");
+        for _ in 0..(settle / 2e-4) as usize {
+            plant.step(0.01);
+        }
+        assert!((plant.truth().spool - 0.2).abs() < 2e-3, "{kind:?}");
+        // Saturation at the rated current.
+        plant.step(1.0);
+        assert_eq!(plant.truth().i_applied, act.valve.i_r);
+    }
+    // First order: 63 % after τ.
+    let cfg = PlantConfig {
+        valve: ValveDynamics {
+            kind: SpoolModel::FirstOrder,
+            tau: 1e-3,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let init = Plant::equilibrium(&act, &cfg, -0.04, 0.0, 0.0);
+    let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+    let i0 = plant.state().i_s;
+    for _ in 0..5 {
+        plant.step(0.02);
+    }
+    let frac = (plant.state().i_s - i0) / (0.02 - i0);
+    assert!((frac - (1.0 - (-1.0f64).exp())).abs() < 1e-6, "{frac}");
+}
+
+#[test]
+fn equilibrium_is_steady() {
+    let act = ActuatorParams::default();
+    for law in [FrictionLaw::Smooth, FrictionLaw::Lugre, FrictionLaw::Static] {
+        for model in [HydraulicModel::ThreeState, HydraulicModel::FourState] {
+            let cfg = PlantConfig {
+                model,
+                substeps: 40,
+                friction: PlantFriction {
+                    model: law,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            let init = Plant::equilibrium(&act, &cfg, 0.0, 0.1, 0.0);
+            let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+            assert!(
+                plant.truth().a.abs() < 1e-6,
+                "{law:?} {model:?} a = {}",
+                plant.truth().a
+            );
+            let i = init.i_s;
+            for _ in 0..100 {
+                plant.step(i);
+            }
+            assert!((plant.state().v - 0.1).abs() < 1e-6, "{law:?} {model:?}");
+        }
+    }
+}
+
+#[test]
+fn noise_free_measurement_is_truth_and_seeded_noise_reproduces() {
+    let act = ActuatorParams::default();
+    let mut cfg = PlantConfig::default();
+    let init = Plant::equilibrium(&act, &cfg, 0.0, 0.0, 0.0);
+    let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+    let t = plant.truth();
+    let m = plant.measure(&t);
+    assert_eq!((m.x, m.a, m.p_b, m.p_t), (t.x, t.a, t.p_b, t.p_t));
+    cfg.sensors.x.noise = 1e-6;
+    let run = |cfg: &PlantConfig| {
+        let mut p = Plant::new(&act, cfg, 2e-4, &init).unwrap();
+        (0..10)
+            .map(|_| {
+                let t = p.truth();
+                p.step(0.001);
+                p.measure(&t).x
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(&cfg), run(&cfg));
+    cfg.seed = 2;
+    let other = run(&cfg);
+    cfg.seed = 1;
+    assert_ne!(run(&cfg), other);
+}
