@@ -55,7 +55,8 @@ impl EndStop {
 #[serde(deny_unknown_fields, default)]
 pub struct PlantConfig {
     pub model: HydraulicModel,
-    /// RK4 steps per control tick.
+    /// RK4 steps per control tick: 4 (50 µs) converges the default smooth-friction rig; LuGre
+    /// and sharp friction need about 10 µs.
     pub substeps: u32,
     /// Seed of the sensor-noise generator.
     pub seed: u64,
@@ -70,7 +71,7 @@ impl Default for PlantConfig {
     fn default() -> Self {
         Self {
             model: HydraulicModel::FourState,
-            substeps: 20,
+            substeps: 4,
             seed: 1,
             valve: ValveDynamics::default(),
             friction: PlantFriction::default(),

@@ -216,6 +216,7 @@ fn stall_against_a_stiff_load() {
             stiffness: 1e6,
             damping: 2e4,
         },
+        substeps: 20,
         ..Default::default()
     };
     let init = Plant::equilibrium(&act, &cfg, 0.0, 0.0, 0.0);

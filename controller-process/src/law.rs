@@ -1,0 +1,265 @@
+//! The control laws: one sensor sample in, one valve command and its telemetry out.
+//!
+//! [`Controller::step`] is a pure function of the sample, the parameters and the controller's
+//! own state (estimator, previous current); it allocates nothing and measures no time.
+
+use eha_model::{ActuatorParams, FrictionSets, LoadParams, ParamError};
+use eha_rig::config::{AccelSource, EstimateMode, LawKind, SignMode};
+use eha_rig::{CommandSample, RigFile, SensorSample, TelemetrySample};
+
+use crate::estimator::VelocityEstimator;
+use crate::gains::Gains;
+use crate::reference::{RefPoint, Reference};
+
+/// The controller's friction estimate F̂_f(v) and dF̂/dv (physics.md §3.3).
+#[derive(Debug, Clone)]
+pub struct FrictionEstimate {
+    mode: EstimateMode,
+    sets: FrictionSets,
+    gamma: f64,
+}
+
+impl FrictionEstimate {
+    pub fn new(mode: EstimateMode, sets: FrictionSets, gamma: f64) -> Self {
+        Self { mode, sets, gamma }
+    }
+
+    /// (F̂, dF̂/dv) in N and N·s/m.
+    pub fn at(&self, v: f64) -> (f64, f64) {
+        match self.mode {
+            EstimateMode::Nonlinear => self.sets.smooth(self.gamma, v),
+            EstimateMode::Viscous => self.sets.viscous(v),
+            EstimateMode::None => (0.0, 0.0),
+        }
+    }
+}
+
+/// What the near-IO law needs of the actuator model (its nominal parameters).
+#[derive(Debug, Clone)]
+struct Model {
+    act: ActuatorParams,
+    c_v: f64,
+    load: LoadParams,
+}
+
+impl Model {
+    /// f_F(x, v, p_L) = −β A c(x)(A v + C_L p_L), N/s (physics.md §3.2).
+    fn f_big_f(&self, c: f64, v: f64, p_l: f64) -> f64 {
+        let a = &self.act;
+        -a.beta_e * a.a_p * c * (a.a_p * v + a.c_l * p_l)
+    }
+
+    /// g_F(x, p_L, s) = β A C_v sqrt(Δp/2) sqrt(max(1 − s p_L/Δp, ε)) c(x), N/(s·A), with
+    /// Δp = p_s − p_R. The floor ε keeps g_F finite and positive for any pressure reading.
+    fn g_big_f(&self, c: f64, p_l: f64, sign: f64, dp: f64, eps: f64) -> f64 {
+        let a = &self.act;
+        a.beta_e
+            * a.a_p
+            * self.c_v
+            * (dp / 2.0).sqrt()
+            * (1.0 - sign * p_l / dp).max(eps).sqrt()
+            * c
+    }
+}
+
+#[derive(Debug, Clone)]
+enum Law {
+    NearIo {
+        gains: Gains,
+        sign_mode: SignMode,
+        accel: AccelSource,
+        eps: f64,
+        estimate: FrictionEstimate,
+    },
+    P {
+        gain: f64,
+        feedforward: bool,
+    },
+}
+
+/// A configured controller with its state.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    law: Law,
+    model: Model,
+    reference: Reference,
+    velocity: VelocityEstimator,
+    ts: f64,
+    i_max: f64,
+    i_prev: f64,
+}
+
+impl Controller {
+    pub fn new(rig: &RigFile) -> Result<Self, ParamError> {
+        rig.validate()?;
+        let c = &rig.controller;
+        let law = match c.law {
+            LawKind::NearIo => Law::NearIo {
+                gains: Gains::from_poles(&c.poles),
+                sign_mode: c.sign_mode,
+                accel: c.accel_source,
+                eps: c.sqrt_floor,
+                estimate: FrictionEstimate::new(
+                    c.estimate.mode,
+                    c.estimate.sets(),
+                    c.estimate.gamma,
+                ),
+            },
+            LawKind::P => Law::P {
+                gain: c.p_gain,
+                feedforward: c.feedforward,
+            },
+        };
+        Ok(Self {
+            law,
+            model: Model {
+                act: rig.actuator.clone(),
+                c_v: rig.actuator.valve.c_v(),
+                load: c.load,
+            },
+            reference: Reference::new(&rig.reference),
+            velocity: VelocityEstimator::new(&c.velocity, rig.rig.ts),
+            ts: rig.rig.ts,
+            i_max: rig.i_max(),
+            i_prev: 0.0,
+        })
+    }
+
+    pub fn reference(&self) -> &Reference {
+        &self.reference
+    }
+
+    /// Answers sensor sample `s` with a command for the same tick, and fills `tel`.
+    pub fn step(&mut self, s: &SensorSample, tel: &mut TelemetrySample) -> CommandSample {
+        let t = s.seq as f64 * self.ts;
+        let r = self.reference.at(t);
+        let i = match &self.law {
+            Law::NearIo { .. } => self.near_io(s, &r, tel),
+            Law::P { gain, feedforward } => {
+                let (gain, feedforward) = (*gain, *feedforward);
+                self.p_law(s, &r, gain, feedforward, tel)
+            }
+        };
+        let i_v = i.clamp(-self.i_max, self.i_max);
+        tel.seq = s.seq;
+        tel.x_d = r.x;
+        tel.v_d = r.v;
+        tel.a_d = r.a;
+        tel.j_d = r.j;
+        tel.e = s.x - r.x;
+        tel.i_v = i_v;
+        tel.saturated = (i_v != i) as u32;
+        tel.compute_ns = 0;
+        self.i_prev = i_v;
+        CommandSample {
+            seq: s.seq,
+            i_v,
+            flags: 0,
+        }
+    }
+
+    /// Supply minus return pressure from the transducers, or the nominal value when the reading
+    /// is not usable (a real rig may lack a return transducer).
+    fn supply_drop(&self, s: &SensorSample) -> f64 {
+        let dp = s.p_s - s.p_r;
+        if dp.is_finite() && dp > 0.0 {
+            dp
+        } else {
+            self.model.act.p_s - self.model.act.p_r
+        }
+    }
+
+    /// Eq 15 with the corrections of physics.md §2-3 (pseudo-code of §3.8).
+    fn near_io(&mut self, s: &SensorSample, r: &RefPoint, tel: &mut TelemetrySample) -> f64 {
+        let Law::NearIo {
+            gains,
+            sign_mode,
+            accel,
+            eps,
+            estimate,
+        } = &self.law
+        else {
+            unreachable!("near_io is called for the near-IO law only");
+        };
+        let m = &self.model;
+        let act = &m.act;
+        let p_l = s.p_b - s.p_t;
+        let dp = self.supply_drop(s);
+        let c = act.capacitance(s.x);
+
+        // Velocity from position and an acceleration: the accelerometer, or the model's
+        // â = (A p_L − F̂_f(v̂) − F_L)/m − g with the previous velocity estimate.
+        let (x_hat, v_hat, a_used, f_hat, df_dv) = match accel {
+            AccelSource::Accelerometer => {
+                let (x_hat, v_hat) = self.velocity.update(s.x, s.a, r.v);
+                let (f, df) = estimate.at(v_hat);
+                (x_hat, v_hat, s.a, f, df)
+            }
+            AccelSource::Model => {
+                let model_accel = |v: f64| {
+                    let (f, _) = estimate.at(v);
+                    (act.a_p * p_l - f - m.load.force(s.x, v)) / act.m_p - act.g
+                };
+                let a_in = model_accel(self.velocity.velocity().unwrap_or(r.v));
+                let (x_hat, v_hat) = self.velocity.update(s.x, a_in, r.v);
+                let (f, df) = estimate.at(v_hat);
+                (x_hat, v_hat, model_accel(v_hat), f, df)
+            }
+        };
+
+        let f_big_f = m.f_big_f(c, v_hat, p_l);
+        let f_hat_dot = df_dv * a_used;
+        let f_load_dot = m.load.force_rate(v_hat, a_used);
+        // Eq 13: ν = x⃛_d − k₃(ẍ − ẍ_d) − k₂(ẋ − ẋ_d) − k₁(x − x_d).
+        let nu =
+            r.j - gains.k3 * (a_used - r.a) - gains.k2 * (v_hat - r.v) - gains.k1 * (s.x - r.x);
+        // m x⃛ = f_F + g_F i − Ḟ_f − Ḟ_L, so i = N/g_F with N = m ν − f_F + Ḟ̂_f + Ḟ_L.
+        let n = act.m_p * nu - f_big_f + f_hat_dot + f_load_dot;
+        let sign_of = |y: f64| if y < 0.0 { -1.0 } else { 1.0 };
+        let sign = match sign_mode {
+            SignMode::Previous if self.i_prev != 0.0 => sign_of(self.i_prev),
+            _ => sign_of(n),
+        };
+        let g_big_f = m.g_big_f(c, p_l, sign, dp, *eps);
+
+        tel.x_hat = x_hat;
+        tel.v_hat = v_hat;
+        tel.a_hat = a_used;
+        tel.nu = nu;
+        tel.f_hat = f_hat;
+        tel.f_hat_dot = f_hat_dot;
+        tel.f_big_f = f_big_f;
+        tel.g_big_f = g_big_f;
+        tel.sign_used = sign;
+        n / g_big_f
+    }
+
+    /// i = k_p (x_d − x) [+ the no-load current for ẋ_d].
+    fn p_law(
+        &mut self,
+        s: &SensorSample,
+        r: &RefPoint,
+        gain: f64,
+        feedforward: bool,
+        tel: &mut TelemetrySample,
+    ) -> f64 {
+        let act = &self.model.act;
+        let (x_hat, v_hat) = self.velocity.update(s.x, s.a, r.v);
+        let ff = if feedforward {
+            r.v * act.a_p / (self.model.c_v * (self.supply_drop(s) / 2.0).sqrt())
+        } else {
+            0.0
+        };
+        let i = gain * (r.x - s.x) + ff;
+        tel.x_hat = x_hat;
+        tel.v_hat = v_hat;
+        tel.a_hat = s.a;
+        tel.nu = 0.0;
+        tel.f_hat = 0.0;
+        tel.f_hat_dot = 0.0;
+        tel.f_big_f = 0.0;
+        tel.g_big_f = 0.0;
+        tel.sign_used = if i < 0.0 { -1.0 } else { 1.0 };
+        i
+    }
+}

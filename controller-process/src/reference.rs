@@ -1,0 +1,251 @@
+//! Reference trajectories x_d(t) with analytic first three derivatives (ν of Eq 13 needs the
+//! jerk x⃛_d).
+
+use eha_rig::config::{ReferenceConfig, SineComponent};
+
+/// x_d and its derivatives at one instant: m, m/s, m/s², m/s³.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RefPoint {
+    pub x: f64,
+    pub v: f64,
+    pub a: f64,
+    pub j: f64,
+}
+
+/// The septic smooth step S(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷ on [0, 1] and its first three
+/// derivatives in τ. S', S'' and S''' vanish at both ends, so a ramp or step built from it keeps
+/// the reference's jerk continuous.
+fn smooth_step(tau: f64) -> [f64; 4] {
+    if tau <= 0.0 {
+        return [0.0; 4];
+    }
+    if tau >= 1.0 {
+        return [1.0, 0.0, 0.0, 0.0];
+    }
+    let t = tau;
+    let t2 = t * t;
+    let t3 = t2 * t;
+    let t4 = t3 * t;
+    [
+        t4 * (35.0 - 84.0 * t + 70.0 * t2 - 20.0 * t3),
+        t3 * (140.0 - 420.0 * t + 420.0 * t2 - 140.0 * t3),
+        t2 * (420.0 - 1680.0 * t + 2100.0 * t2 - 840.0 * t3),
+        t * (840.0 - 5040.0 * t + 8400.0 * t2 - 4200.0 * t3),
+    ]
+}
+
+/// S(t/T) and its derivatives in t.
+fn scaled_step(t: f64, duration: f64) -> [f64; 4] {
+    let s = smooth_step(t / duration);
+    [
+        s[0],
+        s[1] / duration,
+        s[2] / (duration * duration),
+        s[3] / (duration * duration * duration),
+    ]
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference {
+    cfg: ReferenceConfig,
+}
+
+impl Reference {
+    pub fn new(cfg: &ReferenceConfig) -> Self {
+        Self { cfg: cfg.clone() }
+    }
+
+    pub fn at(&self, t: f64) -> RefPoint {
+        match &self.cfg {
+            ReferenceConfig::Sine {
+                amplitude,
+                frequency,
+                offset,
+                phase,
+                ramp,
+            } => {
+                let y = sine(
+                    &SineComponent {
+                        amplitude: *amplitude,
+                        frequency: *frequency,
+                        phase: *phase,
+                    },
+                    t,
+                );
+                ramped(*offset, y, t, *ramp)
+            }
+            ReferenceConfig::MultiSine {
+                components,
+                offset,
+                ramp,
+            } => {
+                let mut y = [0.0; 4];
+                for c in components {
+                    let s = sine(c, t);
+                    for k in 0..4 {
+                        y[k] += s[k];
+                    }
+                }
+                ramped(*offset, y, t, *ramp)
+            }
+            ReferenceConfig::Step {
+                from,
+                to,
+                start,
+                rise,
+            } => {
+                let s = scaled_step(t - start, *rise);
+                let h = to - from;
+                RefPoint {
+                    x: from + h * s[0],
+                    v: h * s[1],
+                    a: h * s[2],
+                    j: h * s[3],
+                }
+            }
+            ReferenceConfig::Constant { position } => RefPoint {
+                x: *position,
+                ..Default::default()
+            },
+        }
+    }
+}
+
+fn sine(c: &SineComponent, t: f64) -> [f64; 4] {
+    let w = 2.0 * std::f64::consts::PI * c.frequency;
+    let (s, co) = (w * t + c.phase).sin_cos();
+    let x = c.amplitude;
+    [x * s, x * w * co, -x * w * w * s, -x * w * w * w * co]
+}
+
+/// offset + r(t)·y(t) with the amplitude ramp r, derivatives by Leibniz's rule.
+fn ramped(offset: f64, y: [f64; 4], t: f64, ramp: f64) -> RefPoint {
+    let r = if ramp > 0.0 {
+        scaled_step(t, ramp)
+    } else {
+        [1.0, 0.0, 0.0, 0.0]
+    };
+    RefPoint {
+        x: offset + r[0] * y[0],
+        v: r[1] * y[0] + r[0] * y[1],
+        a: r[2] * y[0] + 2.0 * r[1] * y[1] + r[0] * y[2],
+        j: r[3] * y[0] + 3.0 * r[2] * y[1] + 3.0 * r[1] * y[2] + r[0] * y[3],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> Reference {
+        Reference::new(&ReferenceConfig::default())
+    }
+
+    /// physics.md §7.14.
+    #[test]
+    fn paper_sine_peaks() {
+        let r = paper();
+        let (mut px, mut pv, mut pa, mut pj) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for k in 0..100_000 {
+            let p = r.at(k as f64 * 5e-6);
+            px = px.max(p.x.abs());
+            pv = pv.max(p.v.abs());
+            pa = pa.max(p.a.abs());
+            pj = pj.max(p.j.abs());
+        }
+        assert!((px - 0.02).abs() < 1e-6);
+        assert!((pv - 0.2513).abs() < 1e-4, "{pv}");
+        assert!((pa - 3.158).abs() < 1e-3, "{pa}");
+        assert!((pj - 39.69).abs() < 1e-2, "{pj}");
+    }
+
+    /// Every derivative is the time derivative of the one before (central differences).
+    fn check_derivatives(r: &Reference, times: &[f64]) {
+        let h = 1e-6;
+        for &t in times {
+            let (m, p, c) = (r.at(t - h), r.at(t + h), r.at(t));
+            let tol = |x: f64| 1e-5 * x.abs().max(1.0);
+            assert!(((p.x - m.x) / (2.0 * h) - c.v).abs() < tol(c.v), "v at {t}");
+            assert!(((p.v - m.v) / (2.0 * h) - c.a).abs() < tol(c.a), "a at {t}");
+            assert!(((p.a - m.a) / (2.0 * h) - c.j).abs() < tol(c.j), "j at {t}");
+        }
+    }
+
+    #[test]
+    fn analytic_derivatives_of_every_kind() {
+        let times = [0.013, 0.1, 0.37, 0.5, 0.77, 1.3];
+        check_derivatives(&paper(), &times);
+        check_derivatives(
+            &Reference::new(&ReferenceConfig::Sine {
+                amplitude: 0.035,
+                frequency: 2.0,
+                offset: 0.001,
+                phase: 0.3,
+                ramp: 1.0,
+            }),
+            &times,
+        );
+        check_derivatives(
+            &Reference::new(&ReferenceConfig::Step {
+                from: -0.01,
+                to: 0.02,
+                start: 0.05,
+                rise: 0.8,
+            }),
+            &times,
+        );
+        check_derivatives(
+            &Reference::new(&ReferenceConfig::MultiSine {
+                components: vec![
+                    SineComponent {
+                        amplitude: 0.01,
+                        frequency: 1.0,
+                        phase: 0.0,
+                    },
+                    SineComponent {
+                        amplitude: 0.002,
+                        frequency: 7.0,
+                        phase: 1.0,
+                    },
+                ],
+                offset: 0.0,
+                ramp: 0.5,
+            }),
+            &times,
+        );
+    }
+
+    #[test]
+    fn ramp_starts_at_rest_and_reaches_full_amplitude() {
+        let r = Reference::new(&ReferenceConfig::Sine {
+            amplitude: 0.035,
+            frequency: 2.0,
+            offset: 0.0,
+            phase: 0.0,
+            ramp: 1.0,
+        });
+        assert_eq!(r.at(0.0), RefPoint::default());
+        let full = paper_like(0.035).at(1.3);
+        let got = r.at(1.3);
+        assert!((got.x - full.x).abs() < 1e-15 && (got.j - full.j).abs() < 1e-9);
+        let s = Reference::new(&ReferenceConfig::Step {
+            from: 0.0,
+            to: 0.01,
+            start: 0.1,
+            rise: 0.2,
+        });
+        assert_eq!(s.at(0.05).x, 0.0);
+        assert_eq!(s.at(0.35).x, 0.01);
+        assert!((s.at(0.2).x - 0.005).abs() < 1e-15);
+    }
+
+    fn paper_like(amplitude: f64) -> Reference {
+        Reference::new(&ReferenceConfig::Sine {
+            amplitude,
+            frequency: 2.0,
+            offset: 0.0,
+            phase: 0.0,
+            ramp: 0.0,
+        })
+    }
+}

@@ -1,0 +1,638 @@
+//! The rig file (DESIGN §5): one TOML file that describes a whole rig. Every table rejects
+//! unknown keys, and every value is validated with a message that names its key.
+//!
+//! Physical sections reuse the model's types ([`ActuatorParams`], [`PlantConfig`]); the
+//! controller's and the reference's types live here so that every stage reads the same file.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use eha_model::{ActuatorParams, FrictionSets, LoadParams, ParamError, PlantConfig, StribeckSet};
+use serde::{Deserialize, Serialize};
+
+/// A rig file that cannot be used: a one-line reason that names the file, key or flag.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{path}: {source}")]
+    Invalid { path: String, source: ParamError },
+    #[error("--set {arg}: {message}")]
+    Override { arg: String, message: String },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RigSection {
+    /// Rig id: service names are `eha/<id>/<topic>`.
+    pub id: String,
+    /// Control tick Ts, s.
+    pub ts: f64,
+    /// Run length of `eha up` when `--duration` is not given, s.
+    pub duration: f64,
+}
+
+impl Default for RigSection {
+    fn default() -> Self {
+        Self {
+            id: "default".into(),
+            ts: 2e-4,
+            duration: 10.0,
+        }
+    }
+}
+
+impl RigSection {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let bad = |key: &str, value: f64, allowed: &str| ParamError {
+            key: key.into(),
+            value,
+            allowed: allowed.into(),
+        };
+        let id_ok = !self.id.is_empty()
+            && self.id.len() <= 64
+            && self
+                .id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !id_ok {
+            return Err(bad("rig.id", f64::NAN, "1-64 characters of [A-Za-z0-9_-]"));
+        }
+        if !(self.ts.is_finite() && (1e-5..=0.1).contains(&self.ts)) {
+            return Err(bad("rig.ts", self.ts, "in [1e-5, 0.1] s"));
+        }
+        if !(self.duration.is_finite() && self.duration > 0.0) {
+            return Err(bad("rig.duration", self.duration, "> 0 s"));
+        }
+        Ok(())
+    }
+
+    /// Ts in whole nanoseconds (the station's clock unit).
+    pub fn ts_ns(&self) -> u64 {
+        (self.ts * 1e9).round() as u64
+    }
+
+    /// Number of ticks in `seconds`.
+    pub fn ticks(&self, seconds: f64) -> u64 {
+        (seconds / self.ts).round() as u64
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LawKind {
+    /// The near input-output linearizing law (Eq 15, physics.md §3).
+    NearIo,
+    /// Proportional position control, for friction-identification experiments.
+    P,
+}
+
+/// Closed-loop poles of the error dynamics (Eq 14), 1/s: three real, or one real and a pair.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Poles {
+    Real([f64; 3]),
+    RealAndPair {
+        real: f64,
+        pair_re: f64,
+        pair_im: f64,
+    },
+}
+
+impl Default for Poles {
+    fn default() -> Self {
+        Poles::Real([-300.0; 3])
+    }
+}
+
+/// How sgn(i_v) in g_F is chosen (physics.md §3.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SignMode {
+    /// The sign of the previous sample's current (the paper's "near" IO linearization).
+    Previous,
+    /// sgn(N), the exact resolution of the implicit equation.
+    Exact,
+}
+
+/// Where the ẍ of the law comes from (physics.md §3.4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AccelSource {
+    Accelerometer,
+    /// â = (A p_L − F̂_f − F_L)/m − g.
+    Model,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimateMode {
+    /// Smoothed Eq 16 (Eqs 17-18) with its analytic derivative.
+    Nonlinear,
+    /// F̂ = F_v^± v.
+    Viscous,
+    None,
+}
+
+/// The controller's friction estimate: its own parameters, independent of the plant's truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimateConfig {
+    pub mode: EstimateMode,
+    /// Smoothing γ of Eqs 17-18, s/m.
+    pub gamma: f64,
+    pub up: StribeckSet,
+    pub down: StribeckSet,
+}
+
+impl Default for EstimateConfig {
+    fn default() -> Self {
+        Self {
+            mode: EstimateMode::Nonlinear,
+            gamma: 500.0,
+            up: StribeckSet::UP,
+            down: StribeckSet::DOWN,
+        }
+    }
+}
+
+impl EstimateConfig {
+    pub fn sets(&self) -> FrictionSets {
+        FrictionSets {
+            up: self.up,
+            down: self.down,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum VelocityEstimatorKind {
+    /// Steady-state kinematic Kalman filter: accelerometer as input, LVDT as measurement.
+    Kalman,
+    /// Backward difference of the LVDT through a first-order low-pass.
+    Difference,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VelocityConfig {
+    pub kind: VelocityEstimatorKind,
+    /// Kalman: assumed position noise, m.
+    pub sigma_x: f64,
+    /// Kalman: assumed accelerometer noise, m/s².
+    pub sigma_a: f64,
+    /// Difference: low-pass cut-off, Hz.
+    pub cutoff_hz: f64,
+}
+
+impl Default for VelocityConfig {
+    fn default() -> Self {
+        Self {
+            kind: VelocityEstimatorKind::Kalman,
+            sigma_x: 1e-6,
+            sigma_a: 0.05,
+            cutoff_hz: 500.0,
+        }
+    }
+}
+
+/// The rig file's `[controller]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    pub law: LawKind,
+    pub poles: Poles,
+    pub sign_mode: SignMode,
+    pub accel_source: AccelSource,
+    /// Floor ε of the square-root argument of g_F.
+    pub sqrt_floor: f64,
+    /// Current limit, A; the valve's rated current when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub i_max: Option<f64>,
+    /// P law: gain, A/m.
+    pub p_gain: f64,
+    /// P law: add the no-load valve current for the reference velocity.
+    pub feedforward: bool,
+    /// The external load the law compensates (Ḟ_L = k v + c ẍ); none by default.
+    pub load: LoadParams,
+    pub estimate: EstimateConfig,
+    pub velocity: VelocityConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            law: LawKind::NearIo,
+            poles: Poles::default(),
+            sign_mode: SignMode::Previous,
+            accel_source: AccelSource::Accelerometer,
+            sqrt_floor: 1e-3,
+            i_max: None,
+            p_gain: 2.0,
+            feedforward: true,
+            load: LoadParams::default(),
+            estimate: EstimateConfig::default(),
+            velocity: VelocityConfig::default(),
+        }
+    }
+}
+
+/// One component of a multi-sine.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SineComponent {
+    /// m
+    pub amplitude: f64,
+    /// Hz
+    pub frequency: f64,
+    /// rad
+    #[serde(default)]
+    pub phase: f64,
+}
+
+/// The rig file's `[reference]`: the desired piston position x_d(t), with analytic first three
+/// derivatives. `ramp` (s) fades the amplitude in with a smooth step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ReferenceConfig {
+    Sine {
+        /// m
+        amplitude: f64,
+        /// Hz
+        frequency: f64,
+        /// m
+        #[serde(default)]
+        offset: f64,
+        /// rad
+        #[serde(default)]
+        phase: f64,
+        /// s
+        #[serde(default)]
+        ramp: f64,
+    },
+    /// A smooth step from `from` to `to` (m) starting at `start` and lasting `rise` (s).
+    Step {
+        #[serde(default)]
+        from: f64,
+        to: f64,
+        #[serde(default)]
+        start: f64,
+        rise: f64,
+    },
+    Constant {
+        #[serde(default)]
+        position: f64,
+    },
+    MultiSine {
+        components: Vec<SineComponent>,
+        #[serde(default)]
+        offset: f64,
+        #[serde(default)]
+        ramp: f64,
+    },
+}
+
+impl Default for ReferenceConfig {
+    fn default() -> Self {
+        ReferenceConfig::Sine {
+            amplitude: 0.02,
+            frequency: 2.0,
+            offset: 0.0,
+            phase: 0.0,
+            ramp: 0.0,
+        }
+    }
+}
+
+impl ReferenceConfig {
+    pub fn validate(&self, x_max: f64) -> Result<(), ParamError> {
+        let bad = |key: &str, value: f64, allowed: String| {
+            Err(ParamError {
+                key: format!("reference.{key}"),
+                value,
+                allowed,
+            })
+        };
+        let within = |key: &str, peak: f64| {
+            if peak.is_finite() && peak <= x_max {
+                Ok(())
+            } else {
+                bad(key, peak, format!("within the stroke ±{x_max} m"))
+            }
+        };
+        let non_negative = |key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                bad(key, v, ">= 0".into())
+            }
+        };
+        match self {
+            ReferenceConfig::Sine {
+                amplitude,
+                frequency,
+                offset,
+                phase,
+                ramp,
+            } => {
+                non_negative("amplitude", *amplitude)?;
+                if !(frequency.is_finite() && *frequency > 0.0) {
+                    return bad("frequency", *frequency, "> 0 Hz".into());
+                }
+                non_negative("ramp", *ramp)?;
+                if !phase.is_finite() {
+                    return bad("phase", *phase, "finite".into());
+                }
+                within("amplitude", offset.abs() + amplitude)
+            }
+            ReferenceConfig::Step {
+                from,
+                to,
+                start,
+                rise,
+            } => {
+                within("from", from.abs())?;
+                within("to", to.abs())?;
+                non_negative("start", *start)?;
+                if !(rise.is_finite() && *rise > 0.0) {
+                    return bad("rise", *rise, "> 0 s".into());
+                }
+                Ok(())
+            }
+            ReferenceConfig::Constant { position } => within("position", position.abs()),
+            ReferenceConfig::MultiSine {
+                components,
+                offset,
+                ramp,
+            } => {
+                non_negative("ramp", *ramp)?;
+                let mut peak = offset.abs();
+                for (k, c) in components.iter().enumerate() {
+                    non_negative(&format!("components[{k}].amplitude"), c.amplitude)?;
+                    if !(c.frequency.is_finite() && c.frequency > 0.0) {
+                        return bad(
+                            &format!("components[{k}].frequency"),
+                            c.frequency,
+                            "> 0 Hz".into(),
+                        );
+                    }
+                    peak += c.amplitude;
+                }
+                within("components", peak)
+            }
+        }
+    }
+}
+
+impl ControllerConfig {
+    pub fn validate(&self, rated_current: f64) -> Result<(), ParamError> {
+        let err = |key: &str, value: f64, allowed: &str| {
+            Err(ParamError {
+                key: format!("controller.{key}"),
+                value,
+                allowed: allowed.into(),
+            })
+        };
+        match self.poles {
+            Poles::Real(p) => {
+                for (k, p) in p.iter().enumerate() {
+                    if !(p.is_finite() && *p < 0.0) {
+                        return err(&format!("poles[{k}]"), *p, "< 0 1/s (stable)");
+                    }
+                }
+            }
+            Poles::RealAndPair {
+                real,
+                pair_re,
+                pair_im,
+            } => {
+                if !(real.is_finite() && real < 0.0) {
+                    return err("poles.real", real, "< 0 1/s (stable)");
+                }
+                if !(pair_re.is_finite() && pair_re < 0.0) {
+                    return err("poles.pair_re", pair_re, "< 0 1/s (stable)");
+                }
+                if !pair_im.is_finite() {
+                    return err("poles.pair_im", pair_im, "finite");
+                }
+            }
+        }
+        if !(self.sqrt_floor.is_finite() && self.sqrt_floor > 0.0 && self.sqrt_floor < 1.0) {
+            return err("sqrt_floor", self.sqrt_floor, "in (0, 1)");
+        }
+        if let Some(i) = self.i_max
+            && !(i.is_finite() && i > 0.0 && i <= rated_current)
+        {
+            return err(
+                "i_max",
+                i,
+                &format!("in (0, {rated_current}] A (the valve's rated current)"),
+            );
+        }
+        if !(self.p_gain.is_finite() && self.p_gain >= 0.0) {
+            return err("p_gain", self.p_gain, ">= 0 A/m");
+        }
+        if !(self.estimate.gamma.is_finite() && self.estimate.gamma > 0.0) {
+            return err("estimate.gamma", self.estimate.gamma, "> 0 s/m");
+        }
+        self.estimate.sets().validate("controller.estimate")?;
+        self.load.validate("controller.load")?;
+        let v = &self.velocity;
+        if !(v.sigma_x.is_finite() && v.sigma_x > 0.0) {
+            return err("velocity.sigma_x", v.sigma_x, "> 0 m");
+        }
+        if !(v.sigma_a.is_finite() && v.sigma_a > 0.0) {
+            return err("velocity.sigma_a", v.sigma_a, "> 0 m/s²");
+        }
+        if !(v.cutoff_hz.is_finite() && v.cutoff_hz > 0.0) {
+            return err("velocity.cutoff_hz", v.cutoff_hz, "> 0 Hz");
+        }
+        Ok(())
+    }
+}
+
+/// A whole rig.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RigFile {
+    pub rig: RigSection,
+    pub actuator: ActuatorParams,
+    pub plant: PlantConfig,
+    pub controller: ControllerConfig,
+    pub reference: ReferenceConfig,
+    /// Free-form notes (who, what specimen); carried into the run's sidecar.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub notes: BTreeMap<String, String>,
+}
+
+impl RigFile {
+    /// Reads, overrides (`KEY=VALUE`, dotted keys) and validates a rig file.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string(), overrides)
+    }
+
+    /// Parses rig-file text; `origin` names it in messages.
+    pub fn parse(text: &str, origin: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.into(),
+            message: one_line(&e.to_string()),
+        })?;
+        for arg in overrides {
+            apply_override(&mut table, arg)?;
+        }
+        let rig: RigFile = table
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Parse {
+                path: origin.into(),
+                message: one_line(&e.to_string()),
+            })?;
+        rig.validate().map_err(|source| ConfigError::Invalid {
+            path: origin.into(),
+            source,
+        })?;
+        Ok(rig)
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        self.rig.validate()?;
+        self.actuator.validate("actuator")?;
+        self.plant.validate("plant")?;
+        self.controller.validate(self.actuator.valve.i_r)?;
+        self.reference.validate(self.actuator.x_max)
+    }
+
+    /// The resolved file as TOML text (what a run's sidecar records).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# not serializable: {e}\n"))
+    }
+
+    /// The current limit of the law, A.
+    pub fn i_max(&self) -> f64 {
+        self.controller.i_max.unwrap_or(self.actuator.valve.i_r)
+    }
+}
+
+/// Sets `a.b.c = value` in a TOML table; the value is parsed as TOML, else taken as a string.
+fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
+    let fail = |message: String| ConfigError::Override {
+        arg: arg.into(),
+        message,
+    };
+    let (key, raw) = arg
+        .split_once('=')
+        .ok_or_else(|| fail("expected KEY=VALUE".into()))?;
+    let key = key.trim();
+    let raw = raw.trim();
+    let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(fail("empty key".into()));
+    }
+    let mut node = table;
+    for part in &parts[..parts.len() - 1] {
+        let entry = node
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = entry
+            .as_table_mut()
+            .ok_or_else(|| fail(format!("`{part}` is not a table")))?;
+    }
+    node.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_papers_rig() {
+        let rig = RigFile::parse("", "t", &[]).unwrap();
+        assert_eq!(rig, RigFile::default());
+        assert_eq!(rig.rig.ticks(2.0), 10_000);
+        assert_eq!(rig.i_max(), 0.05);
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_its_name() {
+        let e = RigFile::parse("[actuator]\nbore = 2.0\n", "t.toml", &[]).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("bore") && msg.starts_with("t.toml"), "{msg}");
+        assert!(!msg.contains('\n'));
+        let e = RigFile::parse(
+            "[reference]\nkind = \"sine\"\namplitude = 0.01\nfrequency = 1\nwobble = 1\n",
+            "t",
+            &[],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("wobble"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_and_bad_value() {
+        let e = RigFile::parse("[actuator]\na_p = \"big\"\n", "t", &[]).unwrap_err();
+        assert!(e.to_string().contains("a_p"), "{e}");
+        let e = RigFile::parse("[actuator]\na_p = -1e-3\n", "t", &[]).unwrap_err();
+        assert!(e.to_string().contains("actuator.a_p = -0.001"), "{e}");
+        let e = RigFile::parse("[controller]\npoles = [-300, 10, -300]\n", "t", &[]).unwrap_err();
+        assert!(e.to_string().contains("controller.poles[1]"), "{e}");
+        let e = RigFile::parse(
+            "[reference]\nkind = \"sine\"\namplitude = 0.06\nfrequency = 1\n",
+            "t",
+            &[],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("reference.amplitude"), "{e}");
+    }
+
+    #[test]
+    fn overrides_set_nested_keys() {
+        let rig = RigFile::parse(
+            "",
+            "t",
+            &[
+                "plant.friction.scale=2".into(),
+                "controller.estimate.mode=viscous".into(),
+                "controller.poles={ real = -300.0, pair_re = -200.0, pair_im = 100.0 }".into(),
+                "rig.id=bench-1".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(rig.plant.friction.scale, 2.0);
+        assert_eq!(rig.controller.estimate.mode, EstimateMode::Viscous);
+        assert_eq!(rig.rig.id, "bench-1");
+        assert!(matches!(rig.controller.poles, Poles::RealAndPair { .. }));
+        let e = RigFile::parse("", "t", &["plant.friction.scale".into()]).unwrap_err();
+        assert!(
+            e.to_string().starts_with("--set plant.friction.scale"),
+            "{e}"
+        );
+        let e = RigFile::parse("", "t", &["plant.friction.scale=-1".into()]).unwrap_err();
+        assert!(e.to_string().contains("plant.friction.scale"), "{e}");
+    }
+
+    #[test]
+    fn resolved_file_round_trips() {
+        let text = "[reference]\nkind = \"sine\"\namplitude = 0.02\nfrequency = 2.0\n";
+        let rig = RigFile::parse(text, "t", &["reference.ramp=0.5".into()]).unwrap();
+        let again = RigFile::parse(&rig.to_toml(), "t", &[]).unwrap();
+        assert_eq!(rig, again);
+    }
+}

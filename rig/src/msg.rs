@@ -1,0 +1,464 @@
+//! The fixed-layout samples that stages exchange (DESIGN §3).
+//!
+//! Every message is declared once through [`message!`], which also yields its field list: the
+//! layout fingerprint, the recorder's columns (`topic.field`) and the CSV header all come from
+//! that one list, so a field added here shows up everywhere with the same name.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// The scalar kinds a message field may have.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FieldKind {
+    U64,
+    U32,
+    F64,
+}
+
+impl FieldKind {
+    fn tag(self) -> &'static str {
+        match self {
+            FieldKind::U64 => "u64",
+            FieldKind::U32 => "u32",
+            FieldKind::F64 => "f64",
+        }
+    }
+}
+
+/// One field of a message: its name, kind and byte offset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Field {
+    pub name: &'static str,
+    pub kind: FieldKind,
+    pub offset: usize,
+}
+
+/// A field's value, as read by [`Message::value`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Value {
+    U64(u64),
+    U32(u32),
+    F64(f64),
+}
+
+impl Value {
+    pub fn as_f64(self) -> f64 {
+        match self {
+            Value::U64(v) => v as f64,
+            Value::U32(v) => v as f64,
+            Value::F64(v) => v,
+        }
+    }
+}
+
+/// What every sample type offers besides its fields.
+pub trait Message: Copy + Default + ZeroCopySend + std::fmt::Debug + 'static {
+    /// The topic in service names and log columns (`sensor`, `command`, ...).
+    const TOPIC: &'static str;
+    /// iceoryx2 type name with its layout version (`eha::SensorSample/1`).
+    const TYPE_NAME: &'static str;
+    const FIELDS: &'static [Field];
+    /// The tick this sample belongs to.
+    fn seq(&self) -> u64;
+    /// Calls `f` with every field's value, in the order of [`Message::FIELDS`].
+    fn visit(&self, f: &mut dyn FnMut(Value));
+
+    /// The value of field `index` of [`Message::FIELDS`].
+    fn value(&self, index: usize) -> Value {
+        let (mut k, mut out) = (0, Value::U64(0));
+        self.visit(&mut |v| {
+            if k == index {
+                out = v;
+            }
+            k += 1;
+        });
+        out
+    }
+
+    /// Size, alignment and field list folded into one number (FNV-1a), so that two builds with
+    /// different layouts can tell at connect time.
+    fn fingerprint() -> u64 {
+        let mut h = Fnv::new();
+        h.write(Self::TYPE_NAME.as_bytes());
+        h.write(&(std::mem::size_of::<Self>() as u64).to_le_bytes());
+        h.write(&(std::mem::align_of::<Self>() as u64).to_le_bytes());
+        for f in Self::FIELDS {
+            h.write(f.name.as_bytes());
+            h.write(f.kind.tag().as_bytes());
+            h.write(&(f.offset as u64).to_le_bytes());
+        }
+        h.finish()
+    }
+
+    /// A readable description of the layout for mismatch messages.
+    fn layout() -> String {
+        format!(
+            "{} ({} bytes, {} fields, fingerprint {:016x})",
+            Self::TYPE_NAME,
+            std::mem::size_of::<Self>(),
+            Self::FIELDS.len(),
+            Self::fingerprint()
+        )
+    }
+}
+
+struct Fnv(u64);
+
+impl Fnv {
+    fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.0 ^= *b as u64;
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+        // A separator so that ("ab","c") and ("a","bc") differ.
+        self.0 ^= 0xff;
+        self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+    }
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
+macro_rules! kind_of {
+    (u64) => {
+        FieldKind::U64
+    };
+    (u32) => {
+        FieldKind::U32
+    };
+    (f64) => {
+        FieldKind::F64
+    };
+}
+
+macro_rules! value_of {
+    (u64, $e:expr) => {
+        Value::U64($e)
+    };
+    (u32, $e:expr) => {
+        Value::U32($e)
+    };
+    (f64, $e:expr) => {
+        Value::F64($e)
+    };
+}
+
+macro_rules! message {
+    (
+        $(#[$meta:meta])*
+        $name:ident, topic $topic:literal, type_name $tn:literal {
+            $( $(#[$fmeta:meta])* $field:ident : $ty:ident ),* $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        #[repr(C)]
+        #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+        #[type_name($tn)]
+        pub struct $name {
+            $( $(#[$fmeta])* pub $field: $ty, )*
+        }
+
+        impl Message for $name {
+            const TOPIC: &'static str = $topic;
+            const TYPE_NAME: &'static str = $tn;
+            const FIELDS: &'static [Field] = &[
+                $( Field {
+                    name: stringify!($field),
+                    kind: kind_of!($ty),
+                    offset: std::mem::offset_of!($name, $field),
+                }, )*
+            ];
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            fn visit(&self, f: &mut dyn FnMut(Value)) {
+                $( f(value_of!($ty, self.$field)); )*
+            }
+        }
+    };
+}
+
+message! {
+    /// What the station sampled at tick `seq` (DESIGN §3). SI units.
+    SensorSample, topic "sensor", type_name "eha::SensorSample/1" {
+        /// Tick number from 0.
+        seq: u64,
+        /// Sample time since run start, ns.
+        t_ns: u64,
+        /// LVDT position, m.
+        x: f64,
+        /// Accelerometer, m/s².
+        a: f64,
+        /// Top and bottom chamber pressures, Pa.
+        p_t: f64,
+        p_b: f64,
+        /// Supply and return pressures, Pa.
+        p_s: f64,
+        p_r: f64,
+        /// Valve current monitor, A.
+        i_meas: f64,
+        /// Channel validity, one bit per channel ([`sensor_flags`]); all set when valid.
+        flags: u32,
+    }
+}
+
+/// Bits of [`SensorSample::flags`]: set means the channel's reading is valid.
+pub mod sensor_flags {
+    pub const X: u32 = 1 << 0;
+    pub const A: u32 = 1 << 1;
+    pub const P_T: u32 = 1 << 2;
+    pub const P_B: u32 = 1 << 3;
+    pub const P_S: u32 = 1 << 4;
+    pub const P_R: u32 = 1 << 5;
+    pub const I_MEAS: u32 = 1 << 6;
+    pub const ALL: u32 = 0x7f;
+}
+
+message! {
+    /// The valve command that answers sensor tick `seq`.
+    CommandSample, topic "command", type_name "eha::CommandSample/1" {
+        seq: u64,
+        /// Valve coil current, A.
+        i_v: f64,
+        /// [`command_flags`].
+        flags: u32,
+    }
+}
+
+pub mod command_flags {
+    /// The controller asks the station to go to its safe state.
+    pub const SAFE_REQUEST: u32 = 1 << 0;
+}
+
+message! {
+    /// The controller's inside view of tick `seq`.
+    TelemetrySample, topic "telemetry", type_name "eha::TelemetrySample/1" {
+        seq: u64,
+        /// Reference and its first three derivatives: m, m/s, m/s², m/s³.
+        x_d: f64,
+        v_d: f64,
+        a_d: f64,
+        j_d: f64,
+        /// Estimated position, velocity and the acceleration the law used.
+        x_hat: f64,
+        v_hat: f64,
+        a_hat: f64,
+        /// Tracking error e = x − x_d, m.
+        e: f64,
+        /// Outer-loop input ν (Eq 13), m/s³.
+        nu: f64,
+        /// Friction estimate F̂_f, N, and its time derivative, N/s.
+        f_hat: f64,
+        f_hat_dot: f64,
+        /// f_F, N/s, and g_F, N/(s·A) (physics.md §3.2).
+        f_big_f: f64,
+        g_big_f: f64,
+        /// The sgn(i_v) used in g_F: +1 or −1.
+        sign_used: f64,
+        /// The commanded current, A (before it crosses the bus).
+        i_v: f64,
+        /// 1 when the current was clipped at i_max.
+        saturated: u32,
+        /// Wall time of the law's step, ns (0 in process, where time is not measured).
+        compute_ns: u64,
+    }
+}
+
+message! {
+    /// The emulator's truth at tick `seq` (no real rig has it).
+    TruthSample, topic "truth", type_name "eha::TruthSample/1" {
+        seq: u64,
+        x: f64,
+        v: f64,
+        a: f64,
+        p_t: f64,
+        p_b: f64,
+        p_s: f64,
+        /// Friction force, N.
+        f_friction: f64,
+        /// LuGre bristle deflection, m.
+        z: f64,
+        /// Spool position, fraction of rated opening.
+        spool: f64,
+        /// Current applied over this tick, A.
+        i_applied: f64,
+    }
+}
+
+message! {
+    /// Station health, published about every 10 ms.
+    StatusSample, topic "status", type_name "eha::StatusSample/1" {
+        /// The last tick at the time of publication.
+        seq: u64,
+        /// [`StationState`] as u32.
+        state: u32,
+        /// [`fault`] bits.
+        fault: u32,
+        deadline_misses: u64,
+        consecutive_misses: u32,
+        trips: u32,
+        /// Loop round trip (sensor publish → command received) over the last window, ns.
+        rtt_p50_ns: u64,
+        rtt_p99_ns: u64,
+        rtt_max_ns: u64,
+    }
+}
+
+/// The station's lifecycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum StationState {
+    Starting = 0,
+    Running = 1,
+    Tripped = 2,
+    Safe = 3,
+}
+
+impl StationState {
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            0 => Self::Starting,
+            1 => Self::Running,
+            2 => Self::Tripped,
+            3 => Self::Safe,
+            _ => return None,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Starting => "starting",
+            Self::Running => "running",
+            Self::Tripped => "tripped",
+            Self::Safe => "safe",
+        }
+    }
+}
+
+/// Bits of [`StatusSample::fault`].
+pub mod fault {
+    pub const WATCHDOG: u32 = 1 << 0;
+    pub const POSITION_LIMIT: u32 = 1 << 1;
+    pub const PRESSURE_LIMIT: u32 = 1 << 2;
+    pub const BAD_READING: u32 = 1 << 3;
+    pub const DAQ_SILENCE: u32 = 1 << 4;
+    pub const SAFE_REQUEST: u32 = 1 << 5;
+    pub const NON_FINITE_COMMAND: u32 = 1 << 6;
+
+    const NAMES: &[(u32, &str)] = &[
+        (WATCHDOG, "watchdog"),
+        (POSITION_LIMIT, "position-limit"),
+        (PRESSURE_LIMIT, "pressure-limit"),
+        (BAD_READING, "bad-reading"),
+        (DAQ_SILENCE, "daq-silence"),
+        (SAFE_REQUEST, "safe-request"),
+        (NON_FINITE_COMMAND, "non-finite-command"),
+    ];
+
+    /// `watchdog|daq-silence`, or `none`.
+    pub fn describe(bits: u32) -> String {
+        let names: Vec<&str> = NAMES
+            .iter()
+            .filter(|(b, _)| bits & b != 0)
+            .map(|(_, n)| *n)
+            .collect();
+        if names.is_empty() {
+            "none".into()
+        } else {
+            names.join("|")
+        }
+    }
+}
+
+impl SensorSample {
+    /// The sample of a (valid) measurement taken at tick `seq`.
+    pub fn from_measurement(seq: u64, t_ns: u64, m: &eha_model::Measurement) -> Self {
+        Self {
+            seq,
+            t_ns,
+            x: m.x,
+            a: m.a,
+            p_t: m.p_t,
+            p_b: m.p_b,
+            p_s: m.p_s,
+            p_r: m.p_r,
+            i_meas: m.i_meas,
+            flags: sensor_flags::ALL,
+        }
+    }
+}
+
+impl TruthSample {
+    pub fn from_truth(seq: u64, t: &eha_model::TrueState) -> Self {
+        Self {
+            seq,
+            x: t.x,
+            v: t.v,
+            a: t.a,
+            p_t: t.p_t,
+            p_b: t.p_b,
+            p_s: t.p_s,
+            f_friction: t.f_friction,
+            z: t.z,
+            spool: t.spool,
+            i_applied: t.i_applied,
+        }
+    }
+}
+
+/// Column name of a field in logs and plots: `topic.field`.
+pub fn column<M: Message>(field: &Field) -> String {
+    format!("{}.{}", M::TOPIC, field.name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn field_lists_match_the_structs() {
+        assert_eq!(SensorSample::FIELDS.len(), 10);
+        assert_eq!(SensorSample::FIELDS[2].name, "x");
+        let s = SensorSample {
+            seq: 3,
+            x: 0.5,
+            flags: 7,
+            ..Default::default()
+        };
+        assert_eq!(s.value(0), Value::U64(3));
+        assert_eq!(s.value(2), Value::F64(0.5));
+        assert_eq!(s.value(9), Value::U32(7));
+        for f in TelemetrySample::FIELDS {
+            assert!(f.offset < std::mem::size_of::<TelemetrySample>());
+        }
+    }
+
+    #[test]
+    fn fingerprints_differ_between_types_and_are_stable() {
+        let all = [
+            SensorSample::fingerprint(),
+            CommandSample::fingerprint(),
+            TelemetrySample::fingerprint(),
+            TruthSample::fingerprint(),
+            StatusSample::fingerprint(),
+        ];
+        for i in 0..all.len() {
+            for j in 0..i {
+                assert_ne!(all[i], all[j]);
+            }
+        }
+        assert_eq!(SensorSample::fingerprint(), SensorSample::fingerprint());
+        assert!(SensorSample::layout().contains("eha::SensorSample/1"));
+    }
+
+    #[test]
+    fn faults_are_described() {
+        assert_eq!(fault::describe(0), "none");
+        assert_eq!(
+            fault::describe(fault::WATCHDOG | fault::DAQ_SILENCE),
+            "watchdog|daq-silence"
+        );
+    }
+}
