@@ -7,13 +7,25 @@ use serde::{Deserialize, Serialize};
 
 /// A parameter outside its allowed range. `key` is the full dotted key as it appears in a rig
 /// file (`actuator.a_p`), so the message tells the user exactly what to change.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{key} = {value}: must be {allowed}")]
+/// A non-numeric setting (a name, a table) is reported with a NaN value and no `= value`.
+#[derive(Debug, Clone, PartialEq)]
 pub struct ParamError {
     pub key: String,
     pub value: f64,
     pub allowed: String,
 }
+
+impl std::fmt::Display for ParamError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.value.is_nan() {
+            write!(f, "{}: must be {}", self.key, self.allowed)
+        } else {
+            write!(f, "{} = {}: must be {}", self.key, self.value, self.allowed)
+        }
+    }
+}
+
+impl std::error::Error for ParamError {}
 
 /// Collects the first violation while walking a parameter tree.
 pub(crate) struct Check<'a> {

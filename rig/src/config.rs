@@ -457,6 +457,183 @@ impl ControllerConfig {
     }
 }
 
+/// Which station is the clock master.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StationKind {
+    /// The plant emulator (`eha-plant`).
+    Emulator,
+}
+
+/// The rig file's `[station]`: timing, watchdog and status of the clock master (DESIGN §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StationConfig {
+    pub kind: StationKind,
+    /// Command deadline after the sample, s; Ts/2 when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub deadline: Option<f64>,
+    /// Consecutive missed deadlines that trip the station to its safe state.
+    pub watchdog_misses: u32,
+    /// Lockstep: how long to wait for a command before counting a miss, s.
+    pub lockstep_timeout: f64,
+    /// Period of the `status` topic, s.
+    pub status_period: f64,
+    /// Real time: busy-wait this long before each tick instead of sleeping, s (0: sleep; the
+    /// wake-up latency then shows as tick jitter, not as missed deadlines).
+    pub spin: f64,
+    /// Busy-wait this long for the command before blocking on its event, s.
+    pub command_spin: f64,
+    /// How long to wait at start for a controller to connect, s.
+    pub connect_timeout: f64,
+}
+
+impl Default for StationConfig {
+    fn default() -> Self {
+        Self {
+            kind: StationKind::Emulator,
+            deadline: None,
+            watchdog_misses: 2,
+            lockstep_timeout: 1.0,
+            status_period: 0.01,
+            spin: 0.0,
+            command_spin: 2e-5,
+            connect_timeout: 10.0,
+        }
+    }
+}
+
+impl StationConfig {
+    /// The command deadline after the sample, s.
+    pub fn deadline(&self, ts: f64) -> f64 {
+        self.deadline.unwrap_or(ts / 2.0)
+    }
+
+    pub fn validate(&self, ts: f64) -> Result<(), ParamError> {
+        let err = |key: &str, value: f64, allowed: String| {
+            Err(ParamError {
+                key: format!("station.{key}"),
+                value,
+                allowed,
+            })
+        };
+        let d = self.deadline(ts);
+        if !(d.is_finite() && d > 0.0 && d < ts) {
+            return err("deadline", d, format!("in (0, {ts}) s (inside the tick)"));
+        }
+        if !(1..=1000).contains(&self.watchdog_misses) {
+            return err(
+                "watchdog_misses",
+                self.watchdog_misses as f64,
+                "in [1, 1000]".into(),
+            );
+        }
+        for (key, v) in [
+            ("lockstep_timeout", self.lockstep_timeout),
+            ("status_period", self.status_period),
+            ("connect_timeout", self.connect_timeout),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return err(key, v, "> 0 s".into());
+            }
+        }
+        if !(self.spin.is_finite() && self.spin >= 0.0 && self.spin < ts) {
+            return err("spin", self.spin, format!("in [0, {ts}) s"));
+        }
+        if !(self.command_spin.is_finite() && self.command_spin >= 0.0) {
+            return err("command_spin", self.command_spin, ">= 0 s".into());
+        }
+        Ok(())
+    }
+}
+
+/// The rig file's `[recorder]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    pub enabled: bool,
+    /// A log file is closed and the next one started past this size, bytes.
+    pub max_file_bytes: u64,
+    /// Rows per Parquet row group (and per write).
+    pub batch_rows: usize,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_file_bytes: 256 << 20,
+            batch_rows: 8192,
+        }
+    }
+}
+
+impl RecorderConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if self.max_file_bytes < 1 << 16 {
+            return Err(ParamError {
+                key: "recorder.max_file_bytes".into(),
+                value: self.max_file_bytes as f64,
+                allowed: ">= 65536 bytes".into(),
+            });
+        }
+        if !(64..=1 << 20).contains(&self.batch_rows) {
+            return Err(ParamError {
+                key: "recorder.batch_rows".into(),
+                value: self.batch_rows as f64,
+                allowed: "in [64, 1048576]".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    Never,
+    OnFailure,
+}
+
+/// How a reactive stage waits for its next sample (DESIGN §4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitStrategy {
+    /// Busy-poll: lowest latency, one core at 100 %.
+    Spin,
+    /// Sleep through most of the expected gap, busy-poll around the expected arrival, then block.
+    SpinThenBlock,
+    /// Block on the publisher's event only.
+    Block,
+}
+
+/// The rig file's `[process.<name>]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProcessConfig {
+    pub restart: RestartPolicy,
+    /// Restarts allowed with `on-failure` before the rig stops.
+    pub max_restarts: u32,
+    /// Delay before the first restart, s; doubled after each one.
+    pub backoff: f64,
+    /// Reactive stages only (the controller).
+    pub wait: WaitStrategy,
+}
+
+impl Default for ProcessConfig {
+    fn default() -> Self {
+        Self {
+            restart: RestartPolicy::Never,
+            max_restarts: 3,
+            backoff: 0.2,
+            wait: WaitStrategy::SpinThenBlock,
+        }
+    }
+}
+
+/// The stages a rig file may configure in `[process.<name>]`.
+pub const STAGES: &[&str] = &["plant", "controller", "recorder"];
+
 /// A whole rig.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -466,6 +643,9 @@ pub struct RigFile {
     pub plant: PlantConfig,
     pub controller: ControllerConfig,
     pub reference: ReferenceConfig,
+    pub station: StationConfig,
+    pub recorder: RecorderConfig,
+    pub process: BTreeMap<String, ProcessConfig>,
     /// Free-form notes (who, what specimen); carried into the run's sidecar.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub notes: BTreeMap<String, String>,
@@ -508,7 +688,31 @@ impl RigFile {
         self.actuator.validate("actuator")?;
         self.plant.validate("plant")?;
         self.controller.validate(self.actuator.valve.i_r)?;
-        self.reference.validate(self.actuator.x_max)
+        self.reference.validate(self.actuator.x_max)?;
+        self.station.validate(self.rig.ts)?;
+        self.recorder.validate()?;
+        for (name, p) in &self.process {
+            if !STAGES.contains(&name.as_str()) {
+                return Err(ParamError {
+                    key: format!("process.{name}"),
+                    value: f64::NAN,
+                    allowed: format!("a stage name, one of {}", STAGES.join(", ")),
+                });
+            }
+            if !(p.backoff.is_finite() && p.backoff >= 0.0) {
+                return Err(ParamError {
+                    key: format!("process.{name}.backoff"),
+                    value: p.backoff,
+                    allowed: ">= 0 s".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The `[process.<name>]` settings of a stage (defaults when absent).
+    pub fn process(&self, stage: &str) -> ProcessConfig {
+        self.process.get(stage).cloned().unwrap_or_default()
     }
 
     /// The resolved file as TOML text (what a run's sidecar records).

@@ -1,10 +1,20 @@
 //! `eha-rig`: the framework every stage shares.
 //!
 //! - [`msg`]: the fixed-layout samples (DESIGN §3) and their layout fingerprints;
-//! - [`config`]: the rig file (DESIGN §5).
+//! - [`config`]: the rig file (DESIGN §5);
+//! - [`bus`]: the iceoryx2 node, one builder per service, layout checks, dead-node cleanup;
+//! - [`station`]: the clock master's loop (pacing, deadline, watchdog, safe state, status);
+//! - [`reactor`]: the controller-side loop with its wait strategy;
+//! - [`clock`], [`stats`], [`shutdown`]: absolute sleeps, latency statistics, signals.
 
+pub mod bus;
+pub mod clock;
 pub mod config;
 pub mod msg;
+pub mod reactor;
+pub mod shutdown;
+pub mod station;
+pub mod stats;
 
 pub use config::{ConfigError, RigFile};
 pub use msg::{CommandSample, Message, SensorSample, StatusSample, TelemetrySample, TruthSample};

@@ -1,0 +1,123 @@
+//! Command-line interface of `eha`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "eha",
+    version,
+    about = "Hardware-in-the-loop rig for nonlinear position control of an electrohydraulic actuator",
+    long_about = "Runs the near input-output linearizing position controller against an emulated \
+                  (or real) servovalve-driven cylinder. Every stage is its own process; stages talk \
+                  over iceoryx2 shared memory. Start with `eha up` to run the default rig."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Run a rig: start every stage, watch them, stop them in order, print a summary.
+    Up(UpArgs),
+    /// Validate a rig file and print what it describes.
+    Check(RigArgs),
+    /// Remove iceoryx2 resources left behind by processes that died.
+    Clean,
+    /// Work with recorded logs.
+    Log {
+        #[command(subcommand)]
+        cmd: LogCmd,
+    },
+    /// Benchmarks that print their numbers.
+    Bench {
+        #[command(subcommand)]
+        cmd: BenchCmd,
+    },
+    /// Stage: the plant emulator as the rig's station (started by `eha up`).
+    Plant(StageArgs),
+    /// Stage: the controller process (started by `eha up`).
+    Controller(StageArgs),
+    /// Stage: the Parquet recorder (started by `eha up`).
+    Recorder(StageArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct RigArgs {
+    /// Rig file (TOML); see docs/rig-file.md.
+    #[arg(default_value = "launch/emulator.toml")]
+    pub rig: PathBuf,
+    /// Override one key of the rig file, e.g. --set plant.friction.scale=2 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Rig id (service names are eha/<ID>/<topic>); overrides rig.id.
+    #[arg(long, value_name = "ID")]
+    pub rig_id: Option<String>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct UpArgs {
+    #[command(flatten)]
+    pub rig: RigArgs,
+    /// Run length, s (default: rig.duration).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Advance the emulator as soon as each command arrives instead of in real time.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Folder for logs and the summary (default: runs/<UTC time>-<rig id>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct StageArgs {
+    #[command(flatten)]
+    pub rig: RigArgs,
+    /// Station: run length, s (default: rig.duration).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Station: lockstep instead of real time.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Folder for this stage's files (logs, report).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum LogCmd {
+    /// Write a run's rows as CSV (header: the log's column names, `topic.field`).
+    Export {
+        /// Run folder (or one log-*.parquet file).
+        log: PathBuf,
+        /// CSV file to write.
+        #[arg(long, value_name = "FILE")]
+        csv: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCmd {
+    /// Station-to-controller round trip over iceoryx2 and over Unix sockets, and the lockstep
+    /// real-time factor of the default rig.
+    Loop(BenchLoopArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BenchLoopArgs {
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Tick rate, Hz.
+    #[arg(long, default_value_t = 5000.0)]
+    pub rate: f64,
+    /// Also write the results as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Rig file for the lockstep run.
+    #[arg(long, default_value = "launch/emulator.toml")]
+    pub rig: PathBuf,
+}

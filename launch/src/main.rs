@@ -1,0 +1,90 @@
+//! `eha`: one binary for the launcher, the stages and the tools.
+
+mod cli;
+mod exit;
+mod stages;
+mod summary;
+mod up;
+
+use clap::Parser;
+use cli::{Cli, Cmd, LogCmd};
+use exit::Failure;
+
+fn main() {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                let _ = e.print();
+                std::process::exit(0);
+            }
+            // One line that names the flag; `--help` has the rest.
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("invalid arguments");
+            eprintln!("eha: {}", first.trim_start_matches("error: "));
+            std::process::exit(2);
+        }
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let result = match &cli.cmd {
+        Cmd::Up(args) => up::up(args),
+        Cmd::Check(args) => check(args),
+        Cmd::Clean => clean(),
+        Cmd::Log {
+            cmd: LogCmd::Export { log, csv },
+        } => eha_recorder::export_csv(log, csv)
+            .map(|rows| println!("wrote {rows} rows to {}", csv.display()))
+            .map_err(|e| Failure::Usage(e.to_string())),
+        Cmd::Bench { .. } => Err(Failure::Usage("bench: not built yet".into())),
+        Cmd::Plant(args) => stages::plant(args),
+        Cmd::Controller(args) => stages::controller(args),
+        Cmd::Recorder(args) => stages::recorder(args),
+    };
+    if let Err(f) = result {
+        std::process::exit(f.report());
+    }
+}
+
+fn check(args: &cli::RigArgs) -> Result<(), Failure> {
+    let rig = stages::load_rig(args)?;
+    println!(
+        "{}: ok (rig {}, Ts {} s, {} s, station {:?}, law {:?}, reference {})",
+        args.rig.display(),
+        rig.rig.id,
+        rig.rig.ts,
+        rig.rig.duration,
+        rig.station.kind,
+        rig.controller.law,
+        reference_kind(&rig.reference),
+    );
+    Ok(())
+}
+
+fn reference_kind(r: &eha_rig::config::ReferenceConfig) -> &'static str {
+    use eha_rig::config::ReferenceConfig::*;
+    match r {
+        Sine { .. } => "sine",
+        Step { .. } => "step",
+        Constant { .. } => "constant",
+        MultiSine { .. } => "multi-sine",
+    }
+}
+
+fn clean() -> Result<(), Failure> {
+    let (cleaned, failed) =
+        eha_rig::bus::clean_dead_nodes().map_err(|e| Failure::Runtime(e.into()))?;
+    println!("removed the resources of {cleaned} dead node(s); {failed} could not be removed");
+    if failed > 0 {
+        return Err(Failure::Failed(format!(
+            "{failed} dead node(s) could not be cleaned (permissions?)"
+        )));
+    }
+    Ok(())
+}

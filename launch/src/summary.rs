@@ -1,0 +1,133 @@
+//! The run summary: `DIR/summary.json` and a few human lines, from the stages' own reports
+//! (`station.json`, `recorder.json`).
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::Context;
+use eha_recorder::RecorderReport;
+use eha_rig::RigFile;
+use eha_rig::station::StationReport;
+use serde::Serialize;
+
+#[derive(Debug, Serialize)]
+pub struct Rtt {
+    pub p50: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Peak {
+    pub peak: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct PeakRms {
+    pub peak: f64,
+    pub rms: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub rig_id: String,
+    pub ticks: u64,
+    pub duration_s: f64,
+    pub mode: String,
+    pub seq_gaps: u64,
+    pub deadline_misses: u64,
+    pub trips: u32,
+    pub fault: String,
+    pub rtt_ns: Rtt,
+    pub tracking_error_m: Option<PeakRms>,
+    pub current_a: Option<Peak>,
+    pub recorded_rows: u64,
+    pub wall_s: f64,
+}
+
+fn read<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<Option<T>> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    Ok(Some(
+        serde_json::from_str(&text).with_context(|| path.display().to_string())?,
+    ))
+}
+
+pub fn build(
+    out: &Path,
+    rig: &RigFile,
+    _duration: f64,
+    lockstep: bool,
+    wall: Duration,
+) -> anyhow::Result<Summary> {
+    let station: StationReport = read(&out.join("station.json"))?.unwrap_or_default();
+    let recorder: Option<RecorderReport> = read(&out.join("recorder.json"))?;
+    let q = station.rtt_ns;
+    let summary = Summary {
+        rig_id: rig.rig.id.clone(),
+        ticks: station.ticks,
+        duration_s: station.ticks as f64 * rig.rig.ts,
+        mode: if lockstep { "lockstep" } else { "realtime" }.into(),
+        seq_gaps: recorder.as_ref().map_or(0, |r| r.seq_gaps),
+        deadline_misses: station.deadline_misses,
+        trips: station.trips,
+        fault: station.fault.clone(),
+        rtt_ns: Rtt {
+            p50: q.p50,
+            p99: q.p99,
+            p999: q.p999,
+            max: q.max,
+        },
+        tracking_error_m: recorder.as_ref().map(|r| PeakRms {
+            peak: r.peak_error_m,
+            rms: r.rms_error_m,
+        }),
+        current_a: recorder.as_ref().map(|r| Peak {
+            peak: r.peak_current_a,
+        }),
+        recorded_rows: recorder.as_ref().map_or(0, |r| r.rows),
+        wall_s: wall.as_secs_f64(),
+    };
+    let path = out.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| path.display().to_string())?;
+    Ok(summary)
+}
+
+pub fn print(s: &Summary, out: &Path) {
+    println!(
+        "rig {}: {} ticks, {:.3} s {} in {:.2} s wall",
+        s.rig_id, s.ticks, s.duration_s, s.mode, s.wall_s
+    );
+    if let (Some(e), Some(i)) = (&s.tracking_error_m, &s.current_a) {
+        println!(
+            "  tracking error: peak {:.1} µm, rms {:.1} µm; valve current peak {:.2} mA",
+            e.peak * 1e6,
+            e.rms * 1e6,
+            i.peak * 1e3
+        );
+    }
+    println!(
+        "  round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+        s.rtt_ns.p50 as f64 / 1e3,
+        s.rtt_ns.p99 as f64 / 1e3,
+        s.rtt_ns.p999 as f64 / 1e3,
+        s.rtt_ns.max as f64 / 1e3
+    );
+    println!(
+        "  deadline misses {}, trips {}{}, recorded rows {}, seq gaps {}",
+        s.deadline_misses,
+        s.trips,
+        if s.trips > 0 {
+            format!(" ({})", s.fault)
+        } else {
+            String::new()
+        },
+        s.recorded_rows,
+        s.seq_gaps
+    );
+    println!("  logs and summary.json in {}", out.display());
+}

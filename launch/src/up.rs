@@ -1,0 +1,318 @@
+//! `eha up`: start the stages of a rig in order, supervise them, stop them in order.
+//!
+//! Order of start: recorder, controller, station (the station ticks only once a controller is
+//! connected, and the recorder is already listening). Order of stop: the station first (its
+//! valve goes to the safe state), then the controller, the recorder last (it drains its queues
+//! and closes its files). Every child is reaped.
+
+use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use eha_rig::RigFile;
+use eha_rig::config::RestartPolicy;
+use eha_rig::shutdown::Shutdown;
+
+use crate::cli::UpArgs;
+use crate::exit::Failure;
+use crate::stages::{READY, load_rig};
+use crate::summary;
+
+const READY_TIMEOUT: Duration = Duration::from_secs(20);
+const POLL: Duration = Duration::from_millis(5);
+
+/// A running stage.
+struct Stage {
+    name: &'static str,
+    child: Child,
+    restarts: u32,
+    ready: mpsc::Receiver<()>,
+}
+
+/// What ended the run.
+#[derive(Debug, PartialEq)]
+enum End {
+    /// The station ran its ticks and exited cleanly.
+    Completed,
+    /// SIGINT/SIGTERM to `eha up`.
+    Signal,
+    /// A stage failed and its policy did not (or could no longer) restart it.
+    Failed(String),
+}
+
+struct Launcher {
+    exe: PathBuf,
+    rig_path: PathBuf,
+    out: PathBuf,
+    lockstep: bool,
+    duration: f64,
+}
+
+impl Launcher {
+    fn spawn(&self, name: &'static str, restarts: u32) -> anyhow::Result<Stage> {
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg(name)
+            .arg(&self.rig_path)
+            .arg("--out")
+            .arg(&self.out)
+            .arg("--duration")
+            .arg(self.duration.to_string())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        if self.lockstep {
+            cmd.arg("--lockstep");
+        }
+        // Own process group: a Ctrl-C in the terminal reaches only the launcher, which stops
+        // the stages in order. If the launcher itself dies, the kernel sends SIGTERM to its
+        // stages (PR_SET_PDEATHSIG), so none is left running.
+        cmd.process_group(0);
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let mut child = cmd
+            .spawn()
+            .with_context(|| format!("starting stage {name}"))?;
+        let stdout = child.stdout.take().context("stage stdout")?;
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if line.starts_with(READY) {
+                    let _ = tx.send(());
+                } else {
+                    println!("{line}");
+                }
+            }
+        });
+        Ok(Stage {
+            name,
+            child,
+            restarts,
+            ready: rx,
+        })
+    }
+
+    /// Starts a stage and waits for its ready line (or its early death).
+    fn start(&self, name: &'static str, restarts: u32) -> anyhow::Result<Stage> {
+        let mut stage = self.spawn(name, restarts)?;
+        let t0 = Instant::now();
+        loop {
+            if stage.ready.try_recv().is_ok() {
+                return Ok(stage);
+            }
+            if let Some(status) = stage.child.try_wait()? {
+                anyhow::bail!(
+                    "stage {name} exited before it was ready ({})",
+                    describe(status)
+                );
+            }
+            if t0.elapsed() > READY_TIMEOUT {
+                terminate(&mut stage, Duration::from_secs(1));
+                anyhow::bail!("stage {name} not ready after {} s", READY_TIMEOUT.as_secs());
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => "unknown status".into(),
+    }
+}
+
+/// SIGTERM, then SIGKILL after `grace`; always reaps.
+fn terminate(stage: &mut Stage, grace: Duration) -> Option<ExitStatus> {
+    if let Ok(Some(status)) = stage.child.try_wait() {
+        return Some(status);
+    }
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(stage.child.id() as i32, libc::SIGTERM) };
+    let t0 = Instant::now();
+    while t0.elapsed() < grace {
+        if let Ok(Some(status)) = stage.child.try_wait() {
+            return Some(status);
+        }
+        std::thread::sleep(POLL);
+    }
+    tracing::warn!(
+        "stage {} did not stop within {grace:?}; killing it",
+        stage.name
+    );
+    let _ = stage.child.kill();
+    stage.child.wait().ok()
+}
+
+fn default_out(rig: &RigFile) -> PathBuf {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    let stamp = eha_rig::clock::utc_iso8601(now.as_secs()).replace([':', '-'], "");
+    PathBuf::from("runs").join(format!("{stamp}-{}", rig.rig.id))
+}
+
+fn prepare_out(out: &Path) -> Result<(), Failure> {
+    if out.exists() {
+        let logs = eha_recorder::log::log_files(out).map_err(|e| Failure::Usage(e.to_string()))?;
+        if !logs.is_empty() {
+            return Err(Failure::Usage(format!(
+                "{} already holds a run's logs; choose another --out",
+                out.display()
+            )));
+        }
+    }
+    std::fs::create_dir_all(out).map_err(|e| Failure::Usage(format!("{}: {e}", out.display())))
+}
+
+pub fn up(args: &UpArgs) -> Result<(), Failure> {
+    let rig = load_rig(&args.rig)?;
+    let duration = args.duration.unwrap_or(rig.rig.duration);
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(Failure::Usage(format!(
+            "--duration {duration}: must be > 0 s"
+        )));
+    }
+    let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
+    prepare_out(&out)?;
+    let rig_path = out.join("rig.toml");
+    std::fs::write(&rig_path, rig.to_toml())
+        .map_err(|e| Failure::Usage(format!("{}: {e}", rig_path.display())))?;
+    let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
+    let _ = eha_rig::bus::clean_dead_nodes();
+
+    let launcher = Launcher {
+        exe: std::env::current_exe().map_err(|e| Failure::Runtime(e.into()))?,
+        rig_path,
+        out: out.clone(),
+        lockstep: args.lockstep,
+        duration,
+    };
+    let wall = Instant::now();
+    let (end, failures) = run(&launcher, &rig, &shutdown);
+    let summary = summary::build(&out, &rig, duration, args.lockstep, wall.elapsed())
+        .map_err(Failure::Runtime)?;
+    summary::print(&summary, &out);
+    let mut problems = failures;
+    if summary.trips > 0 {
+        problems.push(format!("the station tripped ({})", summary.fault));
+    }
+    match end {
+        End::Failed(why) => problems.insert(0, why),
+        End::Completed | End::Signal => {}
+    }
+    if problems.is_empty() {
+        Ok(())
+    } else {
+        Err(Failure::Failed(problems.join("; ")))
+    }
+}
+
+/// Starts, supervises and stops the stages; returns how the run ended and what failed.
+fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>) {
+    let mut failures = Vec::new();
+    let mut stages: Vec<Stage> = Vec::new();
+    let mut order: Vec<&'static str> = Vec::new();
+    if rig.recorder.enabled {
+        order.push("recorder");
+    }
+    order.extend(["controller", "plant"]);
+    for name in &order {
+        match l.start(name, 0) {
+            Ok(s) => stages.push(s),
+            Err(e) => {
+                stop_all(&mut stages, &mut failures);
+                return (End::Failed(format!("{e:#}")), failures);
+            }
+        }
+    }
+
+    let end = loop {
+        if shutdown.requested() {
+            break End::Signal;
+        }
+        let mut ended = None;
+        for stage in stages.iter_mut() {
+            let Ok(Some(status)) = stage.child.try_wait() else {
+                continue;
+            };
+            let name = stage.name;
+            if name == "plant" {
+                ended = Some(if status.success() {
+                    End::Completed
+                } else {
+                    End::Failed(format!("the station stopped ({})", describe(status)))
+                });
+                break;
+            }
+            let policy = rig.process(name);
+            let restarts = stage.restarts;
+            if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
+                let backoff = policy.backoff * 2f64.powi(restarts as i32);
+                tracing::warn!(
+                    "stage {name} died ({}); restarting in {backoff:.2} s ({}/{})",
+                    describe(status),
+                    restarts + 1,
+                    policy.max_restarts
+                );
+                failures.push(format!("stage {name} died ({})", describe(status)));
+                std::thread::sleep(Duration::from_secs_f64(backoff));
+                match l.start(name, restarts + 1) {
+                    Ok(s) => *stage = s,
+                    Err(e) => {
+                        ended = Some(End::Failed(format!("restart of {name} failed: {e:#}")));
+                        break;
+                    }
+                }
+            } else {
+                ended = Some(End::Failed(format!(
+                    "stage {name} died ({})",
+                    describe(status)
+                )));
+                break;
+            }
+        }
+        if let Some(end) = ended {
+            break end;
+        }
+        std::thread::sleep(POLL);
+    };
+    stop_all(&mut stages, &mut failures);
+    (end, failures)
+}
+
+/// Station first, recorder last; every child reaped.
+fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
+    for (name, grace) in [
+        ("plant", Duration::from_secs(5)),
+        ("controller", Duration::from_secs(5)),
+        ("recorder", Duration::from_secs(60)),
+    ] {
+        for s in stages.iter_mut().filter(|s| s.name == name) {
+            // A stage that had already exited was judged by the supervisor.
+            if !matches!(s.child.try_wait(), Ok(None)) {
+                continue;
+            }
+            if let Some(status) = terminate(s, grace)
+                && !status.success()
+            {
+                failures.push(format!(
+                    "stage {name} did not stop cleanly ({})",
+                    describe(status)
+                ));
+            }
+        }
+    }
+}

@@ -1,0 +1,376 @@
+//! `eha-recorder`: subscribes to every topic of a rig, joins the samples of one tick into one
+//! row by `seq`, and writes Parquet logs (one column per field, `topic.field`).
+//!
+//! It is a subscriber with bounded queues: it can fall behind or die without ever slowing the
+//! loop. What it could not record is counted, not hidden: `seq_gaps` (ticks with no row) and,
+//! per topic, rows that lack that topic's sample.
+
+pub mod log;
+pub mod table;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use eha_rig::bus::{BUFFER, Bus, BusError, Subscriber};
+use eha_rig::msg::Message;
+use eha_rig::shutdown::Shutdown;
+use eha_rig::{CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample};
+use serde::{Deserialize, Serialize};
+
+pub use log::{LogError, column_f64, column_u64, export_csv, read_log};
+use table::{Batch, Row};
+
+/// Rows are written in `seq` order; a row waits at most this many ticks behind the newest
+/// sensor sample for its other topics before it is written as it is.
+const JOIN_WINDOW: u64 = 8192;
+const RING: usize = 16_384;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Log(#[from] LogError),
+    #[error("{0}")]
+    Arrow(String),
+}
+
+/// What a recording holds; the stage writes it as `recorder.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct RecorderReport {
+    pub rows: u64,
+    pub first_seq: Option<u64>,
+    pub last_seq: Option<u64>,
+    /// Ticks between the first and the last row for which no row exists.
+    pub seq_gaps: u64,
+    /// Rows without a sample of that topic (a missed command, a dropped sample).
+    pub missing_command: u64,
+    pub missing_telemetry: u64,
+    pub missing_truth: u64,
+    pub files: Vec<String>,
+    pub bytes: u64,
+    /// Running statistics of `telemetry.e` (m) and `command.i_v` (A) over the rows.
+    pub peak_error_m: f64,
+    pub rms_error_m: f64,
+    pub peak_current_a: f64,
+    /// CPU time of the recorder process, s.
+    pub cpu_s: f64,
+}
+
+struct Ports {
+    sensor: Subscriber<SensorSample>,
+    command: Subscriber<CommandSample>,
+    telemetry: Subscriber<TelemetrySample>,
+    truth: Subscriber<TruthSample>,
+    status: Subscriber<StatusSample>,
+}
+
+/// Joins samples of one tick; emits rows in `seq` order.
+struct Joiner {
+    ring: Vec<Option<Row>>,
+    /// The lowest `seq` not yet emitted.
+    next: Option<u64>,
+    /// The highest `seq` seen on any topic, and on `sensor`.
+    newest: u64,
+    newest_sensor: u64,
+    truth_seen: bool,
+}
+
+impl Joiner {
+    fn new() -> Self {
+        Self {
+            ring: vec![None; RING],
+            next: None,
+            newest: 0,
+            newest_sensor: 0,
+            truth_seen: false,
+        }
+    }
+
+    /// The row for `seq`, unless it was emitted already (a sample too late to join).
+    fn slot(&mut self, seq: u64, emit: &mut dyn FnMut(Row)) -> Option<&mut Row> {
+        let next = *self.next.get_or_insert(seq);
+        if seq < next {
+            return None;
+        }
+        self.newest = self.newest.max(seq);
+        // The ring holds [next, next + RING): emit the oldest rows to make room.
+        while seq >= self.next.unwrap_or(0) + RING as u64 {
+            self.emit_next(emit);
+        }
+        let i = (seq % RING as u64) as usize;
+        Some(self.ring[i].get_or_insert(Row {
+            seq,
+            ..Default::default()
+        }))
+    }
+
+    fn emit_next(&mut self, emit: &mut dyn FnMut(Row)) {
+        let Some(next) = self.next else { return };
+        let i = (next % RING as u64) as usize;
+        if let Some(row) = self.ring[i].take() {
+            emit(row);
+        }
+        self.next = Some(next + 1);
+    }
+
+    fn complete(&self, row: &Row) -> bool {
+        row.sensor.is_some()
+            && row.command.is_some()
+            && row.telemetry.is_some()
+            && (row.truth.is_some() || !self.truth_seen)
+    }
+
+    /// Emits, in order, every row that is complete or has waited `JOIN_WINDOW` ticks; with
+    /// `all`, every row there is.
+    fn drain(&mut self, emit: &mut dyn FnMut(Row), all: bool) {
+        while let Some(next) = self.next {
+            if next > self.newest {
+                return;
+            }
+            let stale = self.newest_sensor >= next + JOIN_WINDOW;
+            let i = (next % RING as u64) as usize;
+            let ready = all || stale || self.ring[i].as_ref().is_some_and(|row| self.complete(row));
+            if !ready {
+                return;
+            }
+            self.emit_next(emit);
+        }
+    }
+}
+
+/// Where rows go: the batch, the files, and the running statistics.
+struct Sink {
+    batch: Batch,
+    writer: log::RotatingWriter,
+    report: RecorderReport,
+    sum_e2: f64,
+    failure: Option<RecorderError>,
+}
+
+impl Sink {
+    fn emit(&mut self, row: Row) {
+        let r = &mut self.report;
+        if let Some(last) = r.last_seq
+            && row.seq > last + 1
+        {
+            r.seq_gaps += row.seq - last - 1;
+        }
+        r.first_seq.get_or_insert(row.seq);
+        r.last_seq = Some(row.seq);
+        r.rows += 1;
+        r.missing_command += row.command.is_none() as u64;
+        r.missing_telemetry += row.telemetry.is_none() as u64;
+        r.missing_truth += row.truth.is_none() as u64;
+        if let Some(t) = &row.telemetry {
+            r.peak_error_m = r.peak_error_m.max(t.e.abs());
+            self.sum_e2 += t.e * t.e;
+        }
+        if let Some(c) = &row.command {
+            r.peak_current_a = r.peak_current_a.max(c.i_v.abs());
+        }
+        self.batch.push(&row);
+        if self.batch.is_full() {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        if self.failure.is_some() || self.batch.is_empty() {
+            return;
+        }
+        let result = self
+            .batch
+            .take()
+            .map_err(|e| RecorderError::Arrow(e.to_string()))
+            .and_then(|rb| self.writer.write(&rb).map_err(RecorderError::from));
+        if let Err(e) = result {
+            tracing::error!("recorder: {e}; no further rows are written");
+            self.failure = Some(e);
+        }
+    }
+}
+
+pub struct RecorderOptions {
+    pub out: PathBuf,
+    pub rig_toml: String,
+    pub max_file_bytes: u64,
+    pub batch_rows: usize,
+}
+
+/// Records until `shutdown`, then drains the queues and closes the files cleanly.
+pub fn run(
+    bus: &Bus,
+    opts: &RecorderOptions,
+    shutdown: &Shutdown,
+    on_ready: impl FnOnce(),
+) -> Result<RecorderReport, RecorderError> {
+    let ports = Ports {
+        sensor: bus.subscriber(BUFFER, false)?,
+        command: bus.subscriber(BUFFER, false)?,
+        telemetry: bus.subscriber(BUFFER, false)?,
+        truth: bus.subscriber(BUFFER, false)?,
+        status: bus.subscriber(BUFFER, false)?,
+    };
+    write_sidecar(
+        &opts.out,
+        &opts.rig_toml,
+        &bus.iceoryx2_version(SensorSample::TOPIC)
+            .unwrap_or_default(),
+    )?;
+    let mut sink = Sink {
+        batch: Batch::new(opts.batch_rows),
+        writer: log::RotatingWriter::new(&opts.out, table::schema(), opts.max_file_bytes)?,
+        report: RecorderReport::default(),
+        sum_e2: 0.0,
+        failure: None,
+    };
+    let mut joiner = Joiner::new();
+    on_ready();
+
+    loop {
+        // After a shutdown request, one more pass takes what is still queued.
+        let finishing = shutdown.requested();
+        let mut emit = |row: Row| sink.emit(row);
+        let mut got = 0;
+        got += drain_topic(&ports.sensor, &mut joiner, &mut emit, |r, s| {
+            r.sensor = Some(s)
+        })?;
+        got += drain_topic(&ports.command, &mut joiner, &mut emit, |r, s| {
+            r.command = Some(s)
+        })?;
+        got += drain_topic(&ports.telemetry, &mut joiner, &mut emit, |r, s| {
+            r.telemetry = Some(s)
+        })?;
+        let truths = drain_topic(&ports.truth, &mut joiner, &mut emit, |r, s| {
+            r.truth = Some(s)
+        })?;
+        joiner.truth_seen |= truths > 0;
+        got += truths;
+        got += drain_topic(&ports.status, &mut joiner, &mut emit, |r, s| {
+            r.status = Some(s)
+        })?;
+        joiner.drain(&mut emit, finishing);
+        if finishing {
+            break;
+        }
+        if got == 0 {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    sink.flush();
+    let Sink {
+        writer,
+        mut report,
+        sum_e2,
+        failure,
+        ..
+    } = sink;
+    let writer = writer.close()?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    report.files = writer
+        .files
+        .iter()
+        .map(|p| {
+            p.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
+        .collect();
+    report.bytes = writer.bytes;
+    if report.rows > 0 {
+        report.rms_error_m = (sum_e2 / report.rows as f64).sqrt();
+    }
+    report.cpu_s = eha_rig::clock::cpu_time_s();
+    Ok(report)
+}
+
+/// Moves every queued sample of one topic into its row; returns how many there were.
+fn drain_topic<M: Message>(
+    sub: &Subscriber<M>,
+    joiner: &mut Joiner,
+    emit: &mut dyn FnMut(Row),
+    set: impl Fn(&mut Row, M),
+) -> Result<usize, BusError> {
+    let mut n = 0;
+    while let Some(s) = sub.try_recv()? {
+        n += 1;
+        let seq = s.seq();
+        if M::TOPIC == SensorSample::TOPIC {
+            joiner.newest_sensor = joiner.newest_sensor.max(seq);
+        }
+        if let Some(row) = joiner.slot(seq, emit) {
+            set(row, s);
+        }
+    }
+    Ok(n)
+}
+
+/// `run.toml` beside the logs: the resolved rig file, versions, layouts and start time.
+fn write_sidecar(dir: &Path, rig_toml: &str, iceoryx2: &str) -> Result<(), RecorderError> {
+    std::fs::create_dir_all(dir).map_err(|source| LogError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    let path = dir.join("run.toml");
+    if path.exists() {
+        // A restarted recorder keeps the first sidecar of the run.
+        return Ok(());
+    }
+    let start = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    let mut layouts = toml::Table::new();
+    for (topic, layout) in [
+        (SensorSample::TOPIC, SensorSample::layout()),
+        (CommandSample::TOPIC, CommandSample::layout()),
+        (TelemetrySample::TOPIC, TelemetrySample::layout()),
+        (TruthSample::TOPIC, TruthSample::layout()),
+        (StatusSample::TOPIC, StatusSample::layout()),
+    ] {
+        layouts.insert(topic.into(), toml::Value::String(layout));
+    }
+    let mut versions = toml::Table::new();
+    versions.insert("eha".into(), env!("CARGO_PKG_VERSION").into());
+    versions.insert(
+        "parquet".into(),
+        parquet::file::properties::DEFAULT_CREATED_BY.into(),
+    );
+    versions.insert("iceoryx2".into(), iceoryx2.into());
+    let mut run = toml::Table::new();
+    run.insert(
+        "start_unix_s".into(),
+        toml::Value::Float(start.as_secs_f64()),
+    );
+    run.insert(
+        "start_utc".into(),
+        eha_rig::clock::utc_iso8601(start.as_secs()).into(),
+    );
+    run.insert("versions".into(), toml::Value::Table(versions));
+    run.insert("layouts".into(), toml::Value::Table(layouts));
+    let mut doc = toml::Table::new();
+    doc.insert("run".into(), toml::Value::Table(run));
+    let rig: toml::Table = toml::from_str(rig_toml).unwrap_or_default();
+    doc.insert("rig".into(), toml::Value::Table(rig));
+    let text = toml::to_string(&doc).map_err(|e| RecorderError::Arrow(e.to_string()))?;
+    std::fs::write(&path, text).map_err(|source| LogError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    Ok(())
+}
+
+/// The rig a sidecar recorded.
+pub fn sidecar_rig(dir: &Path) -> Result<RigFile, String> {
+    let path = dir.join("run.toml");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let doc: toml::Table = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let rig = doc
+        .get("rig")
+        .cloned()
+        .unwrap_or(toml::Value::Table(Default::default()));
+    let text = toml::to_string(&rig).map_err(|e| e.to_string())?;
+    RigFile::parse(&text, &path.display().to_string(), &[]).map_err(|e| e.to_string())
+}

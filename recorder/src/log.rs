@@ -1,0 +1,261 @@
+//! Log files on disk: `log-NNNNN.parquet` in the run folder, rotated by size, and their reading
+//! back (for export, friction identification, summaries and tests).
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use arrow::array::{Array, Float64Array, UInt64Array};
+use arrow::datatypes::SchemaRef;
+use arrow::record_batch::RecordBatch;
+use parquet::arrow::ArrowWriter;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::basic::Compression;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a readable Parquet log ({detail})")]
+    Parquet { path: String, detail: String },
+    #[error("{0}: no log-*.parquet files")]
+    Empty(String),
+    #[error("{path}: no column `{column}`")]
+    MissingColumn { path: String, column: String },
+    #[error("{path}: column `{column}` is {found}, expected {expected}")]
+    ColumnType {
+        path: String,
+        column: String,
+        found: String,
+        expected: String,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> LogError + '_ {
+    move |source| LogError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+fn pq(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> LogError + '_ {
+    move |e| LogError::Parquet {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    }
+}
+
+/// The log files of a run folder, in order.
+pub fn log_files(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(io(dir))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("log-") && n.ends_with(".parquet"))
+        })
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+fn index_of(path: &Path) -> Option<u32> {
+    path.file_name()?
+        .to_str()?
+        .strip_prefix("log-")?
+        .strip_suffix(".parquet")?
+        .parse()
+        .ok()
+}
+
+/// Writes batches into `log-NNNNN.parquet`, starting a new file past `max_bytes`.
+pub struct RotatingWriter {
+    dir: PathBuf,
+    schema: SchemaRef,
+    max_bytes: u64,
+    next_index: u32,
+    current: Option<(PathBuf, ArrowWriter<File>)>,
+    pub files: Vec<PathBuf>,
+    pub bytes: u64,
+}
+
+impl RotatingWriter {
+    /// Continues after the highest existing index, so a restarted recorder never overwrites.
+    pub fn new(dir: &Path, schema: SchemaRef, max_bytes: u64) -> Result<Self, LogError> {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let next_index = log_files(dir)?
+            .iter()
+            .filter_map(|p| index_of(p))
+            .max()
+            .map_or(0, |i| i + 1);
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            schema,
+            max_bytes,
+            next_index,
+            current: None,
+            files: Vec::new(),
+            bytes: 0,
+        })
+    }
+
+    fn open_next(&mut self) -> Result<(), LogError> {
+        let path = self.dir.join(format!("log-{:05}.parquet", self.next_index));
+        self.next_index += 1;
+        let file = File::create(&path).map_err(io(&path))?;
+        // Sensor and model floats rarely repeat: dictionaries cost time and save nothing.
+        let props = WriterProperties::builder()
+            .set_compression(Compression::SNAPPY)
+            .set_dictionary_enabled(false)
+            .set_statistics_enabled(EnabledStatistics::Chunk)
+            .build();
+        let writer =
+            ArrowWriter::try_new(file, self.schema.clone(), Some(props)).map_err(pq(&path))?;
+        self.files.push(path.clone());
+        self.current = Some((path, writer));
+        Ok(())
+    }
+
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<(), LogError> {
+        if self.current.is_none() {
+            self.open_next()?;
+        }
+        let (path, writer) = self.current.as_mut().expect("opened above");
+        writer.write(batch).map_err(pq(path))?;
+        // A row group per batch keeps what a crash can lose to one batch's worth.
+        writer.flush().map_err(pq(path))?;
+        if writer.bytes_written() as u64 >= self.max_bytes {
+            self.close_current()?;
+        }
+        Ok(())
+    }
+
+    fn close_current(&mut self) -> Result<(), LogError> {
+        if let Some((path, writer)) = self.current.take() {
+            let written = writer.bytes_written() as u64;
+            writer.close().map_err(pq(&path))?;
+            self.bytes += written;
+        }
+        Ok(())
+    }
+
+    /// Writes the footer of the open file so it stays readable.
+    pub fn close(mut self) -> Result<Self, LogError> {
+        self.close_current()?;
+        Ok(self)
+    }
+}
+
+/// Reads one Parquet file into record batches.
+pub fn read_file(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
+    let file = File::open(path).map_err(io(path))?;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(pq(path))?
+        .with_batch_size(65_536)
+        .build()
+        .map_err(pq(path))?;
+    reader
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| LogError::Parquet {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        })
+}
+
+/// All batches of a run folder (or a single log file), in order.
+pub fn read_log(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
+    let files = if path.is_dir() {
+        log_files(path)?
+    } else {
+        vec![path.to_path_buf()]
+    };
+    if files.is_empty() {
+        return Err(LogError::Empty(path.display().to_string()));
+    }
+    let mut out = Vec::new();
+    for f in &files {
+        out.extend(read_file(f)?);
+    }
+    Ok(out)
+}
+
+/// One Float64 column over all batches; nulls become NaN.
+pub fn column_f64(batches: &[RecordBatch], name: &str, origin: &str) -> Result<Vec<f64>, LogError> {
+    let mut out = Vec::new();
+    for b in batches {
+        let col = b
+            .column_by_name(name)
+            .ok_or_else(|| LogError::MissingColumn {
+                path: origin.into(),
+                column: name.into(),
+            })?;
+        let arr =
+            col.as_any()
+                .downcast_ref::<Float64Array>()
+                .ok_or_else(|| LogError::ColumnType {
+                    path: origin.into(),
+                    column: name.into(),
+                    found: col.data_type().to_string(),
+                    expected: "Float64".into(),
+                })?;
+        out.extend((0..arr.len()).map(|i| {
+            if arr.is_null(i) {
+                f64::NAN
+            } else {
+                arr.value(i)
+            }
+        }));
+    }
+    Ok(out)
+}
+
+/// One UInt64 column over all batches; nulls become `None`.
+pub fn column_u64(
+    batches: &[RecordBatch],
+    name: &str,
+    origin: &str,
+) -> Result<Vec<Option<u64>>, LogError> {
+    let mut out = Vec::new();
+    for b in batches {
+        let col = b
+            .column_by_name(name)
+            .ok_or_else(|| LogError::MissingColumn {
+                path: origin.into(),
+                column: name.into(),
+            })?;
+        let arr =
+            col.as_any()
+                .downcast_ref::<UInt64Array>()
+                .ok_or_else(|| LogError::ColumnType {
+                    path: origin.into(),
+                    column: name.into(),
+                    found: col.data_type().to_string(),
+                    expected: "UInt64".into(),
+                })?;
+        out.extend((0..arr.len()).map(|i| (!arr.is_null(i)).then(|| arr.value(i))));
+    }
+    Ok(out)
+}
+
+/// Writes the rows of a run folder as CSV with the log's column names as header; floats are
+/// written with enough digits to read back the same number (MATLAB `readtable`, pandas).
+pub fn export_csv(log: &Path, out: &Path) -> Result<u64, LogError> {
+    let batches = read_log(log)?;
+    let file = File::create(out).map_err(io(out))?;
+    let mut writer = arrow::csv::WriterBuilder::new()
+        .with_header(true)
+        .build(std::io::BufWriter::new(file));
+    let mut rows = 0;
+    for b in &batches {
+        writer.write(b).map_err(|e| LogError::Io {
+            path: out.display().to_string(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        rows += b.num_rows() as u64;
+    }
+    Ok(rows)
+}

@@ -1,0 +1,409 @@
+//! The shared-memory bus: one iceoryx2 node per process, one builder per service.
+//!
+//! Every process opens a topic through [`Bus::publisher`] or [`Bus::subscriber`], which build the
+//! service with the same settings (iceoryx2 treats them as minimums and refuses mismatches) and
+//! check the layout fingerprint of the message type before connecting. Service names are
+//! `eha/<rig-id>/<topic>`; the event service that wakes blocked readers is
+//! `eha/<rig-id>/<topic>/event`.
+
+use std::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
+use iceoryx2::port::listener::{Listener as IoxListener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier as IoxNotifier;
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
+
+use crate::msg::Message;
+
+pub type Ipc = ipc::Service;
+
+/// Environment variable that sets the iceoryx2 prefix of this process's shared-memory files,
+/// so that test runs (or rigs) cannot meet at the iceoryx2 level either.
+pub const PREFIX_ENV: &str = "EHA_IOX2_PREFIX";
+
+/// Capacity of every subscriber's queue, samples (3.3 s at 5 kHz). Publishers preallocate it for
+/// each of [`MAX_SUBSCRIBERS`], so it is the memory price of never blocking a publisher.
+pub const BUFFER: usize = 16_384;
+pub const MAX_SUBSCRIBERS: usize = 6;
+pub const MAX_PUBLISHERS: usize = 2;
+const MAX_NODES: usize = 16;
+const LAYOUT_KEY: &str = "eha.layout";
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("iceoryx2 {what}: {detail}")]
+    Iox { what: String, detail: String },
+    #[error(
+        "layout mismatch on {service}: this build sends {ours}, the running rig uses {theirs}; rebuild both sides from the same source"
+    )]
+    Layout {
+        service: String,
+        ours: String,
+        theirs: String,
+    },
+}
+
+fn iox(what: impl Into<String>, e: impl std::fmt::Debug) -> BusError {
+    BusError::Iox {
+        what: what.into(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// The iceoryx2 configuration of this process (its prefix from [`PREFIX_ENV`]).
+pub fn iox_config() -> Result<Config, BusError> {
+    let mut config = Config::global_config().clone();
+    if let Ok(prefix) = std::env::var(PREFIX_ENV) {
+        config.global.prefix = FileName::new(prefix.as_bytes())
+            .map_err(|e| iox(format!("prefix `{prefix}` from {PREFIX_ENV}"), e))?;
+    }
+    Ok(config)
+}
+
+/// What a publisher does when a subscriber's queue is full.
+#[derive(Clone)]
+pub enum Delivery {
+    /// Drop the sample for that subscriber (real time: the loop never waits for a logger).
+    Lossy,
+    /// Wait until the subscriber makes room (lockstep: no sample is lost), but never longer
+    /// than [`LOSSLESS_PATIENCE`] or past a shutdown request (a dead subscriber).
+    Lossless(crate::shutdown::Shutdown),
+}
+
+impl Delivery {
+    pub fn for_mode(lockstep: bool, shutdown: &crate::shutdown::Shutdown) -> Self {
+        if lockstep {
+            Delivery::Lossless(shutdown.clone())
+        } else {
+            Delivery::Lossy
+        }
+    }
+}
+
+pub const LOSSLESS_PATIENCE: Duration = Duration::from_secs(5);
+
+/// One process's connection to the rig's bus.
+pub struct Bus {
+    node: Node<Ipc>,
+    config: Config,
+    rig_id: String,
+}
+
+impl Bus {
+    /// Creates this process's node (`stage` names it). Signal handling is left to the process
+    /// (signal-hook): iceoryx2's own handler would swallow SIGINT/SIGTERM. Creating the node also
+    /// removes the resources of dead nodes.
+    pub fn open(rig_id: &str, stage: &str) -> Result<Self, BusError> {
+        iceoryx2::prelude::set_log_level(LogLevel::Error);
+        let config = iox_config()?;
+        let name = NodeName::new(&format!("eha-{rig_id}-{stage}"))
+            .map_err(|e| iox(format!("node name for {stage}"), e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| iox("node creation", e))?;
+        Ok(Self {
+            node,
+            config,
+            rig_id: rig_id.to_string(),
+        })
+    }
+
+    pub fn rig_id(&self) -> &str {
+        &self.rig_id
+    }
+
+    pub fn service_name(&self, topic: &str) -> String {
+        service_name(&self.rig_id, topic)
+    }
+
+    /// The publish-subscribe service of `M`, opened or created with the rig's settings after a
+    /// layout check.
+    fn service<M: Message>(&self) -> Result<PubSub<Ipc, M, ()>, BusError> {
+        let name = self.service_name(M::TOPIC);
+        let sname = ServiceName::new(&name).map_err(|e| iox(format!("service name {name}"), e))?;
+        let ours = layout_value::<M>();
+        if let Some(theirs) = self.existing_layout(&sname)?
+            && theirs != ours
+        {
+            return Err(BusError::Layout {
+                service: name,
+                ours,
+                theirs,
+            });
+        }
+        let key: AttributeKey = LAYOUT_KEY.try_into().map_err(|e| iox("attribute key", e))?;
+        let value: AttributeValue = ours
+            .as_str()
+            .try_into()
+            .map_err(|e| iox("attribute value", e))?;
+        let verifier = AttributeVerifier::new()
+            .require(&key, &value)
+            .map_err(|e| iox("attribute", e))?;
+        self.node
+            .service_builder(&sname)
+            .publish_subscribe::<M>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .history_size(0)
+            .subscriber_max_buffer_size(BUFFER)
+            .subscriber_max_borrowed_samples(2)
+            // A full queue is handled by each publisher's [`Delivery`], never by overwriting.
+            .enable_safe_overflow(false)
+            .open_or_create_with_attributes(&verifier)
+            .map_err(|e| iox(format!("service {name}"), e))
+    }
+
+    /// The iceoryx2 version that created the service of `topic`, if it exists.
+    pub fn iceoryx2_version(&self, topic: &str) -> Option<String> {
+        let name = ServiceName::new(&self.service_name(topic)).ok()?;
+        let details = <Ipc as iceoryx2::service::Service>::details(
+            &name,
+            &self.config,
+            MessagingPattern::PublishSubscribe,
+        )
+        .ok()??;
+        Some(details.static_details.iceoryx2_version().to_string())
+    }
+
+    fn existing_layout(&self, name: &ServiceName) -> Result<Option<String>, BusError> {
+        let details = <Ipc as iceoryx2::service::Service>::details(
+            name,
+            &self.config,
+            MessagingPattern::PublishSubscribe,
+        )
+        .map_err(|e| iox(format!("service details of {name}"), e))?;
+        let Some(details) = details else {
+            return Ok(None);
+        };
+        let key: AttributeKey = LAYOUT_KEY.try_into().map_err(|e| iox("attribute key", e))?;
+        let value = details
+            .static_details
+            .attributes()
+            .key_value(&key, 0)
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| format!("an unknown layout (no {LAYOUT_KEY} attribute)"));
+        Ok(Some(value))
+    }
+
+    fn event(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, BusError> {
+        let name = format!("{}/event", self.service_name(topic));
+        let sname = ServiceName::new(&name).map_err(|e| iox(format!("service name {name}"), e))?;
+        self.node
+            .service_builder(&sname)
+            .event()
+            .max_notifiers(MAX_PUBLISHERS + 2)
+            .max_listeners(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| iox(format!("event service {name}"), e))
+    }
+
+    /// A publisher of `M`. With `wake`, every send also notifies the topic's event so that a
+    /// blocked reader wakes up.
+    pub fn publisher<M: Message>(
+        &self,
+        wake: bool,
+        delivery: &Delivery,
+    ) -> Result<Publisher<M>, BusError> {
+        let service = self.service::<M>()?;
+        let builder = service.publisher_builder();
+        let builder = match delivery {
+            Delivery::Lossy => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
+            Delivery::Lossless(shutdown) => {
+                let shutdown = shutdown.clone();
+                builder.set_backpressure_handler(move |info: &BackpressureInfo| {
+                    if shutdown.requested() || info.elapsed_time > LOSSLESS_PATIENCE {
+                        BackpressureAction::DiscardData
+                    } else {
+                        std::thread::yield_now();
+                        BackpressureAction::Retry
+                    }
+                })
+            }
+        };
+        let port = builder
+            .create()
+            .map_err(|e| iox(format!("publisher on {}", M::TOPIC), e))?;
+        let notifier = if wake {
+            Some(
+                self.event(M::TOPIC)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| iox(format!("notifier on {}", M::TOPIC), e))?,
+            )
+        } else {
+            None
+        };
+        Ok(Publisher {
+            port,
+            notifier,
+            _service: service,
+        })
+    }
+
+    /// A subscriber of `M` with a queue of `buffer` samples (at most [`BUFFER`]). With `wake`, it
+    /// can block until the publisher notifies.
+    pub fn subscriber<M: Message>(
+        &self,
+        buffer: usize,
+        wake: bool,
+    ) -> Result<Subscriber<M>, BusError> {
+        let service = self.service::<M>()?;
+        let port = service
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, BUFFER))
+            .create()
+            .map_err(|e| iox(format!("subscriber on {}", M::TOPIC), e))?;
+        let listener = if wake {
+            Some(
+                self.event(M::TOPIC)?
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| iox(format!("listener on {}", M::TOPIC), e))?,
+            )
+        } else {
+            None
+        };
+        Ok(Subscriber {
+            port,
+            listener,
+            service,
+        })
+    }
+}
+
+/// `eha/<rig-id>/<topic>`.
+pub fn service_name(rig_id: &str, topic: &str) -> String {
+    format!("eha/{rig_id}/{topic}")
+}
+
+fn layout_value<M: Message>() -> String {
+    format!(
+        "{} size={} align={} fp={:016x}",
+        M::TYPE_NAME,
+        std::mem::size_of::<M>(),
+        std::mem::align_of::<M>(),
+        M::fingerprint()
+    )
+}
+
+pub struct Publisher<M: Message> {
+    port: IoxPublisher<Ipc, M, ()>,
+    notifier: Option<IoxNotifier<Ipc>>,
+    _service: PubSub<Ipc, M, ()>,
+}
+
+impl<M: Message> Publisher<M> {
+    /// Copies `sample` into shared memory and delivers it to every subscriber.
+    pub fn send(&self, sample: &M) -> Result<(), BusError> {
+        self.port
+            .send_copy(*sample)
+            .map_err(|e| iox(format!("send on {}", M::TOPIC), e))?;
+        if let Some(n) = &self.notifier {
+            n.notify()
+                .map_err(|e| iox(format!("notify on {}", M::TOPIC), e))?;
+        }
+        Ok(())
+    }
+}
+
+pub struct Subscriber<M: Message> {
+    port: IoxSubscriber<Ipc, M, ()>,
+    listener: Option<IoxListener<Ipc>>,
+    service: PubSub<Ipc, M, ()>,
+}
+
+impl<M: Message> Subscriber<M> {
+    /// The oldest queued sample, if any.
+    pub fn try_recv(&self) -> Result<Option<M>, BusError> {
+        match self.port.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample)),
+            Ok(None) => Ok(None),
+            Err(e) => Err(iox(format!("receive on {}", M::TOPIC), e)),
+        }
+    }
+
+    /// Blocks until the publisher notifies or `timeout` passes (immediately without a
+    /// listener). Pending notifications are consumed.
+    pub fn wait(&self, timeout: Duration) -> Result<(), BusError> {
+        match &self.listener {
+            Some(l) => match l.timed_wait(|_| {}, timeout) {
+                // A signal ends the wait; the caller polls its shutdown flag next.
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+                Err(e) => Err(iox(format!("wait on {}", M::TOPIC), e)),
+            },
+            None => {
+                std::thread::sleep(timeout);
+                Ok(())
+            }
+        }
+    }
+
+    /// Consumes pending notifications without blocking.
+    pub fn clear_wakeups(&self) -> Result<(), BusError> {
+        if let Some(l) = &self.listener {
+            match l.try_wait(|_| {}) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(iox(format!("wait on {}", M::TOPIC), e)),
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of publishers connected to the topic (0 when the peer is gone).
+    pub fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+}
+
+impl<M: Message> Publisher<M> {
+    /// Number of subscribers connected to the topic.
+    pub fn subscribers(&self) -> usize {
+        self._service.dynamic_config().number_of_subscribers()
+    }
+}
+
+/// Removes the resources of dead nodes (all rigs of this prefix). Returns how many were
+/// cleaned and how many could not be.
+pub fn clean_dead_nodes() -> Result<(usize, usize), BusError> {
+    let config = iox_config()?;
+    let mut cleaned = 0;
+    let mut failed = 0;
+    Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(_) => cleaned += 1,
+                Err(_) => failed += 1,
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| iox("node list", e))?;
+    Ok((cleaned, failed))
+}
+
+/// Names of the services that exist under this process's prefix.
+pub fn list_services() -> Result<Vec<String>, BusError> {
+    let config = iox_config()?;
+    let mut out = Vec::new();
+    <Ipc as iceoryx2::service::Service>::list(&config, |s| {
+        out.push(s.static_details.name().to_string());
+        CallbackProgression::Continue
+    })
+    .map_err(|e| iox("service list", e))?;
+    out.sort();
+    Ok(out)
+}

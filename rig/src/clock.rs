@@ -1,0 +1,114 @@
+//! Monotonic time in nanoseconds and absolute sleeps (`clock_nanosleep`, TIMER_ABSTIME), so that
+//! ticks are paced against an absolute schedule and do not drift with the work done in each.
+
+/// CLOCK_MONOTONIC, ns.
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the pointer we own.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `t_ns` (returns at once if it has).
+pub fn sleep_until_ns(t_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: plain syscall with a timespec we own; EINTR is retried.
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        if rc != libc::EINTR {
+            break;
+        }
+    }
+}
+
+/// CPU time (user + system) this process has used, s.
+pub fn cpu_time_s() -> f64 {
+    // SAFETY: getrusage fills the struct we own.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
+/// Asks the kernel for 1 ns timer slack on this thread (the default 50 µs would be added to
+/// every sleep of a 200 µs tick). Returns false if refused.
+pub fn tight_timer_slack() -> bool {
+    // SAFETY: prctl with an integer argument; no memory is passed.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) == 0 }
+}
+
+/// One pause of a polling loop that has waited `waited_ns`: a CPU spin hint for the first
+/// few µs (an answer from another core comes that fast), then `sched_yield`, so that a peer
+/// on the same core (two cores, three busy processes) can produce what is being waited for.
+pub fn poll_pause(waited_ns: u64) {
+    if waited_ns < 1_000 {
+        std::hint::spin_loop();
+    } else {
+        std::thread::yield_now();
+    }
+}
+
+/// Sleeps until `t_ns − spin_ns`, then busy-waits until `t_ns`.
+pub fn wait_until_ns(t_ns: u64, spin_ns: u64) {
+    if spin_ns < t_ns {
+        sleep_until_ns(t_ns - spin_ns);
+    }
+    while now_ns() < t_ns {
+        std::hint::spin_loop();
+    }
+}
+
+/// `YYYY-MM-DDTHH:MM:SSZ` for Unix seconds (civil-from-days, H. Hinnant's algorithm).
+pub fn utc_iso8601(unix_s: u64) -> String {
+    let days = (unix_s / 86_400) as i64;
+    let secs = unix_s % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + (month <= 2) as i64;
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
+        secs / 3600,
+        secs % 3600 / 60,
+        secs % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_dates() {
+        assert_eq!(utc_iso8601(0), "1970-01-01T00:00:00Z");
+        assert_eq!(utc_iso8601(951_782_400), "2000-02-29T00:00:00Z");
+        assert_eq!(utc_iso8601(1_797_205_230), "2026-12-13T23:40:30Z");
+    }
+
+    #[test]
+    fn sleeps_do_not_return_early() {
+        let t0 = now_ns();
+        sleep_until_ns(t0 + 2_000_000);
+        assert!(now_ns() >= t0 + 2_000_000);
+        wait_until_ns(now_ns() + 500_000, 200_000);
+        assert!(now_ns() > t0 + 2_500_000);
+    }
+}

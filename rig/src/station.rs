@@ -1,0 +1,309 @@
+//! The station loop (DESIGN §4): the clock master, and the only stage that touches the
+//! actuator.
+//!
+//! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n (and `truth` n
+//! for an emulator), waits for `command` n until the deadline, and writes the command for
+//! [t_n, t_n+1). A missed deadline holds the last command; `watchdog_misses` misses in a row, a
+//! fault reported by the backend, a non-finite command or a safe request from the controller
+//! trip the station: the valve goes to its safe state and stays there (the trip latches).
+
+use serde::{Deserialize, Serialize};
+
+use crate::bus::{Bus, BusError, Delivery, Publisher, Subscriber};
+use crate::clock::{now_ns, wait_until_ns};
+use crate::config::StationConfig;
+use crate::msg::{
+    CommandSample, SensorSample, StationState, StatusSample, TruthSample, command_flags, fault,
+};
+use crate::shutdown::Shutdown;
+use crate::stats::{Quantiles, RunHistogram, Window};
+
+/// What the station read at one tick.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Reading {
+    pub sensor: SensorSample,
+    /// The emulator's truth; `None` on hardware.
+    pub truth: Option<TruthSample>,
+    /// Fault bits the backend detected in this reading (limits, invalid channels, silence).
+    pub fault: u32,
+}
+
+/// The hardware or its model, as the station sees it (read / write / safe, as in ros2_control).
+pub trait Backend {
+    /// Samples the actuator for tick `seq` at sample time `t_ns`.
+    fn read(&mut self, seq: u64, t_ns: u64) -> Reading;
+    /// Applies the valve current `i_v` (A) for the coming tick.
+    fn write(&mut self, i_v: f64);
+    /// Puts the valve in its safe state now; later writes are 0 A.
+    fn safe(&mut self);
+    /// Whether this backend publishes `truth`.
+    fn has_truth(&self) -> bool;
+}
+
+pub struct StationOptions {
+    pub ts_ns: u64,
+    /// Stop after this many ticks (`None`: until a shutdown request).
+    pub ticks: Option<u64>,
+    pub lockstep: bool,
+    pub cfg: StationConfig,
+}
+
+/// What a station run did, written by the stage as `station.json` for the run summary.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct StationReport {
+    pub ticks: u64,
+    pub mode: String,
+    pub deadline_misses: u64,
+    pub late_commands: u64,
+    pub trips: u32,
+    /// The fault bits of the trip, described (`watchdog`), or `none`.
+    pub fault: String,
+    /// Tick at which the station tripped, if it did.
+    pub trip_seq: Option<u64>,
+    pub rtt_ns: Quantiles,
+    pub stopped_by_signal: bool,
+    /// Wall time from tick 0 to the end of the last tick, s.
+    pub loop_wall_s: f64,
+    /// CPU time of the station process, s.
+    pub cpu_s: f64,
+}
+
+struct Ports {
+    sensor: Publisher<SensorSample>,
+    truth: Option<Publisher<TruthSample>>,
+    status: Publisher<StatusSample>,
+    command: Subscriber<CommandSample>,
+}
+
+/// Runs the station until `opts.ticks` ticks are done or `shutdown` is requested. The backend
+/// is in its safe state when this returns, whatever the outcome.
+pub fn run(
+    bus: &Bus,
+    backend: &mut dyn Backend,
+    opts: &StationOptions,
+    shutdown: &Shutdown,
+    on_ready: impl FnOnce(),
+) -> Result<StationReport, BusError> {
+    let result = run_inner(bus, backend, opts, shutdown, on_ready);
+    backend.safe();
+    result
+}
+
+fn run_inner(
+    bus: &Bus,
+    backend: &mut dyn Backend,
+    opts: &StationOptions,
+    shutdown: &Shutdown,
+    on_ready: impl FnOnce(),
+) -> Result<StationReport, BusError> {
+    let delivery = Delivery::for_mode(opts.lockstep, shutdown);
+    let ports = Ports {
+        sensor: bus.publisher::<SensorSample>(true, &delivery)?,
+        truth: if backend.has_truth() {
+            Some(bus.publisher::<TruthSample>(false, &delivery)?)
+        } else {
+            None
+        },
+        status: bus.publisher::<StatusSample>(false, &delivery)?,
+        command: bus.subscriber::<CommandSample>(64, true)?,
+    };
+    let cfg = &opts.cfg;
+    let ts = opts.ts_ns;
+    let secs = |s: f64| (s * 1e9) as u64;
+    let deadline_ns = secs(cfg.deadline(ts as f64 * 1e-9));
+    let lockstep_timeout_ns = secs(cfg.lockstep_timeout);
+    let spin_ns = secs(cfg.spin);
+    // Lockstep has no deadline to keep a core free for: poll (yielding) until the answer.
+    let command_spin_ns = if opts.lockstep {
+        lockstep_timeout_ns
+    } else {
+        secs(cfg.command_spin)
+    };
+    let status_every = ((cfg.status_period * 1e9) as u64 / ts).max(1);
+
+    let mut report = StationReport {
+        mode: if opts.lockstep {
+            "lockstep"
+        } else {
+            "realtime"
+        }
+        .into(),
+        fault: fault::describe(0),
+        ..Default::default()
+    };
+    let mut status = StatusSample {
+        state: StationState::Starting as u32,
+        ..Default::default()
+    };
+    ports.status.send(&status)?;
+    on_ready();
+
+    // The first tick waits for a controller: a sample nobody answers is a miss for nothing.
+    let t_wait = now_ns();
+    while ports.command.publishers() == 0 {
+        if shutdown.requested() {
+            report.stopped_by_signal = true;
+            return Ok(report);
+        }
+        if now_ns() - t_wait > secs(cfg.connect_timeout) {
+            return Err(BusError::Iox {
+                what: "station start".into(),
+                detail: format!(
+                    "no controller publishes on {} after {} s",
+                    bus.service_name("command"),
+                    cfg.connect_timeout
+                ),
+            });
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+
+    crate::clock::tight_timer_slack();
+    let mut hist = RunHistogram::default();
+    let mut window = Window::new(status_every as usize);
+    let mut i_hold = 0.0;
+    let mut consecutive: u32 = 0;
+    let mut tripped: u32 = 0;
+    let t0 = now_ns() + if opts.lockstep { 0 } else { 2 * ts };
+    status.state = StationState::Running as u32;
+
+    let mut seq: u64 = 0;
+    loop {
+        if opts.ticks.is_some_and(|n| seq >= n) {
+            break;
+        }
+        if shutdown.requested() {
+            report.stopped_by_signal = true;
+            break;
+        }
+        let t_tick = t0 + seq * ts;
+        if !opts.lockstep {
+            wait_until_ns(t_tick, spin_ns);
+        }
+        let reading = backend.read(seq, seq * ts);
+        ports.sensor.send(&reading.sensor)?;
+        if let (Some(p), Some(truth)) = (&ports.truth, &reading.truth) {
+            p.send(truth)?;
+        }
+        let t_pub = now_ns();
+        let mut new_fault = reading.fault;
+
+        // Wait for command `seq`; older ones are late answers to past ticks.
+        // The deadline counts from the sample, so a tick that starts late (a slow wake-up) is
+        // jitter, not a miss.
+        let give_up = if opts.lockstep {
+            t_pub + lockstep_timeout_ns
+        } else {
+            t_pub + deadline_ns
+        };
+        let mut answer = None;
+        if tripped == 0 {
+            answer = wait_for_command(
+                &ports.command,
+                seq,
+                give_up,
+                &mut report.late_commands,
+                command_spin_ns,
+            )?;
+        }
+        match answer {
+            Some((cmd, t_rx)) => {
+                let rtt = t_rx.saturating_sub(t_pub);
+                hist.record(rtt);
+                window.record(rtt);
+                consecutive = 0;
+                if !cmd.i_v.is_finite() {
+                    new_fault |= fault::NON_FINITE_COMMAND;
+                } else {
+                    i_hold = cmd.i_v;
+                }
+                if cmd.flags & command_flags::SAFE_REQUEST != 0 {
+                    new_fault |= fault::SAFE_REQUEST;
+                }
+            }
+            None if tripped == 0 => {
+                report.deadline_misses += 1;
+                consecutive += 1;
+                if consecutive >= cfg.watchdog_misses {
+                    new_fault |= fault::WATCHDOG;
+                }
+            }
+            None => {}
+        }
+        let just_tripped = new_fault != 0 && tripped == 0;
+        if just_tripped {
+            tripped = new_fault;
+            report.trips += 1;
+            report.trip_seq = Some(seq);
+            report.fault = fault::describe(new_fault);
+            backend.safe();
+            status.state = StationState::Tripped as u32;
+            status.fault = new_fault;
+            tracing::error!(
+                seq,
+                fault = %report.fault,
+                "station tripped: valve in its safe state"
+            );
+        }
+        backend.write(if tripped != 0 { 0.0 } else { i_hold });
+
+        if seq % status_every == status_every - 1 || just_tripped {
+            let (p50, p99, max) = window.quantiles();
+            status.seq = seq;
+            status.deadline_misses = report.deadline_misses;
+            status.consecutive_misses = consecutive;
+            status.trips = report.trips;
+            status.rtt_p50_ns = p50;
+            status.rtt_p99_ns = p99;
+            status.rtt_max_ns = max;
+            ports.status.send(&status)?;
+        }
+        seq += 1;
+    }
+
+    report.ticks = seq;
+    report.rtt_ns = hist.quantiles();
+    report.loop_wall_s = (now_ns().saturating_sub(t0)) as f64 * 1e-9;
+    report.cpu_s = crate::clock::cpu_time_s();
+    status.seq = seq.saturating_sub(1);
+    if tripped == 0 {
+        status.state = StationState::Safe as u32;
+    }
+    status.deadline_misses = report.deadline_misses;
+    status.trips = report.trips;
+    ports.status.send(&status)?;
+    Ok(report)
+}
+
+/// Polls for command `seq` until `give_up` (ns): busy-polls for `spin_ns` (a controller on
+/// another core answers within a few µs), then blocks on the command event so that a controller
+/// on the same core can run. Returns the command and the time it was seen.
+fn wait_for_command(
+    sub: &Subscriber<CommandSample>,
+    seq: u64,
+    give_up: u64,
+    late: &mut u64,
+    spin_ns: u64,
+) -> Result<Option<(CommandSample, u64)>, BusError> {
+    let start = now_ns();
+    loop {
+        while let Some(cmd) = sub.try_recv()? {
+            if cmd.seq == seq {
+                return Ok(Some((cmd, now_ns())));
+            }
+            if cmd.seq < seq {
+                *late += 1;
+            }
+        }
+        let now = now_ns();
+        if now >= give_up {
+            return Ok(None);
+        }
+        if now - start < spin_ns {
+            crate::clock::poll_pause(now - start);
+        } else {
+            let slice = (give_up - now).min(10_000_000);
+            sub.wait(std::time::Duration::from_nanos(slice))?;
+        }
+    }
+}
