@@ -104,6 +104,13 @@ pub enum BenchCmd {
     /// Station-to-controller round trip over iceoryx2 and over Unix sockets, and the lockstep
     /// real-time factor of the default rig.
     Loop(BenchLoopArgs),
+    /// The Unix-socket peer of `bench loop` (started by it).
+    #[command(hide = true)]
+    UdsPeer {
+        ours: PathBuf,
+        theirs: PathBuf,
+        rig: PathBuf,
+    },
 }
 
 #[derive(Args, Debug, Clone)]

@@ -1,5 +1,6 @@
 //! `eha`: one binary for the launcher, the stages and the tools.
 
+mod bench;
 mod cli;
 mod exit;
 mod stages;
@@ -7,7 +8,7 @@ mod summary;
 mod up;
 
 use clap::Parser;
-use cli::{Cli, Cmd, LogCmd};
+use cli::{BenchCmd, Cli, Cmd, LogCmd};
 use exit::Failure;
 
 fn main() {
@@ -42,7 +43,12 @@ fn main() {
         } => eha_recorder::export_csv(log, csv)
             .map(|rows| println!("wrote {rows} rows to {}", csv.display()))
             .map_err(|e| Failure::Usage(e.to_string())),
-        Cmd::Bench { .. } => Err(Failure::Usage("bench: not built yet".into())),
+        Cmd::Bench {
+            cmd: BenchCmd::Loop(args),
+        } => bench::bench_loop(args),
+        Cmd::Bench {
+            cmd: BenchCmd::UdsPeer { ours, theirs, rig },
+        } => bench::uds_peer(ours, theirs, rig),
         Cmd::Plant(args) => stages::plant(args),
         Cmd::Controller(args) => stages::controller(args),
         Cmd::Recorder(args) => stages::recorder(args),

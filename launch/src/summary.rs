@@ -43,6 +43,8 @@ pub struct Summary {
     pub tracking_error_m: Option<PeakRms>,
     pub current_a: Option<Peak>,
     pub recorded_rows: u64,
+    /// Restarts of each stage by its `on-failure` policy.
+    pub restarts: std::collections::BTreeMap<String, u32>,
     pub wall_s: f64,
 }
 
@@ -59,7 +61,7 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<Option<T>
 pub fn build(
     out: &Path,
     rig: &RigFile,
-    _duration: f64,
+    restarts: std::collections::BTreeMap<String, u32>,
     lockstep: bool,
     wall: Duration,
 ) -> anyhow::Result<Summary> {
@@ -89,6 +91,7 @@ pub fn build(
             peak: r.peak_current_a,
         }),
         recorded_rows: recorder.as_ref().map_or(0, |r| r.rows),
+        restarts,
         wall_s: wall.as_secs_f64(),
     };
     let path = out.join("summary.json");

@@ -201,8 +201,8 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
         duration,
     };
     let wall = Instant::now();
-    let (end, failures) = run(&launcher, &rig, &shutdown);
-    let summary = summary::build(&out, &rig, duration, args.lockstep, wall.elapsed())
+    let (end, failures, restarts) = run(&launcher, &rig, &shutdown);
+    let summary = summary::build(&out, &rig, restarts, args.lockstep, wall.elapsed())
         .map_err(Failure::Runtime)?;
     summary::print(&summary, &out);
     let mut problems = failures;
@@ -220,8 +220,11 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     }
 }
 
-/// Starts, supervises and stops the stages; returns how the run ended and what failed.
-fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>) {
+type Restarts = std::collections::BTreeMap<String, u32>;
+
+/// Starts, supervises and stops the stages; returns how the run ended, what failed and how
+/// often each stage was restarted.
+fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, Restarts) {
     let mut failures = Vec::new();
     let mut stages: Vec<Stage> = Vec::new();
     let mut order: Vec<&'static str> = Vec::new();
@@ -234,7 +237,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>) {
             Ok(s) => stages.push(s),
             Err(e) => {
                 stop_all(&mut stages, &mut failures);
-                return (End::Failed(format!("{e:#}")), failures);
+                return (End::Failed(format!("{e:#}")), failures, Restarts::new());
             }
         }
     }
@@ -277,6 +280,13 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>) {
                     }
                 }
             } else {
+                // The station notices a dead controller by itself and trips to its safe state
+                // within its watchdog; give it that time before stopping it, so the log shows
+                // the trip rather than a stop.
+                if name == "controller" {
+                    let ticks = rig.station.watchdog_misses as f64 + 5.0;
+                    std::thread::sleep(Duration::from_secs_f64(ticks * rig.rig.ts + 0.05));
+                }
                 ended = Some(End::Failed(format!(
                     "stage {name} died ({})",
                     describe(status)
@@ -290,7 +300,11 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>) {
         std::thread::sleep(POLL);
     };
     stop_all(&mut stages, &mut failures);
-    (end, failures)
+    let restarts = stages
+        .iter()
+        .map(|s| (s.name.to_string(), s.restarts))
+        .collect();
+    (end, failures, restarts)
 }
 
 /// Station first, recorder last; every child reaped.

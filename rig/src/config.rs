@@ -832,6 +832,39 @@ mod tests {
         assert!(e.to_string().contains("plant.friction.scale"), "{e}");
     }
 
+    /// docs/rig-file.md names every key of the rig file.
+    #[test]
+    fn every_key_is_documented() {
+        let doc = include_str!("../../docs/rig-file.md");
+        let mut rig = RigFile::default();
+        rig.controller.i_max = Some(0.05);
+        rig.station.deadline = Some(1e-4);
+        rig.process
+            .insert("controller".into(), ProcessConfig::default());
+        rig.notes.insert("operator".into(), "x".into());
+        let table: toml::Table = toml::from_str(&rig.to_toml()).unwrap();
+        fn walk(t: &toml::Table, path: &str, doc: &str, missing: &mut Vec<String>) {
+            for (k, v) in t {
+                let key = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                if let toml::Value::Table(inner) = v {
+                    walk(inner, &key, doc, missing);
+                } else if !(doc.contains(&format!("`{k}`"))
+                    || doc.contains(&format!(".{k}`"))
+                    || path == "notes")
+                {
+                    missing.push(key);
+                }
+            }
+        }
+        let mut missing = Vec::new();
+        walk(&table, "", doc, &mut missing);
+        assert!(missing.is_empty(), "undocumented keys: {missing:?}");
+    }
+
     #[test]
     fn resolved_file_round_trips() {
         let text = "[reference]\nkind = \"sine\"\namplitude = 0.02\nfrequency = 2.0\n";

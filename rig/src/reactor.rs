@@ -10,13 +10,19 @@ use crate::clock::now_ns;
 use crate::config::WaitStrategy;
 use crate::msg::{CommandSample, SensorSample, TelemetrySample};
 use crate::shutdown::Shutdown;
-use crate::stats::{Quantiles, RunHistogram};
+use crate::stats::{Quantiles, RunHistogram, Window};
 
 /// How long to block between shutdown checks when no sample comes.
 const IDLE: Duration = Duration::from_millis(50);
-/// Spin-then-block wakes this long before the expected sample and busy-polls from there. A
-/// clock sleep overshoots by ~30 µs (p50) on a VM; a later wake-up finds the sample waiting.
-const GUARD_NS: u64 = 150_000;
+/// Spin-then-block wakes `guard` before the expected sample and busy-polls from there. The
+/// guard adapts to this machine: the largest overshoot of the last sleeps plus a margin. On a
+/// VM a clock sleep overshoots by ~30 µs at p50 and ~150 µs at p99, so at 5 kHz the controller
+/// ends up polling most of the tick; on a real-time kernel it overshoots by a few µs and the
+/// controller sleeps through most of the tick.
+const GUARD_START_NS: u64 = 150_000;
+const GUARD_MARGIN_NS: u64 = 30_000;
+const GUARD_MAX_NS: u64 = 1_000_000;
+const GUARD_WINDOW: usize = 256;
 /// ... and keeps busy-polling this long past the expected time before it blocks.
 const LATE_NS: u64 = 400_000;
 /// Before the first sample, busy-poll this long (the station starts ticking right after the
@@ -30,6 +36,8 @@ pub struct ReactorReport {
     pub skipped: u64,
     pub compute_ns: Quantiles,
     pub cpu_s: f64,
+    /// The spin-then-block guard at the end of the run, ns.
+    pub guard_ns: u64,
 }
 
 /// Answers every sensor sample with `step(sample, telemetry) -> command` until shutdown.
@@ -43,7 +51,7 @@ pub fn run(
     mut step: impl FnMut(&SensorSample, &mut TelemetrySample) -> CommandSample,
 ) -> Result<ReactorReport, BusError> {
     let sensor = bus.subscriber::<SensorSample>(4, true)?;
-    let command = bus.publisher::<CommandSample>(true, delivery)?;
+    let command = bus.publisher::<CommandSample>(false, delivery)?;
     let telemetry = bus.publisher::<TelemetrySample>(false, delivery)?;
     on_ready();
 
@@ -55,6 +63,9 @@ pub fn run(
     let mut last_seq: Option<u64> = None;
     let started = now_ns();
     crate::clock::tight_timer_slack();
+    let mut guard = GUARD_START_NS;
+    let mut overshoot = Window::new(GUARD_WINDOW);
+    let mut sleeps = 0usize;
     while !shutdown.requested() {
         if let Some(s) = sensor.try_recv()? {
             let t0 = now_ns();
@@ -91,8 +102,15 @@ pub fn run(
                     }
                     // Real time: sleep through most of the gap on the clock (a sample never
                     // comes much before its tick), then poll around the expected arrival.
-                    Some(t) if t + ts_ns > now + GUARD_NS => {
-                        crate::clock::sleep_until_ns(t + ts_ns - GUARD_NS)
+                    Some(t) if t + ts_ns > now + guard => {
+                        let wake = t + ts_ns - guard;
+                        crate::clock::sleep_until_ns(wake);
+                        overshoot.record(now_ns().saturating_sub(wake));
+                        sleeps += 1;
+                        if sleeps.is_multiple_of(GUARD_WINDOW) {
+                            let (_, _, max) = overshoot.quantiles();
+                            guard = (max + GUARD_MARGIN_NS).min(GUARD_MAX_NS);
+                        }
                     }
                     Some(t) if now < t + ts_ns + LATE_NS => std::hint::spin_loop(),
                     _ => sensor.wait(IDLE)?,
@@ -102,5 +120,6 @@ pub fn run(
     }
     report.compute_ns = compute.quantiles();
     report.cpu_s = crate::clock::cpu_time_s();
+    report.guard_ns = guard;
     Ok(report)
 }

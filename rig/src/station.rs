@@ -105,7 +105,7 @@ fn run_inner(
             None
         },
         status: bus.publisher::<StatusSample>(false, &delivery)?,
-        command: bus.subscriber::<CommandSample>(64, true)?,
+        command: bus.subscriber::<CommandSample>(64, false)?,
     };
     let cfg = &opts.cfg;
     let ts = opts.ts_ns;
@@ -276,8 +276,10 @@ fn run_inner(
 }
 
 /// Polls for command `seq` until `give_up` (ns): busy-polls for `spin_ns` (a controller on
-/// another core answers within a few µs), then blocks on the command event so that a controller
-/// on the same core can run. Returns the command and the time it was seen.
+/// another core answers within a few µs), then sleeps in short steps on the clock so that a
+/// controller on the same core can run. (A blocking wait on the command's event would be
+/// woken by the answer, but its timeout has a granularity of milliseconds, too coarse for a
+/// deadline of 100 µs.) Returns the command and the time it was seen.
 fn wait_for_command(
     sub: &Subscriber<CommandSample>,
     seq: u64,
@@ -285,6 +287,7 @@ fn wait_for_command(
     late: &mut u64,
     spin_ns: u64,
 ) -> Result<Option<(CommandSample, u64)>, BusError> {
+    const STEP_NS: u64 = 20_000;
     let start = now_ns();
     loop {
         while let Some(cmd) = sub.try_recv()? {
@@ -302,8 +305,7 @@ fn wait_for_command(
         if now - start < spin_ns {
             crate::clock::poll_pause(now - start);
         } else {
-            let slice = (give_up - now).min(10_000_000);
-            sub.wait(std::time::Duration::from_nanos(slice))?;
+            crate::clock::sleep_until_ns(give_up.min(now + STEP_NS));
         }
     }
 }

@@ -1,0 +1,183 @@
+//! Helpers for the end-to-end tests: run the real `eha` binary with a private iceoryx2 prefix
+//! and rig id, read what it wrote, find and kill its stages, and clean up shared memory.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// Real-time runs share two cores: one rig at a time within a test binary.
+static ONE_RIG_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+pub fn exclusive() -> MutexGuard<'static, ()> {
+    ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+pub fn eha() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_eha"))
+}
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A test's private world: run folder, rig id and iceoryx2 prefix. Dropping it removes the
+/// shared-memory files of its prefix.
+pub struct World {
+    pub name: String,
+    pub dir: PathBuf,
+    pub prefix: String,
+}
+
+impl World {
+    pub fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("eha-test-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self {
+            name: name.to_string(),
+            prefix: format!("ehat{}{}_", std::process::id(), name.replace('-', "")),
+            dir,
+        }
+    }
+
+    pub fn rig_id(&self) -> String {
+        format!("t{}-{}", std::process::id(), self.name)
+    }
+
+    pub fn out(&self, run: &str) -> PathBuf {
+        self.dir.join(run)
+    }
+
+    pub fn command(&self) -> Command {
+        let mut c = Command::new(eha());
+        c.current_dir(repo())
+            .env("EHA_IOX2_PREFIX", &self.prefix)
+            .env_remove("RUST_LOG")
+            .stdin(Stdio::null());
+        c
+    }
+
+    /// `eha up RIG --out DIR --rig-id ID ARGS...`, waited for.
+    pub fn up(&self, run: &str, args: &[&str]) -> Output {
+        self.command()
+            .arg("up")
+            .arg("launch/emulator.toml")
+            .arg("--out")
+            .arg(self.out(run))
+            .arg("--rig-id")
+            .arg(self.rig_id())
+            .args(args)
+            .output()
+            .expect("eha runs")
+    }
+
+    /// The same, in the background.
+    pub fn spawn_up(&self, run: &str, args: &[&str]) -> Child {
+        self.command()
+            .arg("up")
+            .arg("launch/emulator.toml")
+            .arg("--out")
+            .arg(self.out(run))
+            .arg("--rig-id")
+            .arg(self.rig_id())
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("eha starts")
+    }
+
+    /// Files of this world's prefix left in /dev/shm, other than the one management file that
+    /// every prefix keeps.
+    pub fn shm_leftovers(&self) -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&self.prefix) && !n.ends_with(".global_mgmt"))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+}
+
+impl Drop for World {
+    fn drop(&mut self) {
+        if let Ok(d) = std::fs::read_dir("/dev/shm") {
+            for e in d.filter_map(|e| e.ok()) {
+                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+}
+
+pub fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json"))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Pids of the processes whose command line has every one of `needles`.
+pub fn pids_with(needles: &[&str]) -> Vec<i32> {
+    let mut out = Vec::new();
+    let Ok(d) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in d.filter_map(|e| e.ok()) {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if needles.iter().all(|n| cmd.contains(n)) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+/// The pid of stage `stage` of the run in `dir`, once it exists.
+pub fn stage_pid(dir: &Path, stage: &str) -> i32 {
+    let dir = dir.display().to_string();
+    let t0 = Instant::now();
+    loop {
+        let pids = pids_with(&[&format!(" {stage} "), &dir]);
+        if let Some(p) = pids.first() {
+            return *p;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no {stage} process for {dir}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+pub fn kill(pid: i32, signal: i32) {
+    // SAFETY: kill(2) with a pid we found.
+    unsafe { libc::kill(pid, signal) };
+}
+
+/// Waits until a file exists (a stage has written its first output).
+pub fn wait_for_file(path: &Path) {
+    let t0 = Instant::now();
+    while !path.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{} never appeared",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}

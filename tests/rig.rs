@@ -1,0 +1,275 @@
+//! End-to-end tests of the multi-process rig: the real `eha` binary, its stages as separate
+//! processes, iceoryx2 shared memory between them.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use eha_controller::closed_loop;
+use eha_recorder::{column_f64, column_u64, read_log};
+use eha_rig::RigFile;
+use eha_rig::msg::StationState;
+
+/// `eha up` for 2 s in lockstep: every tick recorded, and the tracking error bit for bit the
+/// in-process closed loop's.
+#[test]
+fn lockstep_run_equals_the_in_process_loop() {
+    let _one = exclusive();
+    let w = World::new("lockstep");
+    let o = w.up("run", &["--lockstep", "--duration", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let dir = w.out("run");
+    let s = summary(&dir);
+    assert_eq!(s["ticks"], 10_000);
+    assert_eq!(s["mode"], "lockstep");
+    assert_eq!(s["recorded_rows"], 10_000);
+    assert_eq!(s["seq_gaps"], 0);
+    assert_eq!(s["deadline_misses"], 0);
+    assert_eq!(s["trips"], 0);
+
+    let log = read_log(&dir).unwrap();
+    let seq = column_u64(&log, "sensor.seq", "log").unwrap();
+    assert!(seq.iter().enumerate().all(|(i, s)| *s == Some(i as u64)));
+    let rig = RigFile::load(&dir.join("rig.toml"), &[]).unwrap();
+    let reference = closed_loop::run(&rig, 10_000).unwrap();
+    for (name, want) in [
+        (
+            "telemetry.e",
+            reference.iter().map(|r| r.telemetry.e).collect::<Vec<_>>(),
+        ),
+        (
+            "command.i_v",
+            reference.iter().map(|r| r.command.i_v).collect(),
+        ),
+        ("truth.x", reference.iter().map(|r| r.truth.x).collect()),
+        (
+            "sensor.p_b",
+            reference.iter().map(|r| r.sensor.p_b).collect(),
+        ),
+    ] {
+        let got = column_f64(&log, name, "log").unwrap();
+        assert_eq!(got.len(), want.len(), "{name}");
+        for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(
+                g.to_bits(),
+                w.to_bits(),
+                "{name} differs at tick {k}: {g} vs {w}"
+            );
+        }
+    }
+    assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
+}
+
+/// `eha up` for 2 s in real time starts, runs and stops cleanly, and counts its misses.
+#[test]
+fn realtime_run_starts_runs_and_stops() {
+    let _one = exclusive();
+    let w = World::new("realtime");
+    let o = w.up("run", &["--duration", "2"]);
+    let dir = w.out("run");
+    let s = summary(&dir);
+    assert_eq!(s["mode"], "realtime");
+    assert_eq!(s["ticks"], 10_000);
+    assert_eq!(s["recorded_rows"], 10_000);
+    assert_eq!(s["seq_gaps"], 0);
+    assert!(s["deadline_misses"].is_u64());
+    // On a loaded machine the watchdog may trip; that is the only failure allowed here.
+    if !o.status.success() {
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        assert!(s["trips"].as_u64().unwrap() > 0, "{}", stderr(&o));
+    }
+    assert!(s["rtt_ns"]["p50"].as_u64().unwrap() > 0);
+    assert!(pids_with(&[&dir.display().to_string()]).is_empty());
+    assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
+}
+
+/// The tick at which the station tripped and the last tick the controller answered.
+fn trip_and_last_command(dir: &std::path::Path) -> (u64, u64) {
+    let log = read_log(dir).unwrap();
+    let seq = column_u64(&log, "sensor.seq", "log").unwrap();
+    let cmd = column_u64(&log, "command.seq", "log").unwrap();
+    let mut trip = None;
+    for b in &log {
+        let st = b
+            .column_by_name("status.state")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow::array::UInt32Array>()
+            .unwrap()
+            .clone();
+        let sq = b
+            .column_by_name("status.seq")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow::array::UInt64Array>()
+            .unwrap()
+            .clone();
+        for i in 0..st.len() {
+            if arrow::array::Array::is_valid(&st, i)
+                && st.value(i) == StationState::Tripped as u32
+                && trip.is_none()
+            {
+                trip = Some(sq.value(i));
+            }
+        }
+    }
+    let last_cmd = seq
+        .iter()
+        .zip(&cmd)
+        .filter(|(s, c)| s.is_some() && c.is_some())
+        .map(|(s, _)| s.unwrap())
+        .max()
+        .unwrap();
+    (trip.expect("the status shows a trip"), last_cmd)
+}
+
+/// kill -9 of the controller: the station trips within watchdog_misses + 1 ticks of the last
+/// command (from the log's seq and status), and the default policy stops the rig.
+#[test]
+fn killed_controller_trips_the_station_and_stops_the_rig() {
+    let _one = exclusive();
+    let w = World::new("killctl");
+    let child = w.spawn_up("run", &["--duration", "6"]);
+    let dir = w.out("run");
+    let ctl = stage_pid(&dir, "controller");
+    stage_pid(&dir, "plant");
+    std::thread::sleep(Duration::from_millis(1500));
+    kill(ctl, libc::SIGKILL);
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("controller"), "{err}");
+    let s = summary(&dir);
+    assert_eq!(s["trips"], 1);
+    assert!(
+        s["ticks"].as_u64().unwrap() < 30_000,
+        "the rig was stopped early"
+    );
+    let (trip, last) = trip_and_last_command(&dir);
+    let watchdog = RigFile::load(&dir.join("rig.toml"), &[])
+        .unwrap()
+        .station
+        .watchdog_misses as u64;
+    assert!(
+        trip > last && trip - last <= watchdog + 1,
+        "trip at {trip}, last command {last}"
+    );
+    assert!(pids_with(&[&dir.display().to_string()]).is_empty());
+}
+
+/// With `on-failure`, the launcher restarts the controller and the run goes on to its end;
+/// the station stays in its safe state (a trip latches).
+#[test]
+fn killed_controller_is_restarted_by_policy() {
+    let _one = exclusive();
+    let w = World::new("restart");
+    let child = w.spawn_up(
+        "run",
+        &[
+            "--duration",
+            "3",
+            "--set",
+            "process.controller.restart=on-failure",
+        ],
+    );
+    let dir = w.out("run");
+    let ctl = stage_pid(&dir, "controller");
+    stage_pid(&dir, "plant");
+    std::thread::sleep(Duration::from_millis(1000));
+    kill(ctl, libc::SIGKILL);
+    let o = child.wait_with_output().unwrap();
+    let s = summary(&dir);
+    assert_eq!(
+        s["ticks"],
+        15_000,
+        "the run went on to its end: {}",
+        stderr(&o)
+    );
+    assert_eq!(s["restarts"]["controller"], 1);
+    assert_eq!(s["trips"], 1);
+    assert_eq!(o.status.code(), Some(1));
+    // The restarted controller answers again, so the last command is after the trip; the
+    // first trip still came within the watchdog of the kill.
+    let (trip, _) = trip_and_last_command(&dir);
+    assert!(trip > 0);
+}
+
+/// After a kill -9 of every stage, the next `eha up` starts cleanly.
+#[test]
+fn a_new_run_starts_after_every_stage_was_killed() {
+    let _one = exclusive();
+    let w = World::new("killall");
+    let child = w.spawn_up("first", &["--duration", "6"]);
+    let dir = w.out("first");
+    let pids: Vec<i32> = ["recorder", "controller", "plant"]
+        .iter()
+        .map(|s| stage_pid(&dir, s))
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    for p in pids {
+        kill(p, libc::SIGKILL);
+    }
+    let o = child.wait_with_output().unwrap();
+    assert_ne!(o.status.code(), Some(0));
+    let o = w.up("second", &["--lockstep", "--duration", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&w.out("second"));
+    assert_eq!(s["recorded_rows"], 5_000);
+    assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
+}
+
+/// Bad rig files and flags: exit code 2, one line naming the key or flag, nothing started.
+#[test]
+fn bad_input_exits_2_with_one_line() {
+    let w = World::new("badinput");
+    let write = |name: &str, text: &str| {
+        let p = w.dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    };
+    let unknown = write("unknown.toml", "[actuator]\nbore = 0.05\n");
+    let wrong_type = write("type.toml", "[actuator]\na_p = \"large\"\n");
+    let negative = write("negative.toml", "[actuator]\na_p = -1.235e-3\n");
+    let missing = w.dir.join("missing.toml").display().to_string();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["up".into(), unknown.clone()], "bore"),
+        (vec!["up".into(), wrong_type], "a_p"),
+        (vec!["up".into(), negative.clone()], "actuator.a_p"),
+        (vec!["up".into(), missing], "missing.toml"),
+        (vec!["check".into(), unknown], "bore"),
+        (vec!["up".into(), "--bogus".into()], "--bogus"),
+        (
+            vec!["up".into(), "--duration".into(), "soon".into()],
+            "--duration",
+        ),
+        (
+            vec![
+                "up".into(),
+                "--set".into(),
+                "plant.friction.scale=-3".into(),
+            ],
+            "plant.friction.scale",
+        ),
+        (
+            vec!["up".into(), "--set".into(), "controller.wobble=1".into()],
+            "wobble",
+        ),
+        (vec!["up".into(), "--duration=-1".into()], "duration"),
+        (vec!["plant".into(), negative], "actuator.a_p"),
+    ];
+    for (args, needle) in cases {
+        let mut cmd = w.command();
+        cmd.args(&args);
+        if args[0] != "check" {
+            cmd.arg("--out").arg(w.out("never"));
+        }
+        let o = cmd.output().unwrap();
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?} should name {needle}: {err}");
+    }
+    assert!(!w.out("never").join("summary.json").exists());
+    assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
+}
