@@ -273,3 +273,80 @@ fn bad_input_exits_2_with_one_line() {
     assert!(!w.out("never").join("summary.json").exists());
     assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
 }
+
+/// Ctrl-C on `eha up`: the station goes to its safe state first, the recorder drains and
+/// closes its files last, every tick is in a readable log, and nothing failed.
+#[test]
+fn sigint_is_a_graceful_stop() {
+    let _one = exclusive();
+    let w = World::new("sigint");
+    let child = w.spawn_up("run", &["--duration", "6"]);
+    let dir = w.out("run");
+    stage_pid(&dir, "plant");
+    std::thread::sleep(Duration::from_millis(1000));
+    kill(child.id() as i32, libc::SIGINT);
+    let o = child.wait_with_output().unwrap();
+    let s = summary(&dir);
+    let ticks = s["ticks"].as_u64().unwrap();
+    assert!(ticks > 0 && ticks < 30_000, "{ticks}");
+    assert_eq!(s["recorded_rows"], ticks);
+    assert_eq!(s["seq_gaps"], 0);
+    if s["trips"] == 0 {
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let log = read_log(&dir).unwrap();
+    let states = column_u64(&log, "status.seq", "log").unwrap();
+    assert!(
+        states.iter().flatten().any(|&s| s + 1 == ticks),
+        "a final status"
+    );
+    assert!(pids_with(&[&dir.display().to_string()]).is_empty());
+}
+
+/// Rotation by size and CSV export: the same rows, the log's column names, exact numbers.
+#[test]
+fn logs_rotate_and_export_to_csv() {
+    let _one = exclusive();
+    let w = World::new("rotate");
+    let o = w.up(
+        "run",
+        &[
+            "--lockstep",
+            "--duration",
+            "2",
+            "--set",
+            "recorder.max_file_bytes=400000",
+            "--set",
+            "recorder.batch_rows=1000",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let dir = w.out("run");
+    let files = eha_recorder::log::log_files(&dir).unwrap();
+    assert!(files.len() > 2, "{files:?}");
+    let log = read_log(&dir).unwrap();
+    let x = column_f64(&log, "sensor.x", "log").unwrap();
+    assert_eq!(x.len(), 10_000);
+    let csv = w.dir.join("run.csv");
+    let o = w
+        .command()
+        .args(["log", "export"])
+        .arg(&dir)
+        .arg("--csv")
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[0], "sensor.seq");
+    let col = header.iter().position(|h| *h == "sensor.x").unwrap();
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 10_000);
+    for (k, row) in rows.iter().enumerate().step_by(997) {
+        let v: f64 = row.split(',').nth(col).unwrap().parse().unwrap();
+        assert_eq!(v.to_bits(), x[k].to_bits(), "row {k}");
+    }
+    assert!(header.contains(&"telemetry.e") && header.contains(&"truth.f_friction"));
+}

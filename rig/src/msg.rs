@@ -453,6 +453,41 @@ mod tests {
         assert!(SensorSample::layout().contains("eha::SensorSample/1"));
     }
 
+    message! {
+        /// A sensor message of another build: same topic and type name, other fields.
+        OtherSensor, topic "sensor", type_name "eha::SensorSample/1" {
+            seq: u64,
+            x: f64,
+        }
+    }
+
+    /// Two builds with different layouts refuse to talk, and say which layouts they have.
+    #[test]
+    fn a_layout_mismatch_is_refused_with_both_layouts() {
+        let id = format!("layout-{}", std::process::id());
+        let bus = crate::bus::Bus::open(&id, "a").unwrap();
+        let _ours = bus
+            .publisher::<SensorSample>(false, &crate::bus::Delivery::Lossy)
+            .unwrap();
+        let other = crate::bus::Bus::open(&id, "b").unwrap();
+        let err = match other.subscriber::<OtherSensor>(4, false) {
+            Err(e) => e.to_string(),
+            Ok(_) => panic!("a subscriber with another layout connected"),
+        };
+        assert!(err.contains("layout mismatch"), "{err}");
+        assert!(
+            err.contains(&format!("{:016x}", SensorSample::fingerprint())),
+            "{err}"
+        );
+        assert!(
+            err.contains(&format!("{:016x}", OtherSensor::fingerprint())),
+            "{err}"
+        );
+        assert!(!err.contains('\n'));
+        // The same layout connects.
+        assert!(other.subscriber::<SensorSample>(4, false).is_ok());
+    }
+
     #[test]
     fn faults_are_described() {
         assert_eq!(fault::describe(0), "none");
