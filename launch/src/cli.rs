@@ -26,6 +26,8 @@ pub enum Cmd {
     Check(RigArgs),
     /// Remove iceoryx2 resources left behind by processes that died.
     Clean,
+    /// The paper's robustness study: every case, a table, the claims, the figures.
+    Study(StudyArgs),
     /// Work with recorded logs.
     Log {
         #[command(subcommand)]
@@ -70,6 +72,21 @@ pub struct UpArgs {
     /// Folder for logs and the summary (default: runs/<UTC time>-<rig id>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct StudyArgs {
+    #[command(flatten)]
+    pub rig: RigArgs,
+    /// Folder for study.csv, study.md, the figures and study.rrd (default: runs/<UTC time>-study).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Run the cases in this process instead of through the real processes in lockstep.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Length of each case, s (the first cycle is not measured).
+    #[arg(long, value_name = "S", default_value_t = 2.5)]
+    pub duration: f64,
 }
 
 #[derive(Args, Debug, Clone)]

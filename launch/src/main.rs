@@ -4,6 +4,7 @@ mod bench;
 mod cli;
 mod exit;
 mod stages;
+mod study;
 mod summary;
 mod up;
 
@@ -37,6 +38,7 @@ fn main() {
     let result = match &cli.cmd {
         Cmd::Up(args) => up::up(args),
         Cmd::Check(args) => check(args),
+        Cmd::Study(args) => study::study(args),
         Cmd::Clean => clean(),
         Cmd::Log {
             cmd: LogCmd::Export { log, csv },

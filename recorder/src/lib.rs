@@ -17,7 +17,7 @@ use eha_rig::shutdown::Shutdown;
 use eha_rig::{CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample};
 use serde::{Deserialize, Serialize};
 
-pub use log::{LogError, column_f64, column_u64, export_csv, read_log};
+pub use log::{LogError, column_f64, column_u32, column_u64, export_csv, read_log};
 use table::{Batch, Row};
 
 /// Rows are written in `seq` order; a row waits at most this many ticks behind the newest

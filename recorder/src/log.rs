@@ -4,8 +4,9 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use arrow::array::{Array, Float64Array, UInt64Array};
+use arrow::array::{Array, ArrowPrimitiveType, Float64Array, PrimitiveArray};
 use arrow::datatypes::SchemaRef;
+use arrow::datatypes::{UInt32Type, UInt64Type};
 use arrow::record_batch::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -219,6 +220,23 @@ pub fn column_u64(
     name: &str,
     origin: &str,
 ) -> Result<Vec<Option<u64>>, LogError> {
+    primitive_column::<UInt64Type>(batches, name, origin)
+}
+
+/// One UInt32 column over all batches; nulls become `None`.
+pub fn column_u32(
+    batches: &[RecordBatch],
+    name: &str,
+    origin: &str,
+) -> Result<Vec<Option<u32>>, LogError> {
+    primitive_column::<UInt32Type>(batches, name, origin)
+}
+
+fn primitive_column<T: ArrowPrimitiveType>(
+    batches: &[RecordBatch],
+    name: &str,
+    origin: &str,
+) -> Result<Vec<Option<T::Native>>, LogError> {
     let mut out = Vec::new();
     for b in batches {
         let col = b
@@ -227,15 +245,15 @@ pub fn column_u64(
                 path: origin.into(),
                 column: name.into(),
             })?;
-        let arr =
-            col.as_any()
-                .downcast_ref::<UInt64Array>()
-                .ok_or_else(|| LogError::ColumnType {
-                    path: origin.into(),
-                    column: name.into(),
-                    found: col.data_type().to_string(),
-                    expected: "UInt64".into(),
-                })?;
+        let arr = col
+            .as_any()
+            .downcast_ref::<PrimitiveArray<T>>()
+            .ok_or_else(|| LogError::ColumnType {
+                path: origin.into(),
+                column: name.into(),
+                found: col.data_type().to_string(),
+                expected: T::DATA_TYPE.to_string(),
+            })?;
         out.extend((0..arr.len()).map(|i| (!arr.is_null(i)).then(|| arr.value(i))));
     }
     Ok(out)

@@ -1,0 +1,138 @@
+//! The robustness study end to end: `eha study` through the real processes and in process, and
+//! the paper's claims checked on the table it produced (not on numbers typed in here).
+
+mod common;
+
+use std::collections::BTreeMap;
+
+use common::*;
+use eha_model::FrictionSets;
+use eha_rig::RigFile;
+
+/// study.csv as rows of named columns.
+fn table(dir: &std::path::Path) -> BTreeMap<String, BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(dir.join("study.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    lines
+        .map(|l| {
+            let row: BTreeMap<String, String> = header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(String::from))
+                .collect();
+            (row["case"].clone(), row)
+        })
+        .collect()
+}
+
+fn num(t: &BTreeMap<String, BTreeMap<String, String>>, case: &str, col: &str) -> f64 {
+    t[case][col]
+        .parse()
+        .unwrap_or_else(|_| panic!("{case}.{col}"))
+}
+
+/// max |F_plant(v) − F̂(v)| over the reference's velocity range, from the models (physics.md
+/// §3.7 uses the friction error over the operating range).
+fn max_friction_error(rig: &RigFile, plant_scale: f64, estimate: &str) -> f64 {
+    let gamma = rig.plant.friction.gamma;
+    let plant = rig.plant.friction.sets().scaled(plant_scale);
+    let est: FrictionSets = rig.controller.estimate.sets();
+    let v_max = 0.02 * 2.0 * std::f64::consts::PI * 2.0;
+    (0..=20_000)
+        .map(|k| -v_max + 2.0 * v_max * k as f64 / 20_000.0)
+        .map(|v| {
+            let f_hat = match estimate {
+                "nonlinear" => est.smooth(rig.controller.estimate.gamma, v).0,
+                "viscous" => est.viscous(v).0,
+                _ => 0.0,
+            };
+            (plant.smooth(gamma, v).0 - f_hat).abs()
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
+    let _one = exclusive();
+    let w = World::new("study");
+    let run = |name: &str, extra: &[&str]| {
+        let o = w
+            .command()
+            .arg("study")
+            .arg("launch/emulator.toml")
+            .arg("--out")
+            .arg(w.out(name))
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let printed = run("lockstep", &[]);
+    assert!(printed.contains("s wall"), "{printed}");
+    run("inproc", &["--in-process"]);
+    let dir = w.out("lockstep");
+
+    // The lockstep multi-process rows equal the in-process rows.
+    let a = std::fs::read_to_string(dir.join("study.csv")).unwrap();
+    let b = std::fs::read_to_string(w.out("inproc").join("study.csv")).unwrap();
+    assert_eq!(a, b);
+    for f in ["study.md", "fig3.png", "fig4.png", "fig5.png", "study.rrd"] {
+        let len = std::fs::metadata(dir.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 1000, "{f}: {len} bytes");
+    }
+
+    let t = table(&dir);
+    assert_eq!(t.len(), 14);
+    let rig = RigFile::load(&repo().join("launch/emulator.toml"), &[]).unwrap();
+    let per_newton = 4.0 * (-2.0f64).exp() / (rig.actuator.m_p * 300.0 * 300.0);
+
+    // Every mismatch case stays below the analytic bound of physics.md §3.7.
+    for (case, scale, estimate) in [
+        ("friction-x2", 2.0, "nonlinear"),
+        ("friction-x0.5", 0.5, "nonlinear"),
+        ("friction-x0", 0.0, "nonlinear"),
+        ("estimate-none", 1.0, "none"),
+        ("estimate-viscous", 1.0, "viscous"),
+    ] {
+        assert_eq!(num(&t, case, "plant_friction_scale"), scale);
+        assert_eq!(t[case]["estimate"], estimate);
+        let bound = per_newton * max_friction_error(&rig, scale, estimate);
+        let peak = num(&t, case, "peak_error_m");
+        assert!(
+            peak <= bound,
+            "{case}: peak {peak:e} m above the bound {bound:e} m"
+        );
+        // Error peaks fall near velocity reversals.
+        assert!(
+            num(&t, case, "peak_error_near_reversal_m") >= num(&t, case, "peak_error_elsewhere_m"),
+            "{case}"
+        );
+        assert_eq!(num(&t, case, "saturated_ticks"), 0.0);
+    }
+    // ±100 % friction: the bound is 0.34 mm (physics.md §7.10).
+    assert!(num(&t, "friction-x2", "peak_error_m") <= 0.34e-3);
+    assert!(num(&t, "friction-x0", "peak_error_m") <= 0.34e-3);
+
+    // More friction in the plant than estimated gives a larger peak error than less.
+    assert!(num(&t, "friction-x2", "peak_error_m") > num(&t, "friction-x0.5", "peak_error_m"));
+    // Viscous is not worse than none, nonlinear not worse than viscous.
+    let peak = |c: &str| num(&t, c, "peak_error_m");
+    assert!(peak("estimate-viscous") <= peak("estimate-none"));
+    assert!(peak("nominal") <= peak("estimate-viscous"));
+    // Peak currents within 2 % across the Fig. 4 cases.
+    let i0 = num(&t, "nominal", "peak_current_a");
+    for c in ["friction-x2", "friction-x0.5", "friction-x0"] {
+        let i = num(&t, c, "peak_current_a");
+        assert!((i - i0).abs() / i0 < 0.02, "{c}: {i} vs {i0}");
+    }
+    // The sweeps are there with the values they claim.
+    assert_eq!(num(&t, "gamma-5", "gamma"), 5.0);
+    assert_eq!(num(&t, "ts-1ms", "ts_s"), 1e-3);
+    assert_eq!(t["sign-exact"]["sign_mode"], "exact");
+    assert_eq!(t["accel-model"]["accel_source"], "model");
+    // study.md says, claim by claim, whether this run supports the paper.
+    let md = std::fs::read_to_string(dir.join("study.md")).unwrap();
+    assert!(md.matches("**Supported.**").count() >= 5, "{md}");
+}

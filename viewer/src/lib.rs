@@ -1,0 +1,58 @@
+//! `eha-viewer`: eha-rig data in rerun.
+//!
+//! Time is always sample time (from `seq`·Ts), on the timeline [`TIMELINE`]; never wall time.
+
+pub use rerun;
+
+use rerun::{RecordingStream, Scalars, TimeColumn};
+
+/// The timeline every series is logged on: sample time since the start of the run.
+pub const TIMELINE: &str = "sample_time";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ViewerError {
+    #[error("rerun: {0}")]
+    Rerun(String),
+}
+
+fn rr<E: std::fmt::Display>(e: E) -> ViewerError {
+    ViewerError::Rerun(e.to_string())
+}
+
+/// Sends one scalar series (values at sample times `t_s`, s) to `entity` in a single batch.
+pub fn send_series(
+    rec: &RecordingStream,
+    entity: &str,
+    t_s: &[f64],
+    values: &[f64],
+) -> Result<(), ViewerError> {
+    let n = t_s.len().min(values.len());
+    rec.send_columns(
+        entity,
+        [TimeColumn::new_duration_secs(
+            TIMELINE,
+            t_s[..n].iter().copied(),
+        )],
+        Scalars::update_fields()
+            .with_scalars(values[..n].iter().copied())
+            .columns_of_unit_batches()
+            .map_err(rr)?,
+    )
+    .map_err(rr)
+}
+
+/// Names a series for the legend.
+pub fn name_series(rec: &RecordingStream, entity: &str, name: &str) -> Result<(), ViewerError> {
+    rec.log_static(entity, &rerun::SeriesLines::new().with_names([name]))
+        .map_err(rr)
+}
+
+/// A recording that is written to `path` (`.rrd`).
+pub fn save(
+    application: &'static str,
+    path: &std::path::Path,
+) -> Result<RecordingStream, ViewerError> {
+    rerun::RecordingStreamBuilder::new(application)
+        .save(path)
+        .map_err(rr)
+}
