@@ -45,18 +45,136 @@ fn scaled_step(t: f64, duration: f64) -> [f64; 4] {
     ]
 }
 
+/// ∫₀^τ S, the position of a smooth velocity blend: 7τ⁵ − 14τ⁶ + 10τ⁷ − 2.5τ⁸ (1/2 at τ = 1).
+fn smooth_step_integral(tau: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    let t5 = t.powi(5);
+    t5 * (7.0 - 14.0 * t + 10.0 * t * t - 2.5 * t * t * t)
+}
+
+/// A piece of a velocity profile: from `t0` for `duration`, the velocity goes from `v0` by
+/// `dv` along the smooth step (`dv` = 0: constant velocity).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Segment {
+    t0: f64,
+    duration: f64,
+    x0: f64,
+    v0: f64,
+    dv: f64,
+}
+
+impl Segment {
+    fn at(&self, t: f64) -> RefPoint {
+        let dt = (t - self.t0).clamp(0.0, self.duration);
+        let tau = dt / self.duration;
+        let s = smooth_step(tau);
+        let d = self.duration;
+        RefPoint {
+            x: self.x0 + self.v0 * dt + self.dv * d * smooth_step_integral(tau),
+            v: self.v0 + self.dv * s[0],
+            a: self.dv * s[1] / d,
+            j: self.dv * s[2] / (d * d),
+        }
+    }
+
+    fn end(&self) -> (f64, f64, f64) {
+        let p = self.at(self.t0 + self.duration);
+        (self.t0 + self.duration, p.x, p.v)
+    }
+}
+
+/// The velocity profile of a `strokes` reference, built once.
+fn strokes(
+    v_min: f64,
+    v_max: f64,
+    levels: u32,
+    travel: f64,
+    hold: f64,
+    accel: f64,
+    dwell: f64,
+) -> Vec<Segment> {
+    let mut segs = Vec::new();
+    let (mut t, mut x) = (0.0, -travel / 2.0);
+    let push =
+        |segs: &mut Vec<Segment>, duration: f64, v0: f64, dv: f64, t: &mut f64, x: &mut f64| {
+            if duration <= 0.0 {
+                return;
+            }
+            let s = Segment {
+                t0: *t,
+                duration,
+                x0: *x,
+                v0,
+                dv,
+            };
+            let (t1, x1, _) = s.end();
+            segs.push(s);
+            *t = t1;
+            *x = x1;
+        };
+    for k in 0..levels {
+        let v = if levels == 1 {
+            v_min
+        } else {
+            v_min * (v_max / v_min).powf(k as f64 / (levels - 1) as f64)
+        };
+        // The smooth step's peak slope is 35/16: a blend of v takes 35 v / (16 a).
+        let blend = 35.0 / 16.0 * v / accel;
+        let cruise = hold.min(((travel - v * blend) / v).max(0.0));
+        for dir in [1.0, -1.0] {
+            push(&mut segs, dwell, 0.0, 0.0, &mut t, &mut x);
+            push(&mut segs, blend, 0.0, dir * v, &mut t, &mut x);
+            push(&mut segs, cruise, dir * v, 0.0, &mut t, &mut x);
+            push(&mut segs, blend, dir * v, -dir * v, &mut t, &mut x);
+        }
+    }
+    push(&mut segs, dwell, 0.0, 0.0, &mut t, &mut x);
+    segs
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Reference {
     cfg: ReferenceConfig,
+    segments: Vec<Segment>,
 }
 
 impl Reference {
     pub fn new(cfg: &ReferenceConfig) -> Self {
-        Self { cfg: cfg.clone() }
+        let segments = match cfg {
+            ReferenceConfig::Strokes {
+                v_min,
+                v_max,
+                levels,
+                travel,
+                hold,
+                accel,
+                dwell,
+            } => strokes(*v_min, *v_max, *levels, *travel, *hold, *accel, *dwell),
+            _ => Vec::new(),
+        };
+        Self {
+            cfg: cfg.clone(),
+            segments,
+        }
+    }
+
+    /// How long the reference lasts, s (`None`: it goes on forever).
+    pub fn duration(&self) -> Option<f64> {
+        self.segments.last().map(|s| s.t0 + s.duration)
     }
 
     pub fn at(&self, t: f64) -> RefPoint {
         match &self.cfg {
+            ReferenceConfig::Strokes { .. } => {
+                let i = self
+                    .segments
+                    .partition_point(|s| s.t0 <= t)
+                    .saturating_sub(1);
+                match self.segments.get(i) {
+                    Some(seg) => seg.at(t),
+                    None => RefPoint::default(),
+                }
+            }
             ReferenceConfig::Sine {
                 amplitude,
                 frequency,
@@ -213,6 +331,61 @@ mod tests {
             }),
             &times,
         );
+    }
+
+    fn strokes_cfg() -> ReferenceConfig {
+        ReferenceConfig::Strokes {
+            v_min: 0.002,
+            v_max: 0.4,
+            levels: 12,
+            travel: 0.09,
+            hold: 0.5,
+            accel: 10.0,
+            dwell: 0.1,
+        }
+    }
+
+    #[test]
+    fn strokes_hold_each_level_up_and_down_and_stay_in_the_travel() {
+        let r = Reference::new(&strokes_cfg());
+        let end = r.duration().unwrap();
+        assert!(end > 10.0 && end < 40.0, "{end}");
+        check_derivatives(&r, &[0.05, 0.3, 1.23, 4.56, 7.77, end - 0.3]);
+        let dt = 1e-3;
+        let mut levels_up = Vec::new();
+        let mut levels_down = Vec::new();
+        let mut run = (0.0, 0.0);
+        for k in 0..(end / dt) as usize {
+            let p = r.at(k as f64 * dt);
+            assert!(
+                p.x.abs() <= 0.045 + 1e-12,
+                "x = {} at {}",
+                p.x,
+                k as f64 * dt
+            );
+            assert!(p.a.abs() <= 10.0 + 1e-9);
+            // A run of constant velocity that lasts at least 0.1 s is a level.
+            if (p.v - run.0).abs() < 1e-12 && p.v != 0.0 {
+                run.1 += dt;
+            } else {
+                if run.1 >= 0.1 {
+                    if run.0 > 0.0 {
+                        levels_up.push(run.0);
+                    } else {
+                        levels_down.push(-run.0);
+                    }
+                }
+                run = (p.v, 0.0);
+            }
+        }
+        assert_eq!(levels_up.len(), 12, "{levels_up:?}");
+        assert_eq!(levels_up, levels_down);
+        assert!((levels_up[0] - 0.002).abs() < 1e-12 && (levels_up[11] - 0.4).abs() < 1e-9);
+        let ratio = levels_up[1] / levels_up[0];
+        for w in levels_up.windows(2) {
+            assert!((w[1] / w[0] - ratio).abs() < 1e-9, "logarithmic spacing");
+        }
+        assert_eq!(r.at(end + 1.0).v, 0.0);
     }
 
     #[test]

@@ -28,6 +28,11 @@ pub enum Cmd {
     Clean,
     /// The paper's robustness study: every case, a table, the claims, the figures.
     Study(StudyArgs),
+    /// Identify friction from logged experiments (paper §IV).
+    FrictionId {
+        #[command(subcommand)]
+        cmd: FrictionCmd,
+    },
     /// Work with recorded logs.
     Log {
         #[command(subcommand)]
@@ -102,6 +107,54 @@ pub struct StageArgs {
     /// Folder for this stage's files (logs, report).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum FrictionCmd {
+    /// Fit Eq 16 (static) or Eq 16 with frictional memory to logs, write a friction file.
+    Fit(FrictionFitArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct FrictionFitArgs {
+    /// Run folders or log files: the recorder's Parquet, or CSV (see --map).
+    #[arg(required = true, value_name = "LOG")]
+    pub logs: Vec<PathBuf>,
+    /// Rig file with the actuator (default: the run.toml beside the first log).
+    #[arg(long, value_name = "RIG")]
+    pub rig: Option<PathBuf>,
+    /// `static`: Eq 16; `memory`: Eq 16 whose Stribeck term sees a lagged velocity.
+    #[arg(long, default_value = "static")]
+    pub model: String,
+    /// Map a field to a CSV column with a scale to SI: FIELD=COLUMN[*SCALE], e.g.
+    /// sensor.x=pos_mm*1e-3. Fields: sensor.t_ns (ns), sensor.x (m), sensor.a (m/s²),
+    /// sensor.p_t, sensor.p_b (Pa).
+    #[arg(long = "map", value_name = "FIELD=COLUMN")]
+    pub map: Vec<String>,
+    /// Friction file to write.
+    #[arg(long, value_name = "FILE", default_value = "friction.toml")]
+    pub out: PathBuf,
+    /// Write fig2.png and fig3.png into this folder.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Leave out the first S seconds of each log (default: the rig's reference ramp-in).
+    #[arg(long, value_name = "S")]
+    pub skip: Option<f64>,
+    /// Leave out samples slower than this, m/s.
+    #[arg(long, value_name = "M/S", default_value_t = eha_friction_id::V_MIN)]
+    pub v_min: f64,
+    /// Leave out this much travel after each start or reversal (pre-sliding), m.
+    #[arg(long, value_name = "M", default_value_t = eha_friction_id::SETTLE_M)]
+    pub settle: f64,
+    /// Savitzky-Golay window for the velocity, samples (odd).
+    #[arg(long, default_value_t = eha_friction_id::sg::WINDOW)]
+    pub sg_window: usize,
+    /// Savitzky-Golay polynomial order.
+    #[arg(long, default_value_t = eha_friction_id::sg::ORDER)]
+    pub sg_order: usize,
+    /// Stribeck exponent δ (held fixed).
+    #[arg(long, default_value_t = 1.0)]
+    pub delta: f64,
 }
 
 #[derive(Subcommand, Debug)]

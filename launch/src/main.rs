@@ -3,16 +3,20 @@
 mod bench;
 mod cli;
 mod exit;
+mod friction;
 mod stages;
 mod study;
 mod summary;
 mod up;
 
 use clap::Parser;
-use cli::{BenchCmd, Cli, Cmd, LogCmd};
+use cli::{BenchCmd, Cli, Cmd, FrictionCmd, LogCmd};
 use exit::Failure;
 
 fn main() {
+    // Die quietly when the reader of stdout goes away (`eha ... | head`), as Unix tools do.
+    // SAFETY: resetting a signal disposition before any thread exists.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
@@ -39,6 +43,9 @@ fn main() {
         Cmd::Up(args) => up::up(args),
         Cmd::Check(args) => check(args),
         Cmd::Study(args) => study::study(args),
+        Cmd::FrictionId {
+            cmd: FrictionCmd::Fit(args),
+        } => friction::fit(args),
         Cmd::Clean => clean(),
         Cmd::Log {
             cmd: LogCmd::Export { log, csv },
@@ -70,19 +77,9 @@ fn check(args: &cli::RigArgs) -> Result<(), Failure> {
         rig.rig.duration,
         rig.station.kind,
         rig.controller.law,
-        reference_kind(&rig.reference),
+        rig.reference.kind(),
     );
     Ok(())
-}
-
-fn reference_kind(r: &eha_rig::config::ReferenceConfig) -> &'static str {
-    use eha_rig::config::ReferenceConfig::*;
-    match r {
-        Sine { .. } => "sine",
-        Step { .. } => "step",
-        Constant { .. } => "constant",
-        MultiSine { .. } => "multi-sine",
-    }
 }
 
 fn clean() -> Result<(), Failure> {

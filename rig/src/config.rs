@@ -148,6 +148,11 @@ pub struct EstimateConfig {
     pub gamma: f64,
     pub up: StribeckSet,
     pub down: StribeckSet,
+    /// A friction file written by `eha friction-id fit`, relative to the rig file. Its `[up]`
+    /// and `[down]` replace the two tables above when the rig file is loaded; the resolved rig
+    /// file carries the values and names the file in `notes.friction_file`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub file: Option<std::path::PathBuf>,
 }
 
 impl Default for EstimateConfig {
@@ -157,6 +162,7 @@ impl Default for EstimateConfig {
             gamma: 500.0,
             up: StribeckSet::UP,
             down: StribeckSet::DOWN,
+            file: None,
         }
     }
 }
@@ -198,6 +204,102 @@ impl Default for VelocityConfig {
             sigma_x: 1e-6,
             sigma_a: 0.05,
             cutoff_hz: 500.0,
+        }
+    }
+}
+
+/// One direction of a friction file: the coefficients of Eq 16 and, for the `memory` model,
+/// the frictional-memory time constant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrictionFileSet {
+    /// N·s/m
+    pub f_v: f64,
+    /// N
+    pub f_c: f64,
+    /// N
+    pub f_s: f64,
+    /// m/s
+    pub c_s: f64,
+    pub delta: f64,
+    /// s
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau_s: Option<f64>,
+}
+
+impl FrictionFileSet {
+    pub fn set(&self) -> StribeckSet {
+        StribeckSet {
+            f_v: self.f_v,
+            f_c: self.f_c,
+            f_s: self.f_s,
+            c_s: self.c_s,
+            delta: self.delta,
+        }
+    }
+}
+
+/// The quality of one direction's fit (`[fit.up]`, `[fit.down]`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct FitQuality {
+    pub samples: u64,
+    pub r2: f64,
+    pub rmse_n: f64,
+    pub nrmse: f64,
+    /// Area of the friction-velocity hysteresis loop of the data, N·m/s.
+    pub loop_area_w: f64,
+    pub f_v_se: f64,
+    pub f_c_se: f64,
+    pub f_s_se: f64,
+    pub c_s_se: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau_s_se: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct FitSection {
+    /// `static` or `memory`.
+    pub model: String,
+    /// The logs the fit was made from.
+    #[serde(default)]
+    pub logs: Vec<String>,
+    pub up: FitQuality,
+    pub down: FitQuality,
+}
+
+/// The file `eha friction-id fit` writes and the controller reads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrictionFile {
+    pub up: FrictionFileSet,
+    pub down: FrictionFileSet,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit: Option<FitSection>,
+}
+
+impl FrictionFile {
+    pub fn read(path: &Path) -> Result<Self, ConfigError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: origin.clone(),
+            source,
+        })?;
+        let file: FrictionFile = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: origin.clone(),
+            message: one_line(&e.to_string()),
+        })?;
+        file.sets()
+            .validate("")
+            .map_err(|source| ConfigError::Invalid {
+                path: origin,
+                source,
+            })?;
+        Ok(file)
+    }
+
+    pub fn sets(&self) -> FrictionSets {
+        FrictionSets {
+            up: self.up.set(),
+            down: self.down.set(),
         }
     }
 }
@@ -296,6 +398,37 @@ pub enum ReferenceConfig {
         #[serde(default)]
         ramp: f64,
     },
+    /// Strokes at constant velocity for a static friction map: `levels` velocities spaced
+    /// logarithmically from `v_min` to `v_max` (m/s); at each, one stroke up and one down,
+    /// starting from x = −travel/2. Each stroke holds its velocity for `hold` s (or less, when
+    /// `travel` (m) runs out), with smooth blends of peak acceleration `accel` (m/s²) and a
+    /// `dwell` (s) at rest between strokes.
+    Strokes {
+        v_min: f64,
+        v_max: f64,
+        levels: u32,
+        #[serde(default = "default_travel")]
+        travel: f64,
+        #[serde(default = "default_hold")]
+        hold: f64,
+        #[serde(default = "default_accel")]
+        accel: f64,
+        #[serde(default = "default_dwell")]
+        dwell: f64,
+    },
+}
+
+fn default_travel() -> f64 {
+    0.08
+}
+fn default_hold() -> f64 {
+    0.5
+}
+fn default_accel() -> f64 {
+    2.0
+}
+fn default_dwell() -> f64 {
+    0.1
 }
 
 impl Default for ReferenceConfig {
@@ -311,6 +444,17 @@ impl Default for ReferenceConfig {
 }
 
 impl ReferenceConfig {
+    /// The `kind` of the rig file.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ReferenceConfig::Sine { .. } => "sine",
+            ReferenceConfig::Step { .. } => "step",
+            ReferenceConfig::Constant { .. } => "constant",
+            ReferenceConfig::MultiSine { .. } => "multi-sine",
+            ReferenceConfig::Strokes { .. } => "strokes",
+        }
+    }
+
     pub fn validate(&self, x_max: f64) -> Result<(), ParamError> {
         let bad = |key: &str, value: f64, allowed: String| {
             Err(ParamError {
@@ -385,6 +529,48 @@ impl ReferenceConfig {
                     peak += c.amplitude;
                 }
                 within("components", peak)
+            }
+            ReferenceConfig::Strokes {
+                v_min,
+                v_max,
+                levels,
+                travel,
+                hold,
+                accel,
+                dwell,
+            } => {
+                if !(v_min.is_finite() && *v_min > 0.0) {
+                    return bad("v_min", *v_min, "> 0 m/s".into());
+                }
+                if !(v_max.is_finite() && v_max >= v_min) {
+                    return bad("v_max", *v_max, format!(">= v_min = {v_min} m/s"));
+                }
+                if !(1..=1000).contains(levels) {
+                    return bad("levels", *levels as f64, "in [1, 1000]".into());
+                }
+                if !(travel.is_finite() && *travel > 0.0) {
+                    return bad("travel", *travel, "> 0 m".into());
+                }
+                within("travel", travel / 2.0)?;
+                for (key, v) in [("hold", *hold), ("accel", *accel)] {
+                    if !(v.is_finite() && v > 0.0) {
+                        return bad(key, v, "> 0".into());
+                    }
+                }
+                non_negative("dwell", *dwell)?;
+                // The fastest stroke must fit its two blends into the travel.
+                let blend = 35.0 / 16.0 * v_max / accel;
+                if v_max * blend > *travel {
+                    return bad(
+                        "v_max",
+                        *v_max,
+                        format!(
+                            "such that accelerating and braking fit in travel = {travel} m \
+                             (raise accel or travel)"
+                        ),
+                    );
+                }
+                Ok(())
             }
         }
     }
@@ -652,17 +838,29 @@ pub struct RigFile {
 }
 
 impl RigFile {
-    /// Reads, overrides (`KEY=VALUE`, dotted keys) and validates a rig file.
+    /// Reads, overrides (`KEY=VALUE`, dotted keys) and validates a rig file. A friction file
+    /// it names is read relative to the rig file's folder.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
             path: path.display().to_string(),
             source,
         })?;
-        Self::parse(&text, &path.display().to_string(), overrides)
+        let dir = path.parent().unwrap_or(Path::new("."));
+        Self::parse_in(&text, &path.display().to_string(), overrides, dir)
     }
 
-    /// Parses rig-file text; `origin` names it in messages.
+    /// Parses rig-file text; `origin` names it in messages, files it names are relative to the
+    /// working directory.
     pub fn parse(text: &str, origin: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        Self::parse_in(text, origin, overrides, Path::new("."))
+    }
+
+    fn parse_in(
+        text: &str,
+        origin: &str,
+        overrides: &[String],
+        dir: &Path,
+    ) -> Result<Self, ConfigError> {
         let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: origin.into(),
             message: one_line(&e.to_string()),
@@ -670,12 +868,25 @@ impl RigFile {
         for arg in overrides {
             apply_override(&mut table, arg)?;
         }
-        let rig: RigFile = table
-            .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Parse {
-                path: origin.into(),
-                message: one_line(&e.to_string()),
-            })?;
+        let mut rig: RigFile =
+            table
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    path: origin.into(),
+                    message: one_line(&e.to_string()),
+                })?;
+        if let Some(file) = rig.controller.estimate.file.take() {
+            let path = if file.is_absolute() {
+                file
+            } else {
+                dir.join(file)
+            };
+            let friction = FrictionFile::read(&path)?;
+            rig.controller.estimate.up = friction.up.set();
+            rig.controller.estimate.down = friction.down.set();
+            rig.notes
+                .insert("friction_file".into(), path.display().to_string());
+        }
         rig.validate().map_err(|source| ConfigError::Invalid {
             path: origin.into(),
             source,
@@ -863,6 +1074,45 @@ mod tests {
         let mut missing = Vec::new();
         walk(&table, "", doc, &mut missing);
         assert!(missing.is_empty(), "undocumented keys: {missing:?}");
+    }
+
+    #[test]
+    fn a_friction_file_replaces_the_estimate_relative_to_the_rig_file() {
+        let dir = std::env::temp_dir().join(format!("eha-frfile-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("friction.toml"),
+            "[up]\nf_v = 1400.0\nf_c = 240.0\nf_s = 390.0\nc_s = 0.024\ndelta = 1.0\ntau_s = 0.02\n\
+             [down]\nf_v = 1100.0\nf_c = 190.0\nf_s = 300.0\nc_s = 0.021\ndelta = 1.0\n\
+             [fit]\nmodel = \"memory\"\n[fit.up]\nsamples = 10\nr2 = 0.9\nrmse_n = 1.0\nnrmse = 0.01\n\
+             loop_area_w = 1.0\nf_v_se = 1.0\nf_c_se = 1.0\nf_s_se = 1.0\nc_s_se = 0.001\n\
+             [fit.down]\nsamples = 10\nr2 = 0.9\nrmse_n = 1.0\nnrmse = 0.01\nloop_area_w = 1.0\n\
+             f_v_se = 1.0\nf_c_se = 1.0\nf_s_se = 1.0\nc_s_se = 0.001\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.join("rig.toml"),
+            "[controller.estimate]\nfile = \"friction.toml\"\n",
+        )
+        .unwrap();
+        let rig = RigFile::load(&dir.join("rig.toml"), &[]).unwrap();
+        assert_eq!(rig.controller.estimate.up.f_v, 1400.0);
+        assert_eq!(rig.controller.estimate.down.c_s, 0.021);
+        assert!(rig.controller.estimate.file.is_none());
+        assert!(rig.notes["friction_file"].ends_with("friction.toml"));
+        // The resolved file stands alone.
+        let again = RigFile::parse(&rig.to_toml(), "resolved", &[]).unwrap();
+        assert_eq!(again.controller.estimate, rig.controller.estimate);
+        std::fs::write(
+            dir.join("rig.toml"),
+            "[controller.estimate]\nfile = \"nope.toml\"\n",
+        )
+        .unwrap();
+        let e = RigFile::load(&dir.join("rig.toml"), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nope.toml"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -1,0 +1,511 @@
+//! Bounded Levenberg–Marquardt fits of the friction models (physics.md §5.5).
+//!
+//! - `static`: Eq 16 with velocity in the exponent, one fit per direction:
+//!   F = F_v v + sgn(v)(F_c + (F_s − F_c) exp(−(|v|/C_s)^δ)).
+//! - `memory`: the same with the Stribeck term fed a first-order lag v_L of the velocity
+//!   (τ per direction, chosen by the sign of v as in the plant), fitted jointly since v_L runs
+//!   through both directions.
+//!
+//! Bounds (F_v, F_c, C_s, τ > 0 and F_s ≥ F_c) hold by construction: the solver works on
+//! θ = ln F_v, ln F_c, ln(F_s − F_c), ln C_s, ln τ.
+
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+use nalgebra::storage::Owned;
+use nalgebra::{DMatrix, DVector, Dyn};
+
+/// The data of a fit: per experiment the whole velocity series (for the lag), and the samples
+/// that take part with their measured friction force.
+#[derive(Debug, Clone, Default)]
+pub struct FitData {
+    pub series: Vec<Series>,
+    pub points: Vec<Point>,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct Series {
+    /// m/s; NaN where it is not known.
+    pub v: Vec<f64>,
+    pub dt: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct Point {
+    pub series: usize,
+    pub index: usize,
+    pub v: f64,
+    /// Measured friction force, N.
+    pub f: f64,
+}
+
+impl Point {
+    pub fn up(&self) -> bool {
+        self.v > 0.0
+    }
+}
+
+/// One direction's fitted coefficients.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Coeffs {
+    pub f_v: f64,
+    pub f_c: f64,
+    pub f_s: f64,
+    pub c_s: f64,
+    pub tau_s: Option<f64>,
+}
+
+/// Standard errors of the coefficients (same units).
+pub type StdErrs = Coeffs;
+
+#[derive(Debug, Clone, Default)]
+pub struct Side {
+    pub coeffs: Coeffs,
+    pub se: StdErrs,
+    pub samples: usize,
+    pub r2: f64,
+    pub rmse_n: f64,
+    pub nrmse: f64,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct FitResult {
+    pub up: Side,
+    pub down: Side,
+    pub delta: f64,
+    pub iterations: usize,
+}
+
+/// One direction's coefficients from θ = (ln F_v, ln F_c, ln(F_s − F_c), ln C_s).
+#[derive(Clone, Copy)]
+struct Params {
+    f_v: f64,
+    f_c: f64,
+    span: f64,
+    inv_c_s: f64,
+    delta: f64,
+}
+
+impl Params {
+    fn new(theta: &[f64], delta: f64) -> Self {
+        Self {
+            f_v: theta[0].exp(),
+            f_c: theta[1].exp(),
+            span: theta[2].exp(),
+            inv_c_s: (-theta[3]).exp(),
+            delta,
+        }
+    }
+
+    /// F = F_v v + d (F_c + (F_s − F_c) e^{−(u/C_s)^δ}), u the speed the Stribeck term sees.
+    fn force(&self, v: f64, u: f64) -> f64 {
+        self.force_and_gradient(v, u).0
+    }
+
+    /// F and its derivatives in θ.
+    fn force_and_gradient(&self, v: f64, u: f64) -> (f64, [f64; 4]) {
+        let d = if v >= 0.0 { 1.0 } else { -1.0 };
+        let r = u.abs() * self.inv_c_s;
+        let rd = if self.delta == 1.0 {
+            r
+        } else {
+            r.powf(self.delta)
+        };
+        let e = (-rd).exp();
+        let se = self.span * e;
+        let f = self.f_v * v + d * (self.f_c + se);
+        (
+            f,
+            [self.f_v * v, d * self.f_c, d * se, d * se * self.delta * rd],
+        )
+    }
+}
+
+/// The lagged velocity of a series: v̇_L = (v − v_L)/τ, τ by the sign of v; restarts after a
+/// gap in the velocity.
+pub fn lagged(v: &[f64], dt: f64, tau_up: f64, tau_down: f64, out: &mut Vec<f64>) {
+    out.clear();
+    let (a_up, a_down) = (1.0 - (-dt / tau_up).exp(), 1.0 - (-dt / tau_down).exp());
+    let mut v_l = f64::NAN;
+    for &vk in v {
+        if !vk.is_finite() {
+            v_l = f64::NAN;
+        } else if !v_l.is_finite() {
+            v_l = vk;
+        } else {
+            let a = if vk >= 0.0 { a_up } else { a_down };
+            v_l += a * (vk - v_l);
+        }
+        out.push(v_l);
+    }
+}
+
+/// Static fit of one direction.
+struct StaticProblem<'a> {
+    points: Vec<&'a Point>,
+    theta: DVector<f64>,
+    delta: f64,
+}
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for StaticProblem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.theta.copy_from(x);
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.theta.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        let m = Params::new(self.theta.as_slice(), self.delta);
+        Some(DVector::from_iterator(
+            self.points.len(),
+            self.points.iter().map(|p| m.force(p.v, p.v) - p.f),
+        ))
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let m = Params::new(self.theta.as_slice(), self.delta);
+        let n = self.points.len();
+        let mut j = DMatrix::zeros(n, 4);
+        // Column-major storage: fill column by column.
+        let grads: Vec<[f64; 4]> = self
+            .points
+            .iter()
+            .map(|p| m.force_and_gradient(p.v, p.v).1)
+            .collect();
+        for c in 0..4 {
+            for (dst, g) in j.column_mut(c).iter_mut().zip(&grads) {
+                *dst = g[c];
+            }
+        }
+        Some(j)
+    }
+}
+
+/// Joint fit of both directions with frictional memory: θ = 4 up, 4 down, ln τ+, ln τ−.
+/// The lag runs over the whole series of `data`; `points` are the samples that count.
+struct MemoryProblem<'a> {
+    data: &'a FitData,
+    points: Vec<&'a Point>,
+    theta: DVector<f64>,
+    delta: f64,
+}
+
+impl MemoryProblem<'_> {
+    fn lags(&self, tau_up: f64, tau_down: f64) -> Vec<Vec<f64>> {
+        self.data
+            .series
+            .iter()
+            .map(|s| {
+                let mut out = Vec::with_capacity(s.v.len());
+                lagged(&s.v, s.dt, tau_up, tau_down, &mut out);
+                out
+            })
+            .collect()
+    }
+
+    fn residuals_with(&self, theta: &[f64]) -> DVector<f64> {
+        let lags = self.lags(theta[8].exp(), theta[9].exp());
+        let (up, down) = (
+            Params::new(&theta[0..4], self.delta),
+            Params::new(&theta[4..8], self.delta),
+        );
+        DVector::from_iterator(
+            self.points.len(),
+            self.points.iter().map(|p| {
+                let m = if p.up() { &up } else { &down };
+                m.force(p.v, lags[p.series][p.index]) - p.f
+            }),
+        )
+    }
+}
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for MemoryProblem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.theta.copy_from(x);
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.theta.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        Some(self.residuals_with(self.theta.as_slice()))
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let th: Vec<f64> = self.theta.iter().copied().collect();
+        let lags = self.lags(th[8].exp(), th[9].exp());
+        let (up, down) = (
+            Params::new(&th[0..4], self.delta),
+            Params::new(&th[4..8], self.delta),
+        );
+        let n = self.points.len();
+        let mut j = DMatrix::zeros(n, 10);
+        for (i, p) in self.points.iter().enumerate() {
+            let (off, m) = if p.up() { (0, &up) } else { (4, &down) };
+            let (_, g) = m.force_and_gradient(p.v, lags[p.series][p.index]);
+            for c in 0..4 {
+                j[(i, off + c)] = g[c];
+            }
+        }
+        // The lag constants enter through the filter: central differences.
+        for c in 8..10 {
+            let h = 1e-4;
+            let mut plus = th.clone();
+            plus[c] += h;
+            let mut minus = th.clone();
+            minus[c] -= h;
+            let (rp, rm) = (self.residuals_with(&plus), self.residuals_with(&minus));
+            for i in 0..n {
+                j[(i, c)] = (rp[i] - rm[i]) / (2.0 * h);
+            }
+        }
+        Some(j)
+    }
+}
+
+/// A first guess for one direction (physics.md §5.5): F_v and F_c from a straight line through
+/// the faster half of the speeds, F_s from the slowest samples. C_s is not guessed: the fit
+/// starts from several values of it (see [`fit_static`]).
+fn initial(points: &[&Point], c_s: f64) -> [f64; 4] {
+    let mut speeds: Vec<f64> = points.iter().map(|p| p.v.abs()).collect();
+    speeds.sort_by(f64::total_cmp);
+    let median = speeds[speeds.len() / 2];
+    let fast: Vec<&&Point> = points.iter().filter(|p| p.v.abs() >= median).collect();
+    let n = fast.len() as f64;
+    let (sx, sy) = fast
+        .iter()
+        .fold((0.0, 0.0), |(a, b), p| (a + p.v.abs(), b + p.f.abs()));
+    let (mx, my) = (sx / n, sy / n);
+    let (sxx, sxy) = fast.iter().fold((0.0, 0.0), |(a, b), p| {
+        (
+            a + (p.v.abs() - mx).powi(2),
+            b + (p.v.abs() - mx) * (p.f.abs() - my),
+        )
+    });
+    let f_v = if sxx > 0.0 {
+        (sxy / sxx).max(1.0)
+    } else {
+        1000.0
+    };
+    let f_c = (my - f_v * mx).max(1.0);
+    let slow_cut = speeds[(speeds.len() / 10).min(speeds.len() - 1)];
+    let slow: Vec<f64> = points
+        .iter()
+        .filter(|p| p.v.abs() <= slow_cut)
+        .map(|p| p.f.abs() - f_v * p.v.abs())
+        .collect();
+    let excess = (slow.iter().sum::<f64>() / slow.len().max(1) as f64 - f_c).max(0.05 * f_c);
+    [f_v.ln(), f_c.ln(), excess.ln(), c_s.ln()]
+}
+
+/// Starting values of C_s, m/s: the Stribeck velocity of hydraulic seals is a few cm/s, and
+/// starting far below the truth can leave the solver in the flat valley C_s → 0.
+const C_S_STARTS: [f64; 3] = [0.01, 0.03, 0.1];
+
+/// Coefficients and their standard errors from θ and cov(θ) (delta method).
+fn coeffs(theta: &[f64], cov: &DMatrix<f64>, off: usize, tau: Option<usize>) -> (Coeffs, StdErrs) {
+    let e = |k: usize| theta[k].exp();
+    let var = |a: usize, b: usize| cov[(a, b)];
+    let (f_v, f_c, span, c_s) = (e(off), e(off + 1), e(off + 2), e(off + 3));
+    let c = Coeffs {
+        f_v,
+        f_c,
+        f_s: f_c + span,
+        c_s,
+        tau_s: tau.map(e),
+    };
+    // F_s = e^{θ1} + e^{θ2}: var = f_c² σ11 + span² σ22 + 2 f_c span σ12.
+    let var_fs = f_c * f_c * var(off + 1, off + 1)
+        + span * span * var(off + 2, off + 2)
+        + 2.0 * f_c * span * var(off + 1, off + 2);
+    let se = Coeffs {
+        f_v: f_v * var(off, off).max(0.0).sqrt(),
+        f_c: f_c * var(off + 1, off + 1).max(0.0).sqrt(),
+        f_s: var_fs.max(0.0).sqrt(),
+        c_s: c_s * var(off + 3, off + 3).max(0.0).sqrt(),
+        tau_s: tau.map(|k| e(k) * var(k, k).max(0.0).sqrt()),
+    };
+    (c, se)
+}
+
+/// cov(θ) = σ² (JᵀJ)⁻¹ with σ² = RSS/(n − p).
+fn covariance(j: &DMatrix<f64>, rss: f64) -> DMatrix<f64> {
+    let (n, p) = j.shape();
+    let sigma2 = rss / (n.saturating_sub(p)).max(1) as f64;
+    let jtj = j.transpose() * j;
+    jtj.try_inverse()
+        .map(|inv| inv * sigma2)
+        .unwrap_or_else(|| DMatrix::from_element(p, p, f64::NAN))
+}
+
+/// R², RMSE and NRMSE (RMSE over the range of the measured force) of one direction.
+fn quality(points: &[&Point], residuals: &[f64]) -> (f64, f64, f64) {
+    let n = points.len().max(1) as f64;
+    let mean = points.iter().map(|p| p.f).sum::<f64>() / n;
+    let ss_tot: f64 = points.iter().map(|p| (p.f - mean).powi(2)).sum();
+    let ss_res: f64 = residuals.iter().map(|r| r * r).sum();
+    let (lo, hi) = points
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p.f), h.max(p.f)));
+    let rmse = (ss_res / n).sqrt();
+    (
+        1.0 - ss_res / ss_tot.max(f64::MIN_POSITIVE),
+        rmse,
+        rmse / (hi - lo).max(f64::MIN_POSITIVE),
+    )
+}
+
+fn side(points: &[&Point], residuals: &[f64], c: Coeffs, se: StdErrs) -> Side {
+    let (r2, rmse_n, nrmse) = quality(points, residuals);
+    Side {
+        coeffs: c,
+        se,
+        samples: points.len(),
+        r2,
+        rmse_n,
+        nrmse,
+    }
+}
+
+/// Searches from every start on at most this many samples, then refines on all of them.
+const SEARCH_SAMPLES: usize = 20_000;
+
+fn subsample<'a>(points: &[&'a Point]) -> Vec<&'a Point> {
+    let step = points.len().div_ceil(SEARCH_SAMPLES).max(1);
+    points.iter().step_by(step).copied().collect()
+}
+
+/// Levenberg-Marquardt from `theta`; returns the problem at its minimum, its RSS and the
+/// number of evaluations.
+fn minimize<P>(problem: P, rss: impl Fn(&P) -> f64) -> (P, f64, usize)
+where
+    P: LeastSquaresProblem<f64, Dyn, Dyn>,
+{
+    let (problem, report) = LevenbergMarquardt::new().minimize(problem);
+    let r = rss(&problem);
+    (problem, r, report.number_of_evaluations)
+}
+
+pub fn fit_static(data: &FitData, delta: f64) -> FitResult {
+    let mut out = FitResult {
+        delta,
+        ..Default::default()
+    };
+    for up in [true, false] {
+        let points: Vec<&Point> = data.points.iter().filter(|p| p.up() == up).collect();
+        let search = subsample(&points);
+        let rss = |p: &StaticProblem| p.residuals().map_or(f64::INFINITY, |r| r.norm_squared());
+        let mut best: Option<(f64, DVector<f64>)> = None;
+        for c_s in C_S_STARTS {
+            let problem = StaticProblem {
+                theta: DVector::from_row_slice(&initial(&search, c_s)),
+                points: search.clone(),
+                delta,
+            };
+            let (problem, r, n) = minimize(problem, rss);
+            out.iterations += n;
+            if r.is_finite() && best.as_ref().is_none_or(|(b, _)| r < *b) {
+                best = Some((r, problem.theta));
+            }
+        }
+        let Some((_, theta)) = best else { continue };
+        let (problem, _, n) = minimize(
+            StaticProblem {
+                theta,
+                points,
+                delta,
+            },
+            rss,
+        );
+        out.iterations += n;
+        let residuals = problem.residuals().unwrap_or_else(|| DVector::zeros(0));
+        let j = problem.jacobian().unwrap_or_else(|| DMatrix::zeros(0, 4));
+        let rss = residuals.norm_squared();
+        let cov = covariance(&j, rss);
+        let (c, se) = coeffs(problem.theta.as_slice(), &cov, 0, None);
+        let s = side(&problem.points, residuals.as_slice(), c, se);
+        if up {
+            out.up = s;
+        } else {
+            out.down = s;
+        }
+    }
+    out
+}
+
+pub fn fit_memory(data: &FitData, delta: f64) -> FitResult {
+    // Start from the same first guesses as the static fit (a static fit of hysteretic data is
+    // biased, sometimes degenerate) with a few C_s and lags of 10 ms; search on a subsample,
+    // refine on every sample.
+    let all: Vec<&Point> = data.points.iter().collect();
+    let search = subsample(&all);
+    let up: Vec<&Point> = search.iter().copied().filter(|p| p.up()).collect();
+    let down: Vec<&Point> = search.iter().copied().filter(|p| !p.up()).collect();
+    let rss = |p: &MemoryProblem| p.residuals_with(p.theta.as_slice()).norm_squared();
+    let mut best: Option<(f64, DVector<f64>)> = None;
+    let mut evaluations = 0;
+    for c_s in C_S_STARTS {
+        let mut theta = Vec::with_capacity(10);
+        theta.extend(initial(&up, c_s));
+        theta.extend(initial(&down, c_s));
+        theta.extend([0.01f64.ln(), 0.01f64.ln()]);
+        let problem = MemoryProblem {
+            data,
+            points: search.clone(),
+            theta: DVector::from_vec(theta),
+            delta,
+        };
+        let (problem, r, n) = minimize(problem, rss);
+        evaluations += n;
+        if r.is_finite() && best.as_ref().is_none_or(|(b, _)| r < *b) {
+            best = Some((r, problem.theta));
+        }
+    }
+    let Some((_, theta)) = best else {
+        return fit_static(data, delta);
+    };
+    let (problem, _, n) = minimize(
+        MemoryProblem {
+            data,
+            points: all,
+            theta,
+            delta,
+        },
+        rss,
+    );
+    evaluations += n;
+    let th: Vec<f64> = problem.theta.iter().copied().collect();
+    let residuals = problem.residuals_with(&th);
+    let j = problem.jacobian().unwrap_or_else(|| DMatrix::zeros(0, 10));
+    let cov = covariance(&j, residuals.norm_squared());
+    let mut out = FitResult {
+        delta,
+        iterations: evaluations,
+        ..Default::default()
+    };
+    for up in [true, false] {
+        let idx: Vec<usize> = (0..data.points.len())
+            .filter(|&i| data.points[i].up() == up)
+            .collect();
+        let points: Vec<&Point> = idx.iter().map(|&i| &data.points[i]).collect();
+        let res: Vec<f64> = idx.iter().map(|&i| residuals[i]).collect();
+        let (off, tau) = if up { (0, 8) } else { (4, 9) };
+        let (c, se) = coeffs(&th, &cov, off, Some(tau));
+        let s = side(&points, &res, c, se);
+        if up {
+            out.up = s;
+        } else {
+            out.down = s;
+        }
+    }
+    out
+}

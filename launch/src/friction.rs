@@ -1,0 +1,81 @@
+//! `eha friction-id fit`: identify friction from logged experiments and write the friction
+//! file that a rig file's `controller.estimate.file` names.
+
+use eha_friction_id::{Mapping, Model, Options};
+use eha_rig::RigFile;
+use eha_rig::config::ReferenceConfig;
+
+use crate::cli::FrictionFitArgs;
+use crate::exit::Failure;
+
+fn usage(e: impl std::fmt::Display) -> Failure {
+    Failure::Usage(e.to_string())
+}
+
+/// The rig whose actuator turns pressures into forces: `--rig`, else the sidecar of a run
+/// folder.
+fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
+    if let Some(path) = &args.rig {
+        return RigFile::load(path, &[]).map_err(usage);
+    }
+    let first = &args.logs[0];
+    if first.is_dir() && first.join("run.toml").exists() {
+        return eha_recorder::sidecar_rig(first).map_err(Failure::Usage);
+    }
+    Err(Failure::Usage(format!(
+        "{}: no run.toml beside the log; pass --rig RIG (its [actuator] gives the piston area and mass)",
+        first.display()
+    )))
+}
+
+pub fn fit(args: &FrictionFitArgs) -> Result<(), Failure> {
+    let rig = rig_for(args)?;
+    let maps = args
+        .map
+        .iter()
+        .map(|m| Mapping::parse(m))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(usage)?;
+    let skip_s = args.skip.unwrap_or(match &rig.reference {
+        ReferenceConfig::Sine { ramp, .. } | ReferenceConfig::MultiSine { ramp, .. } => *ramp,
+        _ => 0.0,
+    });
+    let opts = Options {
+        logs: args.logs.clone(),
+        model: match args.model.as_str() {
+            "static" => Model::Static,
+            "memory" => Model::Memory,
+            other => return Err(usage(format!("--model {other}: must be static or memory"))),
+        },
+        maps,
+        skip_s,
+        v_min: args.v_min,
+        settle_m: args.settle,
+        sg_window: args.sg_window,
+        sg_order: args.sg_order,
+        delta: args.delta,
+        rig,
+    };
+    let outcome = eha_friction_id::run(&opts).map_err(usage)?;
+    print!("{}", outcome.report());
+    let file = outcome.friction_file();
+    let text = toml::to_string(&file).map_err(|e| Failure::Runtime(e.into()))?;
+    std::fs::write(&args.out, text).map_err(|e| usage(format!("{}: {e}", args.out.display())))?;
+    println!("wrote {}", args.out.display());
+    if let Some(dir) = &args.plot {
+        std::fs::create_dir_all(dir).map_err(|e| usage(format!("{}: {e}", dir.display())))?;
+        eha_friction_id::plots::fig2(&dir.join("fig2.png"), &outcome).map_err(usage)?;
+        eha_friction_id::plots::fig3(
+            &dir.join("fig3.png"),
+            &outcome,
+            opts.rig.controller.estimate.gamma,
+        )
+        .map_err(usage)?;
+        println!(
+            "wrote {} and {}",
+            dir.join("fig2.png").display(),
+            dir.join("fig3.png").display()
+        );
+    }
+    Ok(())
+}
