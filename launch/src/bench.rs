@@ -15,7 +15,7 @@ use eha_rig::msg::{CommandSample, SensorSample, TelemetrySample};
 use eha_rig::stats::{Quantiles, RunHistogram};
 use serde::Serialize;
 
-use crate::cli::BenchLoopArgs;
+use crate::cli::{BenchLoopArgs, BenchViewerArgs};
 use crate::exit::Failure;
 
 #[derive(Debug, Serialize)]
@@ -298,6 +298,168 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     );
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&report).map_err(|e| Failure::Runtime(e.into()))?;
+        std::fs::write(path, text)
+            .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
+    }
+    Ok(())
+}
+
+/// Resident memory of a process, bytes.
+fn rss_bytes(pid: i32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// The pid of the stage `stage` of the run in `dir`.
+fn stage_pid(dir: &Path, stage: &str) -> Option<i32> {
+    let needle = dir.display().to_string();
+    for e in std::fs::read_dir("/proc").ok()?.filter_map(|e| e.ok()) {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if cmd.contains(&format!(" {stage} ")) && cmd.contains(&needle) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[derive(Debug, Serialize)]
+struct ViewerBench {
+    machine: String,
+    seconds: f64,
+    /// One entry per pair of runs (without, then with the viewer).
+    without_viewer: Vec<Latency>,
+    with_viewer: Vec<Latency>,
+    /// Median p99 with / median p99 without.
+    ratio_p99: f64,
+    /// (s since start, bytes) of the viewer of the last run.
+    viewer_rss_bytes: Vec<(f64, u64)>,
+    viewer_dropped: u64,
+}
+
+fn median(mut v: Vec<u64>) -> u64 {
+    v.sort_unstable();
+    v.get(v.len() / 2).copied().unwrap_or(0)
+}
+
+pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
+    if !(args.seconds.is_finite() && args.seconds >= 2.0) {
+        return Err(Failure::Usage(format!(
+            "--seconds {}: must be >= 2",
+            args.seconds
+        )));
+    }
+    if args.runs == 0 {
+        return Err(Failure::Usage("--runs 0: must be >= 1".into()));
+    }
+    RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    let run = || -> anyhow::Result<ViewerBench> {
+        let tmp = std::env::temp_dir().join(format!("eha-bench-viewer-{}", std::process::id()));
+        let secs = args.seconds.to_string();
+        let mut bench = ViewerBench {
+            machine: machine(),
+            seconds: args.seconds,
+            without_viewer: Vec::new(),
+            with_viewer: Vec::new(),
+            ratio_p99: 0.0,
+            viewer_rss_bytes: Vec::new(),
+            viewer_dropped: 0,
+        };
+        // Interleaved pairs, so that slow drifts of the machine hit both alike.
+        for k in 0..args.runs {
+            eprintln!(
+                "pair {}/{}: {secs} s without the viewer, then {secs} s with it ...",
+                k + 1,
+                args.runs
+            );
+            let bare = run_rig(
+                &args.rig,
+                &tmp.join("bare"),
+                &["--duration", &secs, "--set", "viewer.mode=off"],
+            )?;
+            bench.without_viewer.push(quantiles_of(&bare).into());
+            let dir = tmp.join("viewer");
+            let _ = std::fs::remove_dir_all(&dir);
+            let mut child = Command::new(exe()?)
+                .arg("up")
+                .arg(&args.rig)
+                .arg("--out")
+                .arg(&dir)
+                .args(["--duration", &secs, "--set", "viewer.mode=save"])
+                .stdout(Stdio::null())
+                .spawn()?;
+            let t0 = std::time::Instant::now();
+            let mut rss = Vec::new();
+            let mut pid = None;
+            while child.try_wait()?.is_none() {
+                if pid.is_none() {
+                    pid = stage_pid(&dir, "viewer");
+                }
+                if let Some(bytes) = pid.and_then(rss_bytes) {
+                    let t = t0.elapsed().as_secs_f64();
+                    let every = (args.seconds / 10.0).max(1.0);
+                    if rss
+                        .last()
+                        .is_none_or(|(last, _): &(f64, u64)| t - last >= every)
+                    {
+                        rss.push((t, bytes));
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let with: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("station.json"))?)?;
+            let viewer: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("viewer.json"))?)?;
+            bench.with_viewer.push(quantiles_of(&with).into());
+            bench.viewer_rss_bytes = rss;
+            bench.viewer_dropped = viewer["dropped"].as_u64().unwrap_or(0);
+        }
+        let _ = std::fs::remove_dir_all(&tmp);
+        let a = median(bench.without_viewer.iter().map(|l| l.p99_ns).collect());
+        let b = median(bench.with_viewer.iter().map(|l| l.p99_ns).collect());
+        bench.ratio_p99 = b as f64 / a.max(1) as f64;
+        Ok(bench)
+    };
+    let r = run().map_err(Failure::Runtime)?;
+    let us = |ns: u64| ns as f64 / 1e3;
+    println!("machine: {}", r.machine);
+    println!(
+        "round trip, {} pair(s) of {} s real-time runs   p50 µs   p99 µs   p99.9 µs   max µs",
+        r.without_viewer.len(),
+        r.seconds
+    );
+    for (k, (a, b)) in r.without_viewer.iter().zip(&r.with_viewer).enumerate() {
+        for (name, l) in [("without viewer", a), ("with viewer", b)] {
+            println!(
+                "  {} {name:<15} {:>30.1} {:>8.1} {:>10.1} {:>8.1}",
+                k + 1,
+                us(l.p50_ns),
+                us(l.p99_ns),
+                us(l.p999_ns),
+                us(l.max_ns)
+            );
+        }
+    }
+    println!("  median p99 ratio (with / without): {:.2}", r.ratio_p99);
+    println!(
+        "viewer resident memory (last run): {}; samples it missed: {}",
+        r.viewer_rss_bytes
+            .iter()
+            .map(|(t, b)| format!("{:.0} s {:.1} MiB", t, *b as f64 / (1 << 20) as f64))
+            .collect::<Vec<_>>()
+            .join(", "),
+        r.viewer_dropped
+    );
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&r).map_err(|e| Failure::Runtime(e.into()))?;
         std::fs::write(path, text)
             .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
     }

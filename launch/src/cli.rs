@@ -43,6 +43,8 @@ pub enum Cmd {
         #[command(subcommand)]
         cmd: BenchCmd,
     },
+    /// Live view of a running rig in rerun (started by `eha up` when `[viewer]` asks for it).
+    Viewer(ViewerArgs),
     /// Stage: the plant emulator as the rig's station (started by `eha up`).
     Plant(StageArgs),
     /// Stage: the controller process (started by `eha up`).
@@ -105,6 +107,28 @@ pub struct StageArgs {
     #[arg(long)]
     pub lockstep: bool,
     /// Folder for this stage's files (logs, report).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ViewerArgs {
+    /// The rig's file (its Ts turns ticks into sample time; `--rig-id` picks the rig).
+    #[command(flatten)]
+    pub rig: RigArgs,
+    /// Start a local rerun viewer (needs `rerun` 0.36 on PATH).
+    #[arg(long, conflicts_with_all = ["connect", "save"])]
+    pub spawn: bool,
+    /// Stream to a rerun viewer over gRPC, e.g. rerun+http://HOST:9876/proxy.
+    #[arg(long, value_name = "URL", conflicts_with = "save")]
+    pub connect: Option<String>,
+    /// Write the recording to a file (open it with `rerun FILE.rrd`).
+    #[arg(long, value_name = "FILE.rrd")]
+    pub save: Option<PathBuf>,
+    /// Display rate of every series, Hz (default: the rig's viewer.rate).
+    #[arg(long, value_name = "HZ")]
+    pub rate: Option<f64>,
+    /// Folder for viewer.json (and run.rrd when saving without --save).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }
@@ -174,6 +198,9 @@ pub enum BenchCmd {
     /// Station-to-controller round trip over iceoryx2 and over Unix sockets, and the lockstep
     /// real-time factor of the default rig.
     Loop(BenchLoopArgs),
+    /// The loop's round-trip p99 with and without the viewer attached (the same rig, one run
+    /// each), and the viewer's resident memory over the run.
+    Viewer(BenchViewerArgs),
     /// The Unix-socket peer of `bench loop` (started by it).
     #[command(hide = true)]
     UdsPeer {
@@ -181,6 +208,22 @@ pub enum BenchCmd {
         theirs: PathBuf,
         rig: PathBuf,
     },
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BenchViewerArgs {
+    /// Seconds per run.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Pairs of runs (without, then with the viewer), interleaved.
+    #[arg(long, default_value_t = 3)]
+    pub runs: u32,
+    /// Also write the results as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Rig file.
+    #[arg(long, default_value = "launch/emulator.toml")]
+    pub rig: PathBuf,
 }
 
 #[derive(Args, Debug, Clone)]

@@ -56,8 +56,12 @@ fn main() {
             cmd: BenchCmd::Loop(args),
         } => bench::bench_loop(args),
         Cmd::Bench {
+            cmd: BenchCmd::Viewer(args),
+        } => bench::bench_viewer(args),
+        Cmd::Bench {
             cmd: BenchCmd::UdsPeer { ours, theirs, rig },
         } => bench::uds_peer(ours, theirs, rig),
+        Cmd::Viewer(args) => stages::viewer(args),
         Cmd::Plant(args) => stages::plant(args),
         Cmd::Controller(args) => stages::controller(args),
         Cmd::Recorder(args) => stages::recorder(args),

@@ -112,3 +112,47 @@ pub fn recorder(args: &StageArgs) -> Result<(), Failure> {
     tracing::info!(rows = report.rows, gaps = report.seq_gaps, "recorder done");
     Ok(())
 }
+
+/// `eha viewer`: the live view in rerun.
+pub fn viewer(args: &crate::cli::ViewerArgs) -> Result<(), Failure> {
+    use eha_rig::config::ViewerMode;
+    use eha_viewer::live::{Options, Sink};
+    let rig = load_rig(&args.rig)?;
+    let dir = args.out.clone().unwrap_or_else(|| PathBuf::from("."));
+    let save_default = || Sink::Save(dir.join("run.rrd"));
+    let sink = if args.spawn {
+        Sink::Spawn
+    } else if let Some(url) = &args.connect {
+        Sink::Connect(url.clone())
+    } else if let Some(file) = &args.save {
+        Sink::Save(file.clone())
+    } else {
+        match rig.viewer.mode {
+            ViewerMode::Spawn => Sink::Spawn,
+            ViewerMode::Connect => Sink::Connect(rig.viewer.url.clone()),
+            ViewerMode::Auto if eha_viewer::matching_viewer().is_some() => Sink::Spawn,
+            _ => save_default(),
+        }
+    };
+    let rate = args.rate.unwrap_or(rig.viewer.rate);
+    if !(rate.is_finite() && rate > 0.0) {
+        return Err(Failure::Usage(format!("--rate {rate}: must be > 0 Hz")));
+    }
+    // The viewer must never take a core from the loop: it runs when nothing else wants one.
+    if !eha_rig::clock::idle_priority() {
+        tracing::warn!("viewer: SCHED_IDLE refused; it runs at normal priority");
+    }
+    let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
+    let bus = Bus::open(&rig.rig.id, "viewer").map_err(|e| Failure::Runtime(e.into()))?;
+    let opts = Options {
+        sink,
+        rate_hz: rate,
+        ts: rig.rig.ts,
+    };
+    let report = eha_viewer::live::run(&bus, &opts, &shutdown, || announce_ready("viewer"))
+        .map_err(|e| Failure::Runtime(e.into()))?;
+    if args.out.is_some() {
+        write_json(&dir, "viewer.json", &report).map_err(Failure::Runtime)?;
+    }
+    Ok(())
+}

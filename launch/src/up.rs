@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use eha_rig::RigFile;
-use eha_rig::config::RestartPolicy;
+use eha_rig::config::{RestartPolicy, ViewerMode};
 use eha_rig::shutdown::Shutdown;
 
 use crate::cli::UpArgs;
@@ -31,6 +31,8 @@ struct Stage {
     child: Child,
     restarts: u32,
     ready: mpsc::Receiver<()>,
+    /// Exited and judged (an optional stage the rig runs on without).
+    gone: bool,
 }
 
 /// What ended the run.
@@ -50,23 +52,36 @@ struct Launcher {
     out: PathBuf,
     lockstep: bool,
     duration: f64,
+    /// The viewer's sink flags (`--save FILE`, `--spawn`, `--connect URL`).
+    viewer: Vec<String>,
 }
 
 impl Launcher {
+    /// Each stage's own flags besides the rig file and the run folder.
+    fn stage_args(&self, name: &str) -> Vec<String> {
+        let mut args = Vec::new();
+        if name == "plant" {
+            args.extend(["--duration".to_string(), self.duration.to_string()]);
+        }
+        if self.lockstep && (name == "plant" || name == "controller") {
+            args.push("--lockstep".into());
+        }
+        if name == "viewer" {
+            args.extend(self.viewer.iter().cloned());
+        }
+        args
+    }
+
     fn spawn(&self, name: &'static str, restarts: u32) -> anyhow::Result<Stage> {
         let mut cmd = Command::new(&self.exe);
         cmd.arg(name)
             .arg(&self.rig_path)
             .arg("--out")
             .arg(&self.out)
-            .arg("--duration")
-            .arg(self.duration.to_string())
+            .args(self.stage_args(name))
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
-        if self.lockstep {
-            cmd.arg("--lockstep");
-        }
         // Own process group: a Ctrl-C in the terminal reaches only the launcher, which stops
         // the stages in order. If the launcher itself dies, the kernel sends SIGTERM to its
         // stages (PR_SET_PDEATHSIG), so none is left running.
@@ -99,6 +114,7 @@ impl Launcher {
             child,
             restarts,
             ready: rx,
+            gone: false,
         })
     }
 
@@ -156,6 +172,30 @@ fn terminate(stage: &mut Stage, grace: Duration) -> Option<ExitStatus> {
     stage.child.wait().ok()
 }
 
+/// The viewer stage's sink for the rig's `[viewer]` mode, and what to tell the user at the end.
+fn viewer_sink(rig: &RigFile, out: &Path) -> (Vec<String>, Option<String>) {
+    let save = |why: &str| {
+        let file = out.join("run.rrd");
+        (
+            vec!["--save".to_string(), file.display().to_string()],
+            Some(format!("{why}open the run with: rerun {}", file.display())),
+        )
+    };
+    match rig.viewer.mode {
+        ViewerMode::Off => (Vec::new(), None),
+        ViewerMode::Spawn => (vec!["--spawn".into()], None),
+        ViewerMode::Connect => (vec!["--connect".into(), rig.viewer.url.clone()], None),
+        ViewerMode::Save => save(""),
+        ViewerMode::Auto => match eha_viewer::matching_viewer() {
+            Some(_) => (vec!["--spawn".into()], None),
+            None => save(&format!(
+                "no display or no rerun {} viewer on PATH (pip install rerun-sdk=={0}); ",
+                eha_viewer::rerun::build_info().version
+            )),
+        },
+    }
+}
+
 fn default_out(rig: &RigFile) -> PathBuf {
     let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -193,18 +233,23 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let _ = eha_rig::bus::clean_dead_nodes();
 
+    let (viewer, open_hint) = viewer_sink(&rig, &out);
     let launcher = Launcher {
         exe: std::env::current_exe().map_err(|e| Failure::Runtime(e.into()))?,
         rig_path,
         out: out.clone(),
         lockstep: args.lockstep,
         duration,
+        viewer,
     };
     let wall = Instant::now();
     let (end, failures, restarts) = run(&launcher, &rig, &shutdown);
     let summary = summary::build(&out, &rig, restarts, args.lockstep, wall.elapsed())
         .map_err(Failure::Runtime)?;
     summary::print(&summary, &out);
+    if let Some(hint) = open_hint {
+        println!("  {hint}");
+    }
     let mut problems = failures;
     if summary.trips > 0 {
         problems.push(format!("the station tripped ({})", summary.fault));
@@ -231,6 +276,9 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
     if rig.recorder.enabled {
         order.push("recorder");
     }
+    if rig.viewer.mode != ViewerMode::Off {
+        order.push("viewer");
+    }
     order.extend(["controller", "plant"]);
     for name in &order {
         match l.start(name, 0) {
@@ -247,7 +295,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
             break End::Signal;
         }
         let mut ended = None;
-        for stage in stages.iter_mut() {
+        for stage in stages.iter_mut().filter(|s| !s.gone) {
             let Ok(Some(status)) = stage.child.try_wait() else {
                 continue;
             };
@@ -279,6 +327,11 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                         break;
                     }
                 }
+            } else if name == "viewer" {
+                // Nothing depends on the viewer: the rig runs on without it.
+                tracing::warn!("stage viewer died ({}); the rig runs on", describe(status));
+                failures.push(format!("stage viewer died ({})", describe(status)));
+                stage.gone = true;
             } else {
                 // The station notices a dead controller by itself and trips to its safe state
                 // within its watchdog; give it that time before stopping it, so the log shows
@@ -312,6 +365,7 @@ fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
     for (name, grace) in [
         ("plant", Duration::from_secs(5)),
         ("controller", Duration::from_secs(5)),
+        ("viewer", Duration::from_secs(10)),
         ("recorder", Duration::from_secs(60)),
     ] {
         for s in stages.iter_mut().filter(|s| s.name == name) {

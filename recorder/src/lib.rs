@@ -11,7 +11,7 @@ pub mod table;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use eha_rig::bus::{BUFFER, Bus, BusError, Subscriber};
+use eha_rig::bus::{BUFFER, Bus, BusError, Reader, Subscriber};
 use eha_rig::msg::Message;
 use eha_rig::shutdown::Shutdown;
 use eha_rig::{CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample};
@@ -206,11 +206,11 @@ pub fn run(
     on_ready: impl FnOnce(),
 ) -> Result<RecorderReport, RecorderError> {
     let ports = Ports {
-        sensor: bus.subscriber(BUFFER, false)?,
-        command: bus.subscriber(BUFFER, false)?,
-        telemetry: bus.subscriber(BUFFER, false)?,
-        truth: bus.subscriber(BUFFER, false)?,
-        status: bus.subscriber(BUFFER, false)?,
+        sensor: bus.subscriber(BUFFER, false, Reader::Every)?,
+        command: bus.subscriber(BUFFER, false, Reader::Every)?,
+        telemetry: bus.subscriber(BUFFER, false, Reader::Every)?,
+        truth: bus.subscriber(BUFFER, false, Reader::Every)?,
+        status: bus.subscriber(BUFFER, false, Reader::Every)?,
     };
     write_sidecar(
         &opts.out,

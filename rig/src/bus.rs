@@ -6,6 +6,7 @@
 //! `eha/<rig-id>/<topic>`; the event service that wakes blocked readers is
 //! `eha/<rig-id>/<topic>/event`.
 
+use std::sync::{Arc, RwLock};
 use std::time::Duration;
 
 use iceoryx2::config::Config;
@@ -71,9 +72,29 @@ pub fn iox_config() -> Result<Config, BusError> {
 pub enum Delivery {
     /// Drop the sample for that subscriber (real time: the loop never waits for a logger).
     Lossy,
-    /// Wait until the subscriber makes room (lockstep: no sample is lost), but never longer
-    /// than [`LOSSLESS_PATIENCE`] or past a shutdown request (a dead subscriber).
+    /// Wait until a [`Reader::Every`] subscriber makes room (lockstep: the recorder loses no
+    /// sample), but never longer than [`LOSSLESS_PATIENCE`] or past a shutdown request (a dead
+    /// subscriber). [`Reader::BestEffort`] subscribers (the viewer) are never waited for.
     Lossless(crate::shutdown::Shutdown),
+}
+
+/// What a subscriber asks of the publishers when its queue is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reader {
+    /// Every sample: lockstep publishers wait for room.
+    Every,
+    /// Best effort: a full queue drops samples, whatever the mode (the viewer, status tools).
+    BestEffort,
+}
+
+impl Reader {
+    /// The port name that tells publishers which kind of reader this is.
+    fn port_name(self) -> &'static str {
+        match self {
+            Reader::Every => "every",
+            Reader::BestEffort => "best-effort",
+        }
+    }
 }
 
 impl Delivery {
@@ -220,12 +241,19 @@ impl Bus {
     ) -> Result<Publisher<M>, BusError> {
         let service = self.service::<M>()?;
         let builder = service.publisher_builder();
+        let best_effort: Arc<RwLock<Vec<u128>>> = Arc::default();
         let builder = match delivery {
             Delivery::Lossy => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
             Delivery::Lossless(shutdown) => {
                 let shutdown = shutdown.clone();
+                let best_effort = best_effort.clone();
                 builder.set_backpressure_handler(move |info: &BackpressureInfo| {
-                    if shutdown.requested() || info.elapsed_time > LOSSLESS_PATIENCE {
+                    let drop = shutdown.requested()
+                        || info.elapsed_time > LOSSLESS_PATIENCE
+                        || best_effort
+                            .read()
+                            .map_or(true, |ids| ids.contains(&info.receiver_port_id));
+                    if drop {
                         BackpressureAction::DiscardData
                     } else {
                         std::thread::yield_now();
@@ -250,7 +278,9 @@ impl Bus {
         Ok(Publisher {
             port,
             notifier,
-            _service: service,
+            service,
+            best_effort,
+            known_subscribers: std::cell::Cell::new(usize::MAX),
         })
     }
 
@@ -260,11 +290,17 @@ impl Bus {
         &self,
         buffer: usize,
         wake: bool,
+        reader: Reader,
     ) -> Result<Subscriber<M>, BusError> {
         let service = self.service::<M>()?;
+        let name: PortName = reader
+            .port_name()
+            .try_into()
+            .map_err(|e| iox("port name", e))?;
         let port = service
             .subscriber_builder()
             .buffer_size(buffer.clamp(1, BUFFER))
+            .name(&name)
             .create()
             .map_err(|e| iox(format!("subscriber on {}", M::TOPIC), e))?;
         let listener = if wake {
@@ -303,12 +339,38 @@ fn layout_value<M: Message>() -> String {
 pub struct Publisher<M: Message> {
     port: IoxPublisher<Ipc, M, ()>,
     notifier: Option<IoxNotifier<Ipc>>,
-    _service: PubSub<Ipc, M, ()>,
+    service: PubSub<Ipc, M, ()>,
+    /// Port ids of the connected best-effort readers, for the backpressure handler.
+    best_effort: Arc<RwLock<Vec<u128>>>,
+    known_subscribers: std::cell::Cell<usize>,
 }
 
 impl<M: Message> Publisher<M> {
+    /// Keeps the list of best-effort readers current (looked up again only when the number of
+    /// subscribers changes).
+    fn refresh_readers(&self) {
+        let config = self.service.dynamic_config();
+        let n = config.number_of_subscribers();
+        if n == self.known_subscribers.get() {
+            return;
+        }
+        self.known_subscribers.set(n);
+        let mut ids = Vec::new();
+        let wanted = Reader::BestEffort.port_name();
+        config.list_subscribers(|details| {
+            if details.subscriber_name.as_str() == wanted {
+                ids.push(details.subscriber_id.value());
+            }
+            CallbackProgression::Continue
+        });
+        if let Ok(mut guard) = self.best_effort.write() {
+            *guard = ids;
+        }
+    }
+
     /// Copies `sample` into shared memory and delivers it to every subscriber.
     pub fn send(&self, sample: &M) -> Result<(), BusError> {
+        self.refresh_readers();
         self.port
             .send_copy(*sample)
             .map_err(|e| iox(format!("send on {}", M::TOPIC), e))?;
@@ -372,7 +434,7 @@ impl<M: Message> Subscriber<M> {
 impl<M: Message> Publisher<M> {
     /// Number of subscribers connected to the topic.
     pub fn subscribers(&self) -> usize {
-        self._service.dynamic_config().number_of_subscribers()
+        self.service.dynamic_config().number_of_subscribers()
     }
 }
 

@@ -43,6 +43,15 @@ pub fn cpu_time_s() -> f64 {
     tv(u.ru_utime) + tv(u.ru_stime)
 }
 
+/// Puts this thread (and the threads it starts later) in the SCHED_IDLE class: it runs only on
+/// a core nothing else wants and never preempts the loop when it wakes up. For stages that
+/// may fall behind (the viewer). Any process may lower itself; returns false if refused.
+pub fn idle_priority() -> bool {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler on this thread with a parameter we own.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) == 0 }
+}
+
 /// Asks the kernel for 1 ns timer slack on this thread (the default 50 µs would be added to
 /// every sleep of a 200 µs tick). Returns false if refused.
 pub fn tight_timer_slack() -> bool {

@@ -774,6 +774,42 @@ impl RecorderConfig {
     }
 }
 
+/// How `eha up` shows a run in rerun.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ViewerMode {
+    /// No viewer stage.
+    Off,
+    /// Spawn a viewer when a `rerun` binary of the SDK's version is on PATH, else save
+    /// `DIR/run.rrd`.
+    Auto,
+    Spawn,
+    Save,
+    /// Stream to `url` over gRPC (a viewer on another machine).
+    Connect,
+}
+
+/// The rig file's `[viewer]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewerConfig {
+    pub mode: ViewerMode,
+    /// Display rate of every series, Hz.
+    pub rate: f64,
+    /// gRPC address of a running viewer, for `connect`.
+    pub url: String,
+}
+
+impl Default for ViewerConfig {
+    fn default() -> Self {
+        Self {
+            mode: ViewerMode::Off,
+            rate: 500.0,
+            url: "rerun+http://127.0.0.1:9876/proxy".into(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RestartPolicy {
@@ -818,7 +854,7 @@ impl Default for ProcessConfig {
 }
 
 /// The stages a rig file may configure in `[process.<name>]`.
-pub const STAGES: &[&str] = &["plant", "controller", "recorder"];
+pub const STAGES: &[&str] = &["plant", "controller", "recorder", "viewer"];
 
 /// A whole rig.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -831,6 +867,7 @@ pub struct RigFile {
     pub reference: ReferenceConfig,
     pub station: StationConfig,
     pub recorder: RecorderConfig,
+    pub viewer: ViewerConfig,
     pub process: BTreeMap<String, ProcessConfig>,
     /// Free-form notes (who, what specimen); carried into the run's sidecar.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
@@ -902,6 +939,14 @@ impl RigFile {
         self.reference.validate(self.actuator.x_max)?;
         self.station.validate(self.rig.ts)?;
         self.recorder.validate()?;
+        let rate = self.viewer.rate;
+        if !(rate.is_finite() && rate > 0.0 && rate <= 1.0 / self.rig.ts) {
+            return Err(ParamError {
+                key: "viewer.rate".into(),
+                value: rate,
+                allowed: format!("in (0, {}] Hz (the tick rate)", 1.0 / self.rig.ts),
+            });
+        }
         for (name, p) in &self.process {
             if !STAGES.contains(&name.as_str()) {
                 return Err(ParamError {

@@ -470,7 +470,7 @@ mod tests {
             .publisher::<SensorSample>(false, &crate::bus::Delivery::Lossy)
             .unwrap();
         let other = crate::bus::Bus::open(&id, "b").unwrap();
-        let err = match other.subscriber::<OtherSensor>(4, false) {
+        let err = match other.subscriber::<OtherSensor>(4, false, crate::bus::Reader::Every) {
             Err(e) => e.to_string(),
             Ok(_) => panic!("a subscriber with another layout connected"),
         };
@@ -485,7 +485,11 @@ mod tests {
         );
         assert!(!err.contains('\n'));
         // The same layout connects.
-        assert!(other.subscriber::<SensorSample>(4, false).is_ok());
+        assert!(
+            other
+                .subscriber::<SensorSample>(4, false, crate::bus::Reader::Every)
+                .is_ok()
+        );
     }
 
     #[test]

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{Bus, BusError, Delivery};
+use crate::bus::{Bus, BusError, Delivery, Reader};
 use crate::clock::now_ns;
 use crate::config::WaitStrategy;
 use crate::msg::{CommandSample, SensorSample, TelemetrySample};
@@ -50,7 +50,7 @@ pub fn run(
     on_ready: impl FnOnce(),
     mut step: impl FnMut(&SensorSample, &mut TelemetrySample) -> CommandSample,
 ) -> Result<ReactorReport, BusError> {
-    let sensor = bus.subscriber::<SensorSample>(4, true)?;
+    let sensor = bus.subscriber::<SensorSample>(4, true, Reader::Every)?;
     let command = bus.publisher::<CommandSample>(false, delivery)?;
     let telemetry = bus.publisher::<TelemetrySample>(false, delivery)?;
     on_ready();

@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{Bus, BusError, Delivery, Publisher, Subscriber};
+use crate::bus::{Bus, BusError, Delivery, Publisher, Reader, Subscriber};
 use crate::clock::{now_ns, wait_until_ns};
 use crate::config::StationConfig;
 use crate::msg::{
@@ -105,7 +105,7 @@ fn run_inner(
             None
         },
         status: bus.publisher::<StatusSample>(false, &delivery)?,
-        command: bus.subscriber::<CommandSample>(64, false)?,
+        command: bus.subscriber::<CommandSample>(64, false, Reader::Every)?,
     };
     let cfg = &opts.cfg;
     let ts = opts.ts_ns;

@@ -1,6 +1,9 @@
-//! `eha-viewer`: eha-rig data in rerun.
+//! `eha-viewer`: eha-rig data in rerun, live ([`live`]) or from a study.
 //!
 //! Time is always sample time (from `seq`·Ts), on the timeline [`TIMELINE`]; never wall time.
+
+pub mod blueprint;
+pub mod live;
 
 pub use rerun;
 
@@ -15,7 +18,7 @@ pub enum ViewerError {
     Rerun(String),
 }
 
-fn rr<E: std::fmt::Display>(e: E) -> ViewerError {
+pub(crate) fn rr<E: std::fmt::Display>(e: E) -> ViewerError {
     ViewerError::Rerun(e.to_string())
 }
 
@@ -55,4 +58,26 @@ pub fn save(
     rerun::RecordingStreamBuilder::new(application)
         .save(path)
         .map_err(rr)
+}
+
+/// The `rerun` viewer binary on PATH, if its version matches this SDK's major.minor (a
+/// mismatched viewer cannot read the stream) and there is a display to open it on.
+pub fn matching_viewer() -> Option<String> {
+    let display = ["DISPLAY", "WAYLAND_DISPLAY"]
+        .iter()
+        .any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()));
+    if !display {
+        return None;
+    }
+    let out = std::process::Command::new("rerun")
+        .arg("--version")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let sdk = rerun::build_info().version;
+    let wanted = format!("{}.{}.", sdk.major, sdk.minor);
+    text.split_whitespace()
+        .find(|w| w.starts_with(&wanted))
+        .map(|w| w.to_string())
 }

@@ -1,0 +1,87 @@
+//! The live viewer: a 2 s lockstep run in save mode, the .rrd read back with rerun's own
+//! decoding.
+
+mod common;
+
+use std::collections::BTreeMap;
+
+use arrow::array::{Array, Float64Array, ListArray};
+use common::*;
+use re_log_encoding::Decoder;
+use re_log_types::LogMsg;
+
+/// Entity path → every scalar logged to it, from an .rrd file.
+fn scalars(path: &std::path::Path) -> BTreeMap<String, Vec<f64>> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut out: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for msg in Decoder::<LogMsg>::decode_eager(file).unwrap() {
+        let LogMsg::ArrowMsg(_, msg) = msg.unwrap() else {
+            continue;
+        };
+        let schema = msg.batch.schema();
+        let entity = schema
+            .metadata()
+            .iter()
+            .find(|(k, _)| k.contains("entity_path"))
+            .map(|(_, v)| v.trim_start_matches('/').to_string())
+            .unwrap_or_default();
+        for (i, field) in schema.fields().iter().enumerate() {
+            if !field.name().to_lowercase().contains("scalars") {
+                continue;
+            }
+            let Some(list) = msg.batch.column(i).as_any().downcast_ref::<ListArray>() else {
+                continue;
+            };
+            let values = list.values();
+            let Some(values) = values.as_any().downcast_ref::<Float64Array>() else {
+                continue;
+            };
+            out.entry(entity.clone())
+                .or_default()
+                .extend((0..values.len()).map(|k| values.value(k)));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_saved_run_has_the_series_decimated_with_its_peaks() {
+    let _one = exclusive();
+    let w = World::new("viewer");
+    let o = w.up(
+        "run",
+        &["--lockstep", "--duration", "2", "--set", "viewer.mode=save"],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let dir = w.out("run");
+    let rrd = dir.join("run.rrd");
+    assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("rerun {}", rrd.display())));
+    let series = scalars(&rrd);
+    for entity in eha_viewer::live::entity_paths() {
+        if entity == "station/log" {
+            continue;
+        }
+        assert!(
+            series.contains_key(entity),
+            "{entity} missing; have {:?}",
+            series.keys()
+        );
+    }
+    // 10 000 ticks at 500 Hz: 1000 bins of 10 ticks; min and max of each for e and i_v.
+    assert_eq!(series["tracking/x"].len(), 1000);
+    assert_eq!(series["friction/f_friction"].len(), 1000);
+    let e = &series["tracking/e"];
+    assert!((1900..=2000).contains(&e.len()), "{}", e.len());
+    assert!((1900..=2000).contains(&series["actuator/i_v"].len()));
+    let peak = e.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    let s = summary(&dir);
+    assert_eq!(peak, s["tracking_error_m"]["peak"].as_f64().unwrap());
+    let i_peak = series["actuator/i_v"]
+        .iter()
+        .map(|v| v.abs())
+        .fold(0.0, f64::max);
+    assert_eq!(i_peak, s["current_a"]["peak"].as_f64().unwrap());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("viewer.json")).unwrap()).unwrap();
+    assert_eq!(report["dropped"], 0);
+}

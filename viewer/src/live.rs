@@ -1,0 +1,433 @@
+//! The viewer stage: subscribes to every topic as a best-effort reader (it can fall behind or
+//! die without touching the loop), decimates each series to a display rate, and sends it to
+//! rerun in batches on the sample-time timeline.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use eha_rig::bus::{BUFFER, Bus, BusError, Reader, Subscriber};
+use eha_rig::msg::{StationState, fault};
+use eha_rig::shutdown::Shutdown;
+use eha_rig::{CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample};
+use rerun::RecordingStream;
+use serde::{Deserialize, Serialize};
+
+use crate::{TIMELINE, ViewerError, blueprint, name_series, rr, send_series};
+
+/// Where the recording goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Sink {
+    /// Start a local `rerun` viewer (the binary must be on PATH).
+    Spawn,
+    /// Stream to a viewer over gRPC (`rerun+http://HOST:9876/proxy`).
+    Connect(String),
+    /// Write an `.rrd` file.
+    Save(PathBuf),
+}
+
+pub struct Options {
+    pub sink: Sink,
+    /// Display rate of every series, Hz.
+    pub rate_hz: f64,
+    /// Control tick, s (sample time is `seq`·Ts).
+    pub ts: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ViewerReport {
+    /// Samples read per topic.
+    pub samples: u64,
+    /// Samples the viewer missed (its queues overflowed), over all topics.
+    pub dropped: u64,
+    /// Points sent to rerun after decimation.
+    pub points: u64,
+    pub sink: String,
+    /// CPU time of the viewer process, s.
+    pub cpu_s: f64,
+}
+
+/// How a series reduces the samples of one display bin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Reduce {
+    /// The bin's minimum and maximum, at their own times (no peak disappears).
+    Extremes,
+    /// The bin's last sample.
+    Last,
+    /// The bin's largest value (flags, compute time).
+    Max,
+}
+
+/// One displayed series: decimates by bins of `ticks` samples and buffers points for a batch.
+struct Series {
+    entity: &'static str,
+    reduce: Reduce,
+    ticks: u64,
+    bin: Option<u64>,
+    lo: (u64, f64),
+    hi: (u64, f64),
+    last: (u64, f64),
+    t: Vec<f64>,
+    v: Vec<f64>,
+}
+
+impl Series {
+    fn new(entity: &'static str, reduce: Reduce, ticks: u64) -> Self {
+        Self {
+            entity,
+            reduce,
+            ticks,
+            bin: None,
+            lo: (0, f64::INFINITY),
+            hi: (0, f64::NEG_INFINITY),
+            last: (0, 0.0),
+            t: Vec::new(),
+            v: Vec::new(),
+        }
+    }
+
+    fn push(&mut self, seq: u64, value: f64, ts: f64) {
+        if !value.is_finite() {
+            return;
+        }
+        let bin = seq / self.ticks;
+        if self.bin.is_some_and(|b| b != bin) {
+            self.close_bin(ts);
+        }
+        self.bin = Some(bin);
+        if value < self.lo.1 {
+            self.lo = (seq, value);
+        }
+        if value > self.hi.1 {
+            self.hi = (seq, value);
+        }
+        self.last = (seq, value);
+    }
+
+    fn close_bin(&mut self, ts: f64) {
+        if self.bin.is_none() {
+            return;
+        }
+        let mut put = |(seq, v): (u64, f64)| {
+            self.t.push(seq as f64 * ts);
+            self.v.push(v);
+        };
+        match self.reduce {
+            Reduce::Extremes => {
+                let (a, b) = if self.lo.0 <= self.hi.0 {
+                    (self.lo, self.hi)
+                } else {
+                    (self.hi, self.lo)
+                };
+                put(a);
+                if b.0 != a.0 {
+                    put(b);
+                }
+            }
+            Reduce::Last => put(self.last),
+            Reduce::Max => put(self.hi),
+        }
+        self.bin = None;
+        self.lo = (0, f64::INFINITY);
+        self.hi = (0, f64::NEG_INFINITY);
+    }
+
+    /// Sends the buffered points in one batch.
+    fn flush(&mut self, rec: &RecordingStream) -> Result<u64, ViewerError> {
+        let n = self.t.len() as u64;
+        if n > 0 {
+            send_series(rec, self.entity, &self.t, &self.v)?;
+            self.t.clear();
+            self.v.clear();
+        }
+        Ok(n)
+    }
+}
+
+/// The series, their entity paths and legends. Values are SI (m, m/s, A, Pa, N, s).
+const SERIES: &[(&str, &str, Reduce)] = &[
+    ("tracking/x", "x, LVDT (m)", Reduce::Last),
+    ("tracking/x_d", "x_d, reference (m)", Reduce::Last),
+    (
+        "tracking/e",
+        "e = x − x_d (m), bin min/max",
+        Reduce::Extremes,
+    ),
+    (
+        "actuator/i_v",
+        "i_v, valve current (A), bin min/max",
+        Reduce::Extremes,
+    ),
+    ("actuator/saturated", "current saturated (1)", Reduce::Max),
+    ("actuator/p_b", "p_b, bottom chamber (Pa)", Reduce::Last),
+    ("actuator/p_t", "p_t, top chamber (Pa)", Reduce::Last),
+    ("actuator/p_l", "p_L = p_b − p_t (Pa)", Reduce::Last),
+    (
+        "friction/f_hat",
+        "F̂_f, controller estimate (N)",
+        Reduce::Last,
+    ),
+    (
+        "friction/f_friction",
+        "F_f, emulator truth (N)",
+        Reduce::Last,
+    ),
+    (
+        "friction/v_hat",
+        "v̂, estimated velocity (m/s)",
+        Reduce::Last,
+    ),
+    ("friction/v", "v, emulator truth (m/s)", Reduce::Last),
+    (
+        "timing/compute_s",
+        "controller compute time (s), bin max",
+        Reduce::Max,
+    ),
+    ("timing/rtt_p50_s", "loop round trip p50 (s)", Reduce::Last),
+    ("timing/rtt_p99_s", "loop round trip p99 (s)", Reduce::Last),
+    ("timing/rtt_max_s", "loop round trip max (s)", Reduce::Last),
+    (
+        "timing/deadline_misses",
+        "deadline misses (count)",
+        Reduce::Last,
+    ),
+    (
+        "timing/viewer_dropped",
+        "samples the viewer missed (count)",
+        Reduce::Last,
+    ),
+];
+
+/// The entity paths this stage logs (for tests and tools).
+pub fn entity_paths() -> Vec<&'static str> {
+    SERIES.iter().map(|s| s.0).chain(["station/log"]).collect()
+}
+
+struct Ports {
+    sensor: Subscriber<SensorSample>,
+    command: Subscriber<CommandSample>,
+    telemetry: Subscriber<TelemetrySample>,
+    truth: Subscriber<TruthSample>,
+    status: Subscriber<StatusSample>,
+}
+
+/// Counts the samples a topic lost between two reads.
+#[derive(Default)]
+struct Gaps {
+    last: Option<u64>,
+    missed: u64,
+}
+
+impl Gaps {
+    fn see(&mut self, seq: u64) {
+        if let Some(l) = self.last
+            && seq > l + 1
+        {
+            self.missed += seq - l - 1;
+        }
+        self.last = Some(self.last.map_or(seq, |l| l.max(seq)));
+    }
+}
+
+fn open(sink: &Sink) -> Result<RecordingStream, ViewerError> {
+    let builder = rerun::RecordingStreamBuilder::new("eha-rig").with_blueprint(blueprint::live());
+    match sink {
+        Sink::Save(path) => builder.save(path).map_err(rr),
+        Sink::Spawn => builder.spawn().map_err(rr),
+        Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(rr),
+    }
+}
+
+/// Runs until `shutdown`, then sends what it holds and closes the recording.
+pub fn run(
+    bus: &Bus,
+    opts: &Options,
+    shutdown: &Shutdown,
+    on_ready: impl FnOnce(),
+) -> Result<ViewerReport, ViewerError> {
+    let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
+    let ports = Ports {
+        sensor: bus
+            .subscriber(BUFFER, false, Reader::BestEffort)
+            .map_err(bus_err)?,
+        command: bus
+            .subscriber(BUFFER, false, Reader::BestEffort)
+            .map_err(bus_err)?,
+        telemetry: bus
+            .subscriber(BUFFER, false, Reader::BestEffort)
+            .map_err(bus_err)?,
+        truth: bus
+            .subscriber(BUFFER, false, Reader::BestEffort)
+            .map_err(bus_err)?,
+        status: bus
+            .subscriber(BUFFER, false, Reader::BestEffort)
+            .map_err(bus_err)?,
+    };
+    let rec = open(&opts.sink)?;
+    let ticks = ((1.0 / (opts.rate_hz * opts.ts)).round() as u64).max(1);
+    let mut series: Vec<Series> = SERIES
+        .iter()
+        .map(|(e, _, r)| Series::new(e, *r, ticks))
+        .collect();
+    for (entity, name, _) in SERIES {
+        name_series(&rec, entity, name)?;
+    }
+    let mut report = ViewerReport {
+        sink: format!("{:?}", opts.sink),
+        ..Default::default()
+    };
+    let mut gaps: [Gaps; 5] = Default::default();
+    let mut last_state: Option<(u32, u32)> = None;
+    let mut last_flush = Instant::now();
+    let ts = opts.ts;
+    on_ready();
+    let idx = |entity: &str| SERIES.iter().position(|s| s.0 == entity).unwrap_or(0);
+    let (i_x, i_xd, i_e, i_iv, i_sat) = (
+        idx("tracking/x"),
+        idx("tracking/x_d"),
+        idx("tracking/e"),
+        idx("actuator/i_v"),
+        idx("actuator/saturated"),
+    );
+    let (i_pb, i_pt, i_pl, i_fhat, i_f, i_vhat, i_v) = (
+        idx("actuator/p_b"),
+        idx("actuator/p_t"),
+        idx("actuator/p_l"),
+        idx("friction/f_hat"),
+        idx("friction/f_friction"),
+        idx("friction/v_hat"),
+        idx("friction/v"),
+    );
+    let (i_comp, i_p50, i_p99, i_max, i_miss, i_drop) = (
+        idx("timing/compute_s"),
+        idx("timing/rtt_p50_s"),
+        idx("timing/rtt_p99_s"),
+        idx("timing/rtt_max_s"),
+        idx("timing/deadline_misses"),
+        idx("timing/viewer_dropped"),
+    );
+    loop {
+        let finishing = shutdown.requested();
+        let mut got = 0u64;
+        while let Some(s) = ports.sensor.try_recv().map_err(bus_err)? {
+            got += 1;
+            gaps[0].see(s.seq);
+            series[i_x].push(s.seq, s.x, ts);
+            series[i_pb].push(s.seq, s.p_b, ts);
+            series[i_pt].push(s.seq, s.p_t, ts);
+            series[i_pl].push(s.seq, s.p_b - s.p_t, ts);
+        }
+        while let Some(c) = ports.command.try_recv().map_err(bus_err)? {
+            got += 1;
+            gaps[1].see(c.seq);
+        }
+        while let Some(t) = ports.telemetry.try_recv().map_err(bus_err)? {
+            got += 1;
+            gaps[2].see(t.seq);
+            series[i_xd].push(t.seq, t.x_d, ts);
+            series[i_e].push(t.seq, t.e, ts);
+            series[i_iv].push(t.seq, t.i_v, ts);
+            series[i_sat].push(t.seq, t.saturated as f64, ts);
+            series[i_fhat].push(t.seq, t.f_hat, ts);
+            series[i_vhat].push(t.seq, t.v_hat, ts);
+            series[i_comp].push(t.seq, t.compute_ns as f64 * 1e-9, ts);
+        }
+        while let Some(t) = ports.truth.try_recv().map_err(bus_err)? {
+            got += 1;
+            gaps[3].see(t.seq);
+            series[i_f].push(t.seq, t.f_friction, ts);
+            series[i_v].push(t.seq, t.v, ts);
+        }
+        while let Some(s) = ports.status.try_recv().map_err(bus_err)? {
+            got += 1;
+            series[i_p50].push(s.seq, s.rtt_p50_ns as f64 * 1e-9, ts);
+            series[i_p99].push(s.seq, s.rtt_p99_ns as f64 * 1e-9, ts);
+            series[i_max].push(s.seq, s.rtt_max_ns as f64 * 1e-9, ts);
+            series[i_miss].push(s.seq, s.deadline_misses as f64, ts);
+            let dropped: u64 = gaps.iter().map(|g| g.missed).sum();
+            series[i_drop].push(s.seq, dropped as f64, ts);
+            if last_state != Some((s.state, s.fault)) {
+                last_state = Some((s.state, s.fault));
+                log_state(&rec, &s, ts)?;
+            }
+        }
+        report.samples += got;
+        if finishing || last_flush.elapsed() > Duration::from_millis(250) {
+            if finishing {
+                for s in &mut series {
+                    s.close_bin(ts);
+                }
+            }
+            for s in &mut series {
+                report.points += s.flush(&rec)?;
+            }
+            last_flush = Instant::now();
+        }
+        if finishing {
+            break;
+        }
+        if got == 0 {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+    report.dropped = gaps.iter().map(|g| g.missed).sum();
+    rec.flush_blocking().map_err(rr)?;
+    report.cpu_s = eha_rig::clock::cpu_time_s();
+    Ok(report)
+}
+
+fn log_state(rec: &RecordingStream, s: &StatusSample, ts: f64) -> Result<(), ViewerError> {
+    let state = StationState::from_u32(s.state).map_or("unknown", |st| st.name());
+    let level = match StationState::from_u32(s.state) {
+        Some(StationState::Tripped) => rerun::TextLogLevel::ERROR,
+        Some(StationState::Running) => rerun::TextLogLevel::INFO,
+        _ => rerun::TextLogLevel::WARN,
+    };
+    rec.set_duration_secs(TIMELINE, s.seq as f64 * ts);
+    rec.log(
+        "station/log",
+        &rerun::TextLog::new(format!(
+            "tick {}: station {state}, fault {}, {} deadline misses",
+            s.seq,
+            fault::describe(s.fault),
+            s.deadline_misses
+        ))
+        .with_level(level),
+    )
+    .map_err(rr)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn extremes_keep_every_peak_and_last_keeps_one_per_bin() {
+        let mut e = Series::new("e", Reduce::Extremes, 10);
+        let mut x = Series::new("x", Reduce::Last, 10);
+        for seq in 0..100u64 {
+            let v = if seq == 37 {
+                5.0
+            } else {
+                (seq as f64 * 0.1).sin()
+            };
+            e.push(seq, v, 1e-3);
+            x.push(seq, v, 1e-3);
+        }
+        e.close_bin(1e-3);
+        x.close_bin(1e-3);
+        assert_eq!(x.t.len(), 10);
+        assert_eq!(e.t.len(), 20);
+        assert_eq!(e.v.iter().copied().fold(f64::MIN, f64::max), 5.0);
+        assert!((e.t[e.v.iter().position(|v| *v == 5.0).unwrap()] - 0.037).abs() < 1e-12);
+        assert!(e.t.windows(2).all(|w| w[0] < w[1]), "points in time order");
+    }
+
+    #[test]
+    fn gaps_count_missed_samples() {
+        let mut g = Gaps::default();
+        for s in [0, 1, 2, 5, 6, 10] {
+            g.see(s);
+        }
+        assert_eq!(g.missed, 5);
+    }
+}
