@@ -22,7 +22,8 @@ pub struct VelocityEstimator {
     v: f64,
     a_prev: f64,
     x_prev: f64,
-    started: bool,
+    /// The tick of the last sample; `None` before the first.
+    last_seq: Option<u64>,
 }
 
 impl VelocityEstimator {
@@ -36,7 +37,7 @@ impl VelocityEstimator {
             v: 0.0,
             a_prev: 0.0,
             x_prev: 0.0,
-            started: false,
+            last_seq: None,
         }
     }
 
@@ -47,21 +48,38 @@ impl VelocityEstimator {
 
     /// The latest velocity estimate, once a sample has been fed.
     pub fn velocity(&self) -> Option<f64> {
-        self.started.then_some(self.v)
+        self.last_seq.map(|_| self.v)
     }
 
-    /// Feeds sample n (position x, acceleration a) and returns (x̂, v̂). `v_prior` is the
-    /// velocity assumed at the first sample (the controller starts on its reference).
-    pub fn update(&mut self, x: f64, a: f64, v_prior: f64) -> (f64, f64) {
-        if !self.started {
-            self.started = true;
+    /// Feeds the sample of tick `seq` (position x, acceleration a) and returns (x̂, v̂).
+    /// `v_prior` is the velocity assumed at the first sample (the controller starts on its
+    /// reference). Ticks the controller never saw (it was descheduled, samples were dropped)
+    /// are predicted over: the filter steps by the time since the last sample, not by one tick.
+    /// A tick at or before the last one is a new run and restarts the filter.
+    pub fn update(&mut self, seq: u64, x: f64, a: f64, v_prior: f64) -> (f64, f64) {
+        let gap = match self.last_seq {
+            Some(last) if seq > last => seq - last,
+            _ => 0,
+        };
+        self.last_seq = Some(seq);
+        if gap == 0 {
             self.x = x;
             self.v = v_prior;
             self.a_prev = a;
             self.x_prev = x;
             return (self.x, self.v);
         }
-        let ts = self.ts;
+        let ts = self.ts * gap as f64;
+        if ts > RESTART_AFTER_S {
+            // Extrapolating the old state over a long stall with a gain tuned for one tick
+            // turns a millimetre of innovation into metres per second; the mean velocity over
+            // the gap is the honest restart (zero when a tripped valve held the piston).
+            self.v = (x - self.x_prev) / ts;
+            self.x = x;
+            self.a_prev = a;
+            self.x_prev = x;
+            return (self.x, self.v);
+        }
         match self.kind {
             VelocityEstimatorKind::Kalman => {
                 let x_pred = self.x + self.v * ts + (2.0 * self.a_prev + a) * ts * ts / 6.0;
@@ -81,6 +99,9 @@ impl VelocityEstimator {
         (self.x, self.v)
     }
 }
+
+/// A gap in the samples longer than this restarts the filter instead of predicting over it.
+const RESTART_AFTER_S: f64 = 5e-3;
 
 /// Steady-state gain of the (x, v) filter with F = [[1, T], [0, 1]], process noise from a white
 /// acceleration error σ_a through G = [T²/2, T], and H = [1, 0], R = σ_x².
@@ -117,17 +138,27 @@ mod tests {
     use super::*;
 
     fn track(cfg: &VelocityConfig, ts: f64, seconds: f64) -> f64 {
+        track_seen(cfg, ts, seconds, |_| true)
+    }
+
+    /// The worst velocity error over the samples `seen` lets through.
+    fn track_seen(
+        cfg: &VelocityConfig,
+        ts: f64,
+        seconds: f64,
+        seen: impl Fn(usize) -> bool,
+    ) -> f64 {
         let mut est = VelocityEstimator::new(cfg, ts);
         let w = 4.0 * std::f64::consts::PI;
         let mut worst: f64 = 0.0;
-        for k in 0..(seconds / ts) as usize {
+        for k in (0..(seconds / ts) as usize).filter(|k| seen(*k)) {
             let t = k as f64 * ts;
             let (x, v, a) = (
                 0.02 * (w * t).sin(),
                 0.02 * w * (w * t).cos(),
                 -0.02 * w * w * (w * t).sin(),
             );
-            let (_, v_hat) = est.update(x, a, 0.02 * w);
+            let (_, v_hat) = est.update(k as u64, x, a, 0.02 * w);
             if t > 0.1 {
                 worst = worst.max((v_hat - v).abs());
             }
@@ -139,6 +170,39 @@ mod tests {
     fn kalman_tracks_an_exact_sine_closely() {
         let err = track(&VelocityConfig::default(), 2e-4, 1.0);
         assert!(err < 1e-5, "{err}");
+    }
+
+    /// A controller descheduled for 12 ticks of every 30 (a loaded 2-core machine) still knows
+    /// the velocity: the filter predicts over the gap.
+    #[test]
+    fn missed_samples_are_predicted_over() {
+        let err = track_seen(&VelocityConfig::default(), 2e-4, 1.0, |k| k % 30 < 18);
+        assert!(err < 1e-4, "{err}");
+    }
+
+    /// A controller stopped for 200 ms while the tripped valve held the piston: the filter
+    /// restarts at rest instead of extrapolating the motion before the stall.
+    #[test]
+    fn a_long_stall_restarts_the_filter() {
+        let ts = 2e-4;
+        let mut est = VelocityEstimator::new(&VelocityConfig::default(), ts);
+        let w = 4.0 * std::f64::consts::PI;
+        let mut k = 0;
+        while k < 2000 {
+            let t = k as f64 * ts;
+            est.update(
+                k,
+                0.02 * (w * t).sin(),
+                -0.02 * w * w * (w * t).sin(),
+                0.02 * w,
+            );
+            k += 1;
+        }
+        let held = 0.02 * (w * 1999.0 * ts).sin();
+        let (_, v) = est.update(3000, held, 0.0, 0.0);
+        assert!(v.abs() < 1e-4, "{v}");
+        let (_, v) = est.update(3001, held, 0.0, 0.0);
+        assert!(v.abs() < 1e-4, "{v}");
     }
 
     #[test]

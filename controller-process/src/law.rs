@@ -5,11 +5,12 @@
 
 use eha_model::{ActuatorParams, FrictionSets, LoadParams, ParamError};
 use eha_rig::config::{AccelSource, EstimateMode, LawKind, SignMode};
+use eha_rig::msg::sensor_flags;
 use eha_rig::{CommandSample, RigFile, SensorSample, TelemetrySample};
 
 use crate::estimator::VelocityEstimator;
 use crate::gains::Gains;
-use crate::reference::{RefPoint, Reference};
+use crate::reference::{RefPoint, Reference, Resume, Retarget};
 
 /// The controller's friction estimate F̂_f(v) and dF̂/dv (physics.md §3.3).
 #[derive(Debug, Clone)]
@@ -87,6 +88,9 @@ pub struct Controller {
     ts: f64,
     i_max: f64,
     i_prev: f64,
+    resume_time: f64,
+    resume: Option<Resume>,
+    retarget: Option<Retarget>,
 }
 
 impl Controller {
@@ -122,7 +126,33 @@ impl Controller {
             ts: rig.rig.ts,
             i_max: rig.i_max(),
             i_prev: 0.0,
+            resume_time: c.resume_time,
+            resume: None,
+            retarget: None,
         })
+    }
+
+    /// Takes the settings of `rig` from tick `tick` on, keeping the state (velocity estimate,
+    /// previous current, a resume in progress): new gains, friction estimate or P gain act at
+    /// once; a new reference is blended in over `resume_time` ([`Retarget`]).
+    /// A reference change while the previous one still blends in is refused (the blend would
+    /// start from a trajectory the actuator is not on).
+    pub fn retune(&mut self, rig: &RigFile, tick: u64) -> Result<(), String> {
+        let new = Controller::new(rig).map_err(|e| e.to_string())?;
+        let t = tick as f64 * self.ts;
+        let new_reference = new.reference != self.reference;
+        if new_reference && let Some(end) = self.retarget.as_ref().and_then(|r| r.end(t)) {
+            return Err(format!(
+                "the last reference change blends in until t = {end:.3} s; change it again after"
+            ));
+        }
+        self.law = new.law;
+        self.resume_time = new.resume_time;
+        if new_reference {
+            let from = std::mem::replace(&mut self.reference, new.reference);
+            self.retarget = Some(Retarget::new(t, self.resume_time, from));
+        }
+        Ok(())
     }
 
     pub fn reference(&self) -> &Reference {
@@ -132,7 +162,21 @@ impl Controller {
     /// Answers sensor sample `s` with a command for the same tick, and fills `tel`.
     pub fn step(&mut self, s: &SensorSample, tel: &mut TelemetrySample) -> CommandSample {
         let t = s.seq as f64 * self.ts;
-        let r = self.reference.at(t);
+        let mut r = self.reference.at(t);
+        if let Some(rt) = &self.retarget {
+            match rt.apply(t, &r) {
+                Some(blended) => r = blended,
+                None => self.retarget = None,
+            }
+        }
+        if s.flags & sensor_flags::SAFE != 0 {
+            // The valve is not ours: the way back starts wherever the actuator is now.
+            self.resume = Some(Resume::new(t, self.resume_time, s.x));
+        }
+        match self.resume.and_then(|b| b.apply(t, &r)) {
+            Some(blended) => r = blended,
+            None => self.resume = None,
+        }
         let i = match &self.law {
             Law::NearIo { .. } => self.near_io(s, &r, tel),
             Law::P { gain, feedforward } => {
@@ -191,7 +235,7 @@ impl Controller {
         // â = (A p_L − F̂_f(v̂) − F_L)/m − g with the previous velocity estimate.
         let (x_hat, v_hat, a_used, f_hat, df_dv) = match accel {
             AccelSource::Accelerometer => {
-                let (x_hat, v_hat) = self.velocity.update(s.x, s.a, r.v);
+                let (x_hat, v_hat) = self.velocity.update(s.seq, s.x, s.a, r.v);
                 let (f, df) = estimate.at(v_hat);
                 (x_hat, v_hat, s.a, f, df)
             }
@@ -201,7 +245,7 @@ impl Controller {
                     (act.a_p * p_l - f - m.load.force(s.x, v)) / act.m_p - act.g
                 };
                 let a_in = model_accel(self.velocity.velocity().unwrap_or(r.v));
-                let (x_hat, v_hat) = self.velocity.update(s.x, a_in, r.v);
+                let (x_hat, v_hat) = self.velocity.update(s.seq, s.x, a_in, r.v);
                 let (f, df) = estimate.at(v_hat);
                 (x_hat, v_hat, model_accel(v_hat), f, df)
             }
@@ -244,7 +288,7 @@ impl Controller {
         tel: &mut TelemetrySample,
     ) -> f64 {
         let act = &self.model.act;
-        let (x_hat, v_hat) = self.velocity.update(s.x, s.a, r.v);
+        let (x_hat, v_hat) = self.velocity.update(s.seq, s.x, s.a, r.v);
         let ff = if feedforward {
             r.v * act.a_p / (self.model.c_v * (self.supply_drop(s) / 2.0).sqrt())
         } else {

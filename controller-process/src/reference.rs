@@ -251,6 +251,78 @@ fn ramped(offset: f64, y: [f64; 4], t: f64, ramp: f64) -> RefPoint {
     }
 }
 
+/// The way back onto the reference after the station held the valve safe (a trip, then
+/// `eha reset`): hold the position `x0` where the actuator stopped, then move onto the
+/// reference along the smooth step, x_d = x0 + S(τ)(r(t) − x0) with τ = (t − t0)/duration.
+/// At t0 the trajectory is at rest at x0 (where a tripped actuator is), at the end it is the
+/// reference, and its jerk is continuous, so the law does not slam the actuator after a reset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Resume {
+    t0: f64,
+    duration: f64,
+    x0: f64,
+}
+
+impl Resume {
+    pub fn new(t0: f64, duration: f64, x0: f64) -> Self {
+        Self { t0, duration, x0 }
+    }
+
+    /// The blended reference at `t` given the programmed one `r`, or `None` once it is over.
+    pub fn apply(&self, t: f64, r: &RefPoint) -> Option<RefPoint> {
+        if t < self.t0 || t >= self.t0 + self.duration {
+            return None;
+        }
+        let [s, s1, s2, s3] = scaled_step(t - self.t0, self.duration);
+        let d = r.x - self.x0;
+        Some(RefPoint {
+            x: self.x0 + s * d,
+            v: s1 * d + s * r.v,
+            a: s2 * d + 2.0 * s1 * r.v + s * r.a,
+            j: s3 * d + 3.0 * s2 * r.v + 3.0 * s1 * r.a + s * r.j,
+        })
+    }
+}
+
+/// A change of the programmed reference on a running rig (`eha set reference.amplitude=...`):
+/// from `t0` the trajectory moves from the old reference onto the new one along the smooth
+/// step, x_d = r_old + S(τ)(r_new − r_old), so that a new amplitude or frequency never steps
+/// the position, velocity, acceleration or jerk the law is asked to follow.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Retarget {
+    t0: f64,
+    duration: f64,
+    from: Reference,
+}
+
+impl Retarget {
+    pub fn new(t0: f64, duration: f64, from: Reference) -> Self {
+        Self { t0, duration, from }
+    }
+
+    /// When the blend ends, if it has not at `t`, s.
+    pub fn end(&self, t: f64) -> Option<f64> {
+        let end = self.t0 + self.duration;
+        (t < end).then_some(end)
+    }
+
+    /// The blended reference at `t` given the new one `r`, or `None` once it is over.
+    pub fn apply(&self, t: f64, r: &RefPoint) -> Option<RefPoint> {
+        if t < self.t0 || t >= self.t0 + self.duration {
+            return None;
+        }
+        let [s, s1, s2, s3] = scaled_step(t - self.t0, self.duration);
+        let o = self.from.at(t);
+        let d = [r.x - o.x, r.v - o.v, r.a - o.a, r.j - o.j];
+        Some(RefPoint {
+            x: o.x + s * d[0],
+            v: o.v + s1 * d[0] + s * d[1],
+            a: o.a + s2 * d[0] + 2.0 * s1 * d[1] + s * d[2],
+            j: o.j + s3 * d[0] + 3.0 * s2 * d[1] + 3.0 * s1 * d[2] + s * d[3],
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -420,5 +492,39 @@ mod tests {
             phase: 0.0,
             ramp: 0.0,
         })
+    }
+
+    #[test]
+    fn a_resume_starts_at_rest_on_the_actuator_and_ends_on_the_reference() {
+        let reference = Reference::new(&ReferenceConfig::default());
+        let resume = Resume::new(0.9, 1.0, 0.019);
+        let at = |t: f64| resume.apply(t, &reference.at(t));
+        let start = at(0.9).unwrap();
+        assert_eq!(
+            start,
+            RefPoint {
+                x: 0.019,
+                v: 0.0,
+                a: 0.0,
+                j: 0.0
+            }
+        );
+        let end = at(1.9 - 1e-9).unwrap();
+        let r = reference.at(1.9 - 1e-9);
+        assert!((end.x - r.x).abs() < 1e-12 && (end.v - r.v).abs() < 1e-9);
+        assert!((end.a - r.a).abs() < 1e-6 && (end.j - r.j).abs() < 1e-3);
+        assert_eq!(at(1.9), None);
+        assert_eq!(at(0.8), None);
+        // The derivatives are those of the position (central differences), and the way back
+        // stays inside the reference's own envelope.
+        let h = 1e-6;
+        for k in 1..100 {
+            let t = 0.9 + k as f64 * 0.01;
+            let (m, p, c) = (at(t - h).unwrap(), at(t + h).unwrap(), at(t).unwrap());
+            assert!(((p.x - m.x) / (2.0 * h) - c.v).abs() < 1e-6, "v at {t}");
+            assert!(((p.v - m.v) / (2.0 * h) - c.a).abs() < 1e-4, "a at {t}");
+            assert!(((p.a - m.a) / (2.0 * h) - c.j).abs() < 1e-2, "j at {t}");
+            assert!(c.x.abs() <= 0.02 + 1e-12 && c.a.abs() < 6.0, "{c:?} at {t}");
+        }
     }
 }

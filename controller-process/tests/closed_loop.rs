@@ -243,3 +243,116 @@ fn start_on_the_reference_is_smooth() {
     assert_eq!(first.telemetry.e, 0.0);
     assert_eq!(first.telemetry.saturated, 0);
 }
+
+/// A trip and a reset in process: the valve is held shut for 0.3 s while the reference moves
+/// on, then the controller drives again. Told by the SAFE flag that the valve was not its own,
+/// it blends back onto the reference within `resume_time` well inside the current limit;
+/// unaware of the trip, it saturates to catch up.
+#[test]
+fn after_a_trip_the_controller_rejoins_the_reference_without_a_slam() {
+    use eha_controller::closed_loop::initial_state;
+    use eha_model::Plant;
+    use eha_rig::msg::sensor_flags;
+    let rig = paper();
+    let ts_ns = rig.rig.ts_ns();
+    let (trip, reset, end) = (rig.rig.ticks(0.6), rig.rig.ticks(0.9), rig.rig.ticks(2.5));
+    let resumed = |flag_safe: bool| {
+        let mut plant =
+            Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, &initial_state(&rig)).unwrap();
+        let mut law = Controller::new(&rig).unwrap();
+        let (mut peak_i, mut late_e) = (0.0f64, 0.0f64);
+        for seq in 0..end {
+            let held = (trip..reset).contains(&seq);
+            let m = plant.measure(&plant.truth());
+            let mut s = SensorSample::from_measurement(seq, seq * ts_ns, &m);
+            if held && flag_safe {
+                s.flags |= sensor_flags::SAFE;
+            }
+            let mut tel = TelemetrySample::default();
+            let c = law.step(&s, &mut tel);
+            plant.step(if held { 0.0 } else { c.i_v });
+            if seq >= reset {
+                peak_i = peak_i.max(c.i_v.abs());
+            }
+            if seq >= reset + rig.rig.ticks(rig.controller.resume_time + 0.1) {
+                late_e = late_e.max(tel.e.abs());
+            }
+        }
+        (peak_i, late_e)
+    };
+    let i_max = rig.i_max();
+    let (blended_i, blended_e) = resumed(true);
+    let (slam_i, _) = resumed(false);
+    assert!(
+        blended_i < 0.5 * i_max,
+        "peak {blended_i} A after the reset"
+    );
+    assert!(slam_i >= i_max, "unaware: {slam_i} A");
+    // Back on the programmed reference: the normal steady tracking error (≈ 50 µm).
+    assert!(blended_e < 1e-4, "error {blended_e} m after the blend");
+}
+
+/// `eha set` on a running loop: a new amplitude and frequency are blended in without a step
+/// in the current, new poles act at once, and a second reference change during the blend is
+/// refused with nothing changed.
+#[test]
+fn retuning_blends_a_new_reference_in_and_keeps_tracking() {
+    use eha_controller::closed_loop::initial_state;
+    use eha_model::Plant;
+    let rig = paper();
+    let ts_ns = rig.rig.ts_ns();
+    let change = rig.rig.ticks(1.0);
+    let end = rig.rig.ticks(3.5);
+    let mut plant =
+        Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, &initial_state(&rig)).unwrap();
+    let mut law = Controller::new(&rig).unwrap();
+    let tuned = rig
+        .retuned(&[
+            "reference.amplitude=0.01".into(),
+            "reference.frequency=3.0".into(),
+            "controller.poles=[-250.0, -250.0, -250.0]".into(),
+        ])
+        .unwrap();
+    let (mut before_i, mut blend_i, mut late_e) = (0.0f64, 0.0f64, 0.0f64);
+    let mut last_x_d: Option<f64> = None;
+    let mut max_dx_d = 0.0f64;
+    for seq in 0..end {
+        if seq == change {
+            law.retune(&tuned, seq).unwrap();
+            let again = tuned
+                .retuned(&["reference.amplitude=0.015".into()])
+                .unwrap();
+            let refused = law.retune(&again, seq + 1).unwrap_err();
+            assert!(refused.contains("blends in"), "{refused}");
+        }
+        let m = plant.measure(&plant.truth());
+        let s = SensorSample::from_measurement(seq, seq * ts_ns, &m);
+        let mut tel = TelemetrySample::default();
+        let c = law.step(&s, &mut tel);
+        plant.step(c.i_v);
+        if let Some(prev) = last_x_d {
+            max_dx_d = max_dx_d.max((tel.x_d - prev).abs());
+        }
+        last_x_d = Some(tel.x_d);
+        if seq > rig.rig.ticks(0.3) && seq < change {
+            before_i = before_i.max(c.i_v.abs());
+        }
+        if (change..change + rig.rig.ticks(rig.controller.resume_time)).contains(&seq) {
+            blend_i = blend_i.max(c.i_v.abs());
+        }
+        if seq > change + rig.rig.ticks(rig.controller.resume_time + 0.2) {
+            late_e = late_e.max(tel.e.abs());
+            // On the new reference: 10 mm at 3 Hz.
+            let t = seq as f64 * rig.rig.ts;
+            let want = 0.01 * (2.0 * std::f64::consts::PI * 3.0 * t).sin();
+            assert!((tel.x_d - want).abs() < 1e-9, "x_d {} vs {want}", tel.x_d);
+        }
+    }
+    // The reference moves at most its top speed (0.25 m/s) per tick: no step anywhere.
+    assert!(max_dx_d < 0.26 * rig.rig.ts, "x_d stepped by {max_dx_d} m");
+    assert!(
+        blend_i < 1.5 * before_i,
+        "{blend_i} A in the blend, {before_i} A before"
+    );
+    assert!(late_e < 1e-4, "error {late_e} m on the new reference");
+}

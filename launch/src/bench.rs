@@ -15,7 +15,7 @@ use eha_rig::msg::{CommandSample, SensorSample, TelemetrySample};
 use eha_rig::stats::{Quantiles, RunHistogram};
 use serde::Serialize;
 
-use crate::cli::{BenchLoopArgs, BenchViewerArgs};
+use crate::cli::{BenchLoopArgs, BenchUdpArgs, BenchViewerArgs};
 use crate::exit::Failure;
 
 #[derive(Debug, Serialize)]
@@ -460,6 +460,243 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
     );
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&r).map_err(|e| Failure::Runtime(e.into()))?;
+        std::fs::write(path, text)
+            .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
+    }
+    Ok(())
+}
+
+#[derive(Debug, Serialize)]
+struct UdpReport {
+    machine: String,
+    rate_hz: f64,
+    seconds: f64,
+    /// At the DAQ board: input frame sent → the output frame answering it received.
+    daq_round_trip: Latency,
+    /// At the io station: sensor sample published → command received (the iceoryx2 leg).
+    station_round_trip: Latency,
+    /// Ticks whose answer reached the board after 90 % of the tick.
+    daq_late: u64,
+    deadline_misses: u64,
+    frames_lost: u64,
+}
+
+/// `eha bench udp`: one real-time run of the hardware path, without recorder or viewer.
+pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
+    if !(args.seconds.is_finite() && args.seconds > 0.0) {
+        return Err(Failure::Usage(format!(
+            "--seconds {}: must be > 0",
+            args.seconds
+        )));
+    }
+    let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    if !rig.station.io.emulated_daq {
+        return Err(Failure::Usage(format!(
+            "{}: the bench needs station.io.emulated_daq = true (the board reports the round trip)",
+            args.rig.display()
+        )));
+    }
+    let run = || -> anyhow::Result<UdpReport> {
+        let dir = std::env::temp_dir().join(format!("eha-bench-udp-{}", std::process::id()));
+        let secs = args.seconds.to_string();
+        eprintln!(
+            "hardware path over UDP: {secs} s at {} Hz ...",
+            1.0 / rig.rig.ts
+        );
+        let station = run_rig(
+            &args.rig,
+            &dir,
+            &[
+                "--duration",
+                &secs,
+                "--set",
+                "recorder.enabled=false",
+                "--set",
+                "viewer.mode=off",
+            ],
+        )?;
+        let read = |name: &str| -> anyhow::Result<serde_json::Value> {
+            let path = dir.join(name);
+            let text =
+                std::fs::read_to_string(&path).with_context(|| format!("{}", path.display()))?;
+            Ok(serde_json::from_str(&text)?)
+        };
+        let (daq, io) = (read("daq.json")?, read("io.json")?);
+        let _ = std::fs::remove_dir_all(&dir);
+        Ok(UdpReport {
+            machine: machine(),
+            rate_hz: 1.0 / rig.rig.ts,
+            seconds: args.seconds,
+            daq_round_trip: quantiles_of(&daq).into(),
+            station_round_trip: quantiles_of(&station).into(),
+            daq_late: daq["late"].as_u64().unwrap_or(0),
+            deadline_misses: station["deadline_misses"].as_u64().unwrap_or(0),
+            frames_lost: io["lost"].as_u64().unwrap_or(0),
+        })
+    };
+    let report = run().map_err(Failure::Runtime)?;
+    let us = |ns: u64| ns as f64 / 1e3;
+    println!("machine: {}", report.machine);
+    println!(
+        "round trip at {} Hz over {} s                          p50 µs   p99 µs   p99.9 µs   max µs",
+        report.rate_hz, report.seconds
+    );
+    for (name, l) in [
+        (
+            "input frame → output frame, at the DAQ",
+            &report.daq_round_trip,
+        ),
+        (
+            "sample → command, at the io station",
+            &report.station_round_trip,
+        ),
+    ] {
+        println!(
+            "  {name:<44} {:>8.1} {:>8.1} {:>10.1} {:>8.1}",
+            us(l.p50_ns),
+            us(l.p99_ns),
+            us(l.p999_ns),
+            us(l.max_ns)
+        );
+    }
+    println!(
+        "  answers after 90 % of the tick: {}; deadline misses: {}; frames lost: {}",
+        report.daq_late, report.deadline_misses, report.frames_lost
+    );
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report).map_err(|e| Failure::Runtime(e.into()))?;
+        std::fs::write(path, text)
+            .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
+    }
+    Ok(())
+}
+
+#[derive(Debug, Serialize)]
+struct SoakBench {
+    machine: String,
+    minutes: f64,
+    ticks: u64,
+    seq_gaps: u64,
+    deadline_misses: u64,
+    trips: u64,
+    rtt_ns: Quantiles,
+    /// The station's round-trip histogram: (upper bound ns, count) per power-of-two bucket.
+    rtt_histogram: Vec<(u64, u64)>,
+    /// Per stage: resident memory after warm-up and at the end, bytes.
+    rss_bytes: std::collections::BTreeMap<String, (u64, u64)>,
+}
+
+/// After this long the stages have touched their buffers: memory measured from here on.
+const SOAK_WARM_UP: Duration = Duration::from_secs(10);
+
+pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
+    if !(args.minutes.is_finite() && args.minutes > 0.0) {
+        return Err(Failure::Usage(format!(
+            "--minutes {}: must be > 0",
+            args.minutes
+        )));
+    }
+    let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    let run = || -> anyhow::Result<SoakBench> {
+        let dir = std::env::temp_dir().join(format!("eha-bench-soak-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let seconds = args.minutes * 60.0;
+        eprintln!(
+            "soak: {:.1} min in real time at {:.0} Hz ...",
+            args.minutes,
+            1.0 / rig.rig.ts
+        );
+        let mut child = Command::new(exe()?)
+            .arg("up")
+            .arg(&args.rig)
+            .arg("--out")
+            .arg(&dir)
+            .args([
+                "--duration",
+                &seconds.to_string(),
+                "--set",
+                "viewer.mode=off",
+            ])
+            .stdout(Stdio::null())
+            .spawn()?;
+        let t0 = std::time::Instant::now();
+        let stages = ["recorder", "controller", "plant"];
+        let mut pids: std::collections::BTreeMap<&str, i32> = Default::default();
+        let mut rss: std::collections::BTreeMap<String, (u64, u64)> = Default::default();
+        let mut warm = false;
+        while child.try_wait()?.is_none() {
+            for s in stages {
+                if !pids.contains_key(s)
+                    && let Some(p) = stage_pid(&dir, s)
+                {
+                    pids.insert(s, p);
+                }
+            }
+            let after_warm_up = t0.elapsed() >= SOAK_WARM_UP;
+            for (s, pid) in &pids {
+                if let Some(bytes) = rss_bytes(*pid) {
+                    let e = rss.entry(s.to_string()).or_insert((bytes, bytes));
+                    if after_warm_up && !warm {
+                        e.0 = bytes;
+                    }
+                    e.1 = bytes;
+                }
+            }
+            warm |= after_warm_up;
+            std::thread::sleep(Duration::from_millis(500));
+        }
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
+        let station: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("station.json"))?)?;
+        let histogram = station["rtt_histogram"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|b| Some((b[0].as_u64()?, b[1].as_u64()?)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let _ = std::fs::remove_dir_all(&dir);
+        Ok(SoakBench {
+            machine: machine(),
+            minutes: args.minutes,
+            ticks: summary["ticks"].as_u64().unwrap_or(0),
+            seq_gaps: summary["seq_gaps"].as_u64().unwrap_or(0),
+            deadline_misses: summary["deadline_misses"].as_u64().unwrap_or(0),
+            trips: summary["trips"].as_u64().unwrap_or(0),
+            rtt_ns: quantiles_of(&summary),
+            rtt_histogram: histogram,
+            rss_bytes: rss,
+        })
+    };
+    let report = run().map_err(Failure::Runtime)?;
+    println!("soak on {}", report.machine);
+    println!(
+        "  {:.1} min, {} ticks: seq gaps {}, deadline misses {}, trips {}",
+        report.minutes, report.ticks, report.seq_gaps, report.deadline_misses, report.trips
+    );
+    let q = &report.rtt_ns;
+    println!(
+        "  round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+        q.p50 as f64 / 1e3,
+        q.p99 as f64 / 1e3,
+        q.p999 as f64 / 1e3,
+        q.max as f64 / 1e3
+    );
+    for (bound, count) in &report.rtt_histogram {
+        println!("    < {:>9.1} µs: {count}", *bound as f64 / 1e3);
+    }
+    for (stage, (start, end)) in &report.rss_bytes {
+        println!(
+            "  {stage:<10} resident memory after warm-up {:.1} MiB, at the end {:.1} MiB ({:+.1} MiB)",
+            *start as f64 / 1048576.0,
+            *end as f64 / 1048576.0,
+            (*end as f64 - *start as f64) / 1048576.0
+        );
+    }
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report).map_err(|e| Failure::Runtime(e.into()))?;
         std::fs::write(path, text)
             .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
     }

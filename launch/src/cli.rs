@@ -45,8 +45,20 @@ pub enum Cmd {
     },
     /// Live view of a running rig in rerun (started by `eha up` when `[viewer]` asks for it).
     Viewer(ViewerArgs),
-    /// Stage: the plant emulator as the rig's station (started by `eha up`).
+    /// Stage: the plant emulator as the rig's station, or with --daq as a DAQ board (started
+    /// by `eha up`).
     Plant(StageArgs),
+    /// Stage: the hardware station: a DAQ over UDP, or a replayed log (started by `eha up`).
+    Io(StageArgs),
+    /// Clear a latched trip of a running station.
+    Reset(RigArgs),
+    /// Change the controller's settings on a running rig (poles, γ, estimate, P gain,
+    /// reference amplitude and frequency), e.g. eha set controller.estimate.gamma=50.
+    Set(SetArgs),
+    /// Read the controller's current settings on a running rig.
+    Get(LiveArgs),
+    /// Each stage of a running rig: state, tick rate, misses, round trip, trips, restarts.
+    Status(StatusArgs),
     /// Stage: the controller process (started by `eha up`).
     Controller(StageArgs),
     /// Stage: the Parquet recorder (started by `eha up`).
@@ -64,6 +76,31 @@ pub struct RigArgs {
     /// Rig id (service names are eha/<ID>/<topic>); overrides rig.id.
     #[arg(long, value_name = "ID")]
     pub rig_id: Option<String>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct LiveArgs {
+    /// The running rig's id (rig.id of its rig file).
+    #[arg(long, value_name = "ID", default_value = "default")]
+    pub rig_id: String,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SetArgs {
+    #[command(flatten)]
+    pub live: LiveArgs,
+    /// KEY=VALUE changes, applied together at one tick or not at all.
+    #[arg(value_name = "KEY=VALUE", required = true)]
+    pub changes: Vec<String>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct StatusArgs {
+    #[command(flatten)]
+    pub live: LiveArgs,
+    /// Refresh every second until Ctrl-C.
+    #[arg(long)]
+    pub watch: bool,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -109,6 +146,10 @@ pub struct StageArgs {
     /// Folder for this stage's files (logs, report).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Plant: play the DAQ board instead of the station, sending input frames to this io
+    /// station, e.g. udp://127.0.0.1:7700.
+    #[arg(long, value_name = "udp://ADDR:PORT")]
+    pub daq: Option<String>,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -201,6 +242,12 @@ pub enum BenchCmd {
     /// The loop's round-trip p99 with and without the viewer attached (the same rig, one run
     /// each), and the viewer's resident memory over the run.
     Viewer(BenchViewerArgs),
+    /// The hardware path at 5 kHz: DAQ input frame → io station → controller → output frame
+    /// back at the DAQ (launch/hil-udp.toml, the emulator playing the board).
+    Udp(BenchUdpArgs),
+    /// A long real-time run at 5 kHz: seq gaps, deadline misses, the round-trip histogram and
+    /// each stage's resident memory from warm-up to the end.
+    Soak(BenchSoakArgs),
     /// The Unix-socket peer of `bench loop` (started by it).
     #[command(hide = true)]
     UdsPeer {
@@ -222,6 +269,32 @@ pub struct BenchViewerArgs {
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// Rig file.
+    #[arg(long, default_value = "launch/emulator.toml")]
+    pub rig: PathBuf,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BenchUdpArgs {
+    /// Seconds of the run.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Also write the results as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Rig file (a udp io station with the emulated DAQ board).
+    #[arg(long, default_value = "launch/hil-udp.toml")]
+    pub rig: PathBuf,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BenchSoakArgs {
+    /// Length of the run, minutes.
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
+    pub minutes: f64,
+    /// Also write the results as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Rig file (run in real time with the viewer off, as a lab's long test would).
     #[arg(long, default_value = "launch/emulator.toml")]
     pub rig: PathBuf,
 }

@@ -4,6 +4,7 @@ mod bench;
 mod cli;
 mod exit;
 mod friction;
+mod live;
 mod stages;
 mod study;
 mod summary;
@@ -27,7 +28,14 @@ fn main() {
             }
             // One line that names the flag; `--help` has the rest.
             let text = e.render().to_string();
-            let first = text.lines().next().unwrap_or("invalid arguments");
+            let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+            let mut first = lines.next().unwrap_or("invalid arguments").to_string();
+            // "the following required arguments were not provided:" names them on the next line.
+            if first.ends_with(':')
+                && let Some(next) = lines.next()
+            {
+                first = format!("{first} {next}");
+            }
             eprintln!("eha: {}", first.trim_start_matches("error: "));
             std::process::exit(2);
         }
@@ -59,10 +67,21 @@ fn main() {
             cmd: BenchCmd::Viewer(args),
         } => bench::bench_viewer(args),
         Cmd::Bench {
+            cmd: BenchCmd::Udp(args),
+        } => bench::bench_udp(args),
+        Cmd::Bench {
+            cmd: BenchCmd::Soak(args),
+        } => bench::bench_soak(args),
+        Cmd::Bench {
             cmd: BenchCmd::UdsPeer { ours, theirs, rig },
         } => bench::uds_peer(ours, theirs, rig),
         Cmd::Viewer(args) => stages::viewer(args),
         Cmd::Plant(args) => stages::plant(args),
+        Cmd::Io(args) => stages::io(args),
+        Cmd::Reset(args) => stages::reset(args),
+        Cmd::Set(args) => live::set(args),
+        Cmd::Get(args) => live::get(args),
+        Cmd::Status(args) => live::status(args),
         Cmd::Controller(args) => stages::controller(args),
         Cmd::Recorder(args) => stages::recorder(args),
     };

@@ -34,6 +34,13 @@ pub fn load_rig(args: &RigArgs) -> Result<RigFile, Failure> {
     RigFile::load(&args.rig, &overrides).map_err(|e| Failure::Usage(e.to_string()))
 }
 
+/// The rig file of stage `stage`, with the stage's real-time settings applied to this process.
+fn start_stage(args: &RigArgs, stage: &str) -> Result<RigFile, Failure> {
+    let rig = load_rig(args)?;
+    eha_rig::rt::apply(stage, &rig.process(stage));
+    Ok(rig)
+}
+
 fn write_json(dir: &Path, name: &str, value: &impl serde::Serialize) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
     let path = dir.join(name);
@@ -45,11 +52,14 @@ fn out_dir(args: &StageArgs) -> PathBuf {
     args.out.clone().unwrap_or_else(|| PathBuf::from("."))
 }
 
-/// `eha plant`: the emulator station.
+/// `eha plant`: the emulator station (or, with `--daq`, the emulator as a DAQ board).
 pub fn plant(args: &StageArgs) -> Result<(), Failure> {
-    let rig = load_rig(&args.rig)?;
+    let rig = start_stage(&args.rig, if args.daq.is_some() { "daq" } else { "plant" })?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let initial = eha_controller::closed_loop::initial_state(&rig);
+    if let Some(url) = &args.daq {
+        return daq_board(args, &rig, &initial, url, &shutdown);
+    }
     let mut emulator = Emulator::new(&rig, &initial).map_err(|e| Failure::Usage(e.to_string()))?;
     let bus = Bus::open(&rig.rig.id, "plant").map_err(|e| Failure::Runtime(e.into()))?;
     let opts = StationOptions {
@@ -74,9 +84,11 @@ pub fn plant(args: &StageArgs) -> Result<(), Failure> {
 
 /// `eha controller`: the control law of the rig file on the bus.
 pub fn controller(args: &StageArgs) -> Result<(), Failure> {
-    let rig = load_rig(&args.rig)?;
+    let rig = start_stage(&args.rig, "controller")?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
-    let mut law = Controller::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
+    let law = Controller::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
+    let mut task = ControlTask { law, rig };
+    let rig = task.rig.clone();
     let bus = Bus::open(&rig.rig.id, "controller").map_err(|e| Failure::Runtime(e.into()))?;
     let report = reactor::run(
         &bus,
@@ -85,7 +97,7 @@ pub fn controller(args: &StageArgs) -> Result<(), Failure> {
         &eha_rig::bus::Delivery::for_mode(args.lockstep, &shutdown),
         &shutdown,
         || announce_ready("controller"),
-        |s, tel| law.step(s, tel),
+        &mut task,
     )
     .map_err(|e| Failure::Runtime(e.into()))?;
     if let Some(dir) = &args.out {
@@ -94,9 +106,77 @@ pub fn controller(args: &StageArgs) -> Result<(), Failure> {
     Ok(())
 }
 
+/// The controller stage's task: the law, and the rig file its settings come from (a change by
+/// `eha set` is a new rig file, validated whole, then handed to the law).
+struct ControlTask {
+    law: Controller,
+    rig: RigFile,
+}
+
+impl reactor::Task for ControlTask {
+    fn step(
+        &mut self,
+        s: &eha_rig::SensorSample,
+        tel: &mut eha_rig::TelemetrySample,
+    ) -> eha_rig::CommandSample {
+        self.law.step(s, tel)
+    }
+
+    fn tune(&mut self, changes: &[String], tick: u64) -> Result<(), String> {
+        let rig = self.rig.retuned(changes).map_err(|e| e.to_string())?;
+        self.law.retune(&rig, tick)?;
+        self.rig = rig;
+        Ok(())
+    }
+
+    fn settings(&self) -> (String, eha_rig::TuningSample) {
+        use eha_rig::config::{EstimateMode, Poles, ReferenceConfig};
+        let text = self
+            .rig
+            .tunables()
+            .iter()
+            .map(|(k, v)| format!("{k} = {v}\n"))
+            .collect();
+        let c = &self.rig.controller;
+        let (pole_1, pole_2, pole_3, pole_im) = match c.poles {
+            Poles::Real([a, b, c]) => (a, b, c, 0.0),
+            Poles::RealAndPair {
+                real,
+                pair_re,
+                pair_im,
+            } => (real, pair_re, pair_re, pair_im),
+        };
+        let (amplitude, frequency) = match self.rig.reference {
+            ReferenceConfig::Sine {
+                amplitude,
+                frequency,
+                ..
+            } => (amplitude, frequency),
+            _ => (f64::NAN, f64::NAN),
+        };
+        let sample = eha_rig::TuningSample {
+            seq: 0,
+            pole_1,
+            pole_2,
+            pole_3,
+            pole_im,
+            gamma: c.estimate.gamma,
+            estimate: match c.estimate.mode {
+                EstimateMode::None => 0,
+                EstimateMode::Viscous => 1,
+                EstimateMode::Nonlinear => 2,
+            },
+            p_gain: c.p_gain,
+            amplitude,
+            frequency,
+        };
+        (text, sample)
+    }
+}
+
 /// `eha recorder`: Parquet logs of everything on the bus.
 pub fn recorder(args: &StageArgs) -> Result<(), Failure> {
-    let rig = load_rig(&args.rig)?;
+    let rig = start_stage(&args.rig, "recorder")?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let bus = Bus::open(&rig.rig.id, "recorder").map_err(|e| Failure::Runtime(e.into()))?;
     let dir = out_dir(args);
@@ -104,7 +184,9 @@ pub fn recorder(args: &StageArgs) -> Result<(), Failure> {
         out: dir.clone(),
         rig_toml: rig.to_toml(),
         max_file_bytes: rig.recorder.max_file_bytes,
+        max_file_rows: (rig.recorder.max_file_seconds / rig.rig.ts).ceil().max(1.0) as u64,
         batch_rows: rig.recorder.batch_rows,
+        stop_on_error: rig.recorder.on_error == eha_rig::config::RecorderOnError::Stop,
     };
     let report = eha_recorder::run(&bus, &opts, &shutdown, || announce_ready("recorder"))
         .map_err(|e| Failure::Runtime(e.into()))?;
@@ -155,4 +237,148 @@ pub fn viewer(args: &crate::cli::ViewerArgs) -> Result<(), Failure> {
         write_json(&dir, "viewer.json", &report).map_err(Failure::Runtime)?;
     }
     Ok(())
+}
+
+/// `eha plant --daq udp://ADDR:PORT`: the emulator playing the DAQ board.
+fn daq_board(
+    args: &StageArgs,
+    rig: &RigFile,
+    initial: &eha_model::PlantState,
+    url: &str,
+    shutdown: &Shutdown,
+) -> Result<(), Failure> {
+    let station = url
+        .strip_prefix("udp://")
+        .and_then(|a| a.parse().ok())
+        .ok_or_else(|| Failure::Usage(format!("--daq {url}: expected udp://IP:PORT")))?;
+    let bind = rig.station.io.device.parse().map_err(|_| {
+        Failure::Usage(format!(
+            "station.io.device = {}: not an IP:PORT",
+            rig.station.io.device
+        ))
+    })?;
+    let opts = eha_io::emulated_daq::Options {
+        station,
+        bind,
+        lockstep: args.lockstep,
+    };
+    let report = eha_io::emulated_daq::run(rig, initial, &opts, shutdown, || announce_ready("daq"))
+        .map_err(|e| {
+            Failure::Runtime(anyhow::anyhow!(
+                "DAQ board on {}: {e}",
+                rig.station.io.device
+            ))
+        })?;
+    write_json(&out_dir(args), "daq.json", &report).map_err(Failure::Runtime)
+}
+
+/// `eha io`: the hardware station.
+pub fn io(args: &StageArgs) -> Result<(), Failure> {
+    use eha_rig::config::IoBackend;
+    let rig = start_stage(&args.rig, "io")?;
+    let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
+    let mut ticks = rig.rig.ticks(args.duration.unwrap_or(rig.rig.duration));
+    let dir = out_dir(args);
+    let run = |backend: &mut dyn eha_rig::station::Backend, ticks: u64| {
+        let bus = Bus::open(&rig.rig.id, "io").map_err(|e| Failure::Runtime(e.into()))?;
+        let opts = StationOptions {
+            ts_ns: rig.rig.ts_ns(),
+            ticks: Some(ticks),
+            lockstep: args.lockstep,
+            cfg: rig.station.clone(),
+        };
+        let report = station::run(&bus, backend, &opts, &shutdown, || announce_ready("io"))
+            .map_err(|e| Failure::Runtime(e.into()))?;
+        write_json(&dir, "station.json", &report).map_err(Failure::Runtime)
+    };
+    match rig.station.io.backend {
+        IoBackend::Udp => {
+            let mut daq = eha_io::udp::UdpDaq::open(&rig).map_err(|e| {
+                Failure::Usage(format!("station.io.bind = {}: {e}", rig.station.io.bind))
+            })?;
+            let result = run(&mut daq, ticks);
+            write_json(&dir, "io.json", &daq.stats).map_err(Failure::Runtime)?;
+            result
+        }
+        IoBackend::Replay => {
+            let log = rig.station.io.replay_log.clone().unwrap_or_default();
+            let mut replay =
+                eha_io::replay::Replay::open(&log).map_err(|e| Failure::Usage(e.to_string()))?;
+            if let Some(ts) = replay.recorded_ts()
+                && (ts - rig.rig.ts).abs() > 1e-3 * rig.rig.ts
+            {
+                return Err(Failure::Usage(format!(
+                    "station.io.replay_log {}: recorded at Ts = {ts} s, the rig runs at rig.ts = {} s",
+                    log.display(),
+                    rig.rig.ts
+                )));
+            }
+            ticks = ticks.min(replay.len() as u64);
+            run(&mut replay, ticks)
+        }
+    }
+}
+
+/// `eha reset`: clears a latched trip of the running station.
+pub fn reset(args: &RigArgs) -> Result<(), Failure> {
+    use eha_rig::msg::{ControlSample, StationState, StatusSample, control_ops};
+    use std::time::{Duration, Instant};
+    let rig = load_rig(args)?;
+    let runtime = |e: eha_rig::bus::BusError| Failure::Runtime(e.into());
+    let bus = Bus::open(&rig.rig.id, &format!("reset-{}", std::process::id())).map_err(runtime)?;
+    let status = bus
+        .subscriber::<StatusSample>(64, false, eha_rig::bus::Reader::BestEffort)
+        .map_err(runtime)?;
+    if status.publishers() == 0 {
+        return Err(Failure::Failed(format!(
+            "no station runs on {}",
+            bus.service_name("status")
+        )));
+    }
+    let control = bus
+        .publisher::<ControlSample>(false, &eha_rig::bus::Delivery::Lossy)
+        .map_err(runtime)?;
+    // The station publishes its status at about 100 Hz: 3 s without the answer is a station
+    // that is not there or a fault that is still present (it trips again at once).
+    let t0 = Instant::now();
+    let mut sent = false;
+    while t0.elapsed() < Duration::from_secs(3) {
+        while let Some(s) = status.try_recv().map_err(runtime)? {
+            match (StationState::from_u32(s.state), sent) {
+                (Some(StationState::Running), false) => {
+                    println!("the station of rig {} is not tripped", rig.rig.id);
+                    return Ok(());
+                }
+                (Some(StationState::Tripped), false) if control.subscribers() > 0 => {
+                    control
+                        .send(&ControlSample {
+                            seq: s.seq,
+                            op: control_ops::RESET,
+                        })
+                        .map_err(runtime)?;
+                    sent = true;
+                }
+                (Some(StationState::Running), true) => {
+                    println!(
+                        "station of rig {} running again at tick {}",
+                        rig.rig.id, s.seq
+                    );
+                    return Ok(());
+                }
+                _ => {}
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Err(Failure::Failed(if sent {
+        format!(
+            "the station of rig {} did not resume within 3 s (is the fault still there?)",
+            rig.rig.id
+        )
+    } else {
+        format!(
+            "no status from the station of rig {} within 3 s",
+            rig.rig.id
+        )
+    }))
 }

@@ -43,6 +43,9 @@ pub struct Summary {
     pub tracking_error_m: Option<PeakRms>,
     pub current_a: Option<Peak>,
     pub recorded_rows: u64,
+    /// Why the recorder stopped writing (a full disk), if it did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recorder_fault: Option<String>,
     /// Restarts of each stage by its `on-failure` policy.
     pub restarts: std::collections::BTreeMap<String, u32>,
     pub wall_s: f64,
@@ -91,6 +94,17 @@ pub fn build(
             peak: r.peak_current_a,
         }),
         recorded_rows: recorder.as_ref().map_or(0, |r| r.rows),
+        recorder_fault: recorder.as_ref().and_then(|r| {
+            r.fault.as_ref().map(|f| {
+                format!(
+                    "{f}; {} rows after it are not in the log{}",
+                    r.rows_not_written,
+                    r.partial_file.as_ref().map_or(String::new(), |p| format!(
+                        " ({p}, unreadable without its footer, was removed)"
+                    ))
+                )
+            })
+        }),
         restarts,
         wall_s: wall.as_secs_f64(),
     };
@@ -132,5 +146,8 @@ pub fn print(s: &Summary, out: &Path) {
         s.recorded_rows,
         s.seq_gaps
     );
+    if let Some(f) = &s.recorder_fault {
+        println!("  recorder fault: {f}");
+    }
     println!("  logs and summary.json in {}", out.display());
 }

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use eha_rig::RigFile;
-use eha_rig::config::{RestartPolicy, ViewerMode};
+use eha_rig::config::{RestartPolicy, StationKind, ViewerMode};
 use eha_rig::shutdown::Shutdown;
 
 use crate::cli::UpArgs;
@@ -54,27 +54,33 @@ struct Launcher {
     duration: f64,
     /// The viewer's sink flags (`--save FILE`, `--spawn`, `--connect URL`).
     viewer: Vec<String>,
+    /// Where the io station listens, for the emulated DAQ board.
+    io_bind: String,
 }
 
 impl Launcher {
     /// Each stage's own flags besides the rig file and the run folder.
     fn stage_args(&self, name: &str) -> Vec<String> {
         let mut args = Vec::new();
-        if name == "plant" {
+        if name == "plant" || name == "io" {
             args.extend(["--duration".to_string(), self.duration.to_string()]);
         }
-        if self.lockstep && (name == "plant" || name == "controller") {
+        if self.lockstep && ["plant", "io", "daq", "controller"].contains(&name) {
             args.push("--lockstep".into());
         }
         if name == "viewer" {
             args.extend(self.viewer.iter().cloned());
+        }
+        if name == "daq" {
+            args.extend(["--daq".to_string(), format!("udp://{}", self.io_bind)]);
         }
         args
     }
 
     fn spawn(&self, name: &'static str, restarts: u32) -> anyhow::Result<Stage> {
         let mut cmd = Command::new(&self.exe);
-        cmd.arg(name)
+        // The emulated DAQ board is the plant emulator in another role.
+        cmd.arg(if name == "daq" { "plant" } else { name })
             .arg(&self.rig_path)
             .arg("--out")
             .arg(&self.out)
@@ -172,6 +178,14 @@ fn terminate(stage: &mut Stage, grace: Duration) -> Option<ExitStatus> {
     stage.child.wait().ok()
 }
 
+/// The stage that is the rig's station (its end is the run's end).
+fn station_stage(rig: &RigFile) -> &'static str {
+    match rig.station.kind {
+        StationKind::Emulator => "plant",
+        StationKind::Io => "io",
+    }
+}
+
 /// The viewer stage's sink for the rig's `[viewer]` mode, and what to tell the user at the end.
 fn viewer_sink(rig: &RigFile, out: &Path) -> (Vec<String>, Option<String>) {
     let save = |why: &str| {
@@ -241,6 +255,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
         lockstep: args.lockstep,
         duration,
         viewer,
+        io_bind: rig.station.io.bind.clone(),
     };
     let wall = Instant::now();
     let (end, failures, restarts) = run(&launcher, &rig, &shutdown);
@@ -253,6 +268,9 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let mut problems = failures;
     if summary.trips > 0 {
         problems.push(format!("the station tripped ({})", summary.fault));
+    }
+    if let Some(f) = &summary.recorder_fault {
+        problems.push(format!("the log is incomplete: {f}"));
     }
     match end {
         End::Failed(why) => problems.insert(0, why),
@@ -279,7 +297,13 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
     if rig.viewer.mode != ViewerMode::Off {
         order.push("viewer");
     }
-    order.extend(["controller", "plant"]);
+    order.push("controller");
+    let station = station_stage(rig);
+    order.push(station);
+    // The DAQ is the clock: it starts last, once the io station listens.
+    if rig.station.kind == StationKind::Io && rig.station.io.emulated_daq {
+        order.push("daq");
+    }
     for name in &order {
         match l.start(name, 0) {
             Ok(s) => stages.push(s),
@@ -290,9 +314,18 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
         }
     }
 
+    // What `eha status` shows of the stages; a rig runs without it if it cannot be opened.
+    let report = StageReport::open(rig);
+    let mut last_report = Instant::now();
     let end = loop {
         if shutdown.requested() {
             break End::Signal;
+        }
+        if last_report.elapsed() >= STAGE_REPORT_EVERY {
+            last_report = Instant::now();
+            if let Some(r) = &report {
+                r.publish(&mut stages, station);
+            }
         }
         let mut ended = None;
         for stage in stages.iter_mut().filter(|s| !s.gone) {
@@ -300,7 +333,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 continue;
             };
             let name = stage.name;
-            if name == "plant" {
+            if name == station {
                 ended = Some(if status.success() {
                     End::Completed
                 } else {
@@ -333,11 +366,16 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 failures.push(format!("stage viewer died ({})", describe(status)));
                 stage.gone = true;
             } else {
-                // The station notices a dead controller by itself and trips to its safe state
-                // within its watchdog; give it that time before stopping it, so the log shows
-                // the trip rather than a stop.
-                if name == "controller" {
-                    let ticks = rig.station.watchdog_misses as f64 + 5.0;
+                // The station notices a dead controller (watchdog) or a dead DAQ (silence) by
+                // itself and trips to its safe state; give it that time before stopping it, so
+                // the log shows the trip rather than a stop.
+                let ticks = match name {
+                    "controller" => Some(rig.station.watchdog_misses),
+                    "daq" => Some(rig.station.io.silence_ticks),
+                    _ => None,
+                };
+                if let Some(ticks) = ticks {
+                    let ticks = ticks as f64 + 5.0;
                     std::thread::sleep(Duration::from_secs_f64(ticks * rig.rig.ts + 0.05));
                 }
                 ended = Some(End::Failed(format!(
@@ -360,10 +398,62 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
     (end, failures, restarts)
 }
 
+const STAGE_REPORT_EVERY: Duration = Duration::from_millis(200);
+
+/// The launcher's `stages` topic.
+struct StageReport {
+    _bus: eha_rig::bus::Bus,
+    publisher: eha_rig::bus::Publisher<eha_rig::StageSample>,
+    seq: std::cell::Cell<u64>,
+}
+
+impl StageReport {
+    fn open(rig: &RigFile) -> Option<Self> {
+        let opened = eha_rig::bus::Bus::open(&rig.rig.id, "launcher").and_then(|bus| {
+            let publisher = bus.publisher(false, &eha_rig::bus::Delivery::Lossy)?;
+            Ok(Self {
+                _bus: bus,
+                publisher,
+                seq: Default::default(),
+            })
+        });
+        match opened {
+            Ok(r) => Some(r),
+            Err(e) => {
+                tracing::warn!("no stage report for eha status: {e}");
+                None
+            }
+        }
+    }
+
+    fn publish(&self, stages: &mut [Stage], station: &str) {
+        use eha_rig::msg::{stage_kinds, stage_states};
+        let seq = self.seq.get() + 1;
+        self.seq.set(seq);
+        for s in stages.iter_mut() {
+            let state = match s.child.try_wait() {
+                Ok(None) => stage_states::RUNNING,
+                Ok(Some(status)) if status.success() => stage_states::EXITED,
+                _ => stage_states::FAILED,
+            };
+            let kind = if s.name == station { "station" } else { s.name };
+            let _ = self.publisher.send(&eha_rig::StageSample {
+                seq,
+                stage: stage_kinds::code(kind),
+                pid: s.child.id(),
+                state,
+                restarts: s.restarts,
+            });
+        }
+    }
+}
+
 /// Station first, recorder last; every child reaped.
 fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
     for (name, grace) in [
         ("plant", Duration::from_secs(5)),
+        ("io", Duration::from_secs(5)),
+        ("daq", Duration::from_secs(5)),
         ("controller", Duration::from_secs(5)),
         ("viewer", Duration::from_secs(10)),
         ("recorder", Duration::from_secs(60)),

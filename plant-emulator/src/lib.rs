@@ -30,6 +30,7 @@ impl Backend for Emulator {
             sensor: SensorSample::from_measurement(seq, t_ns, &measurement),
             truth: Some(TruthSample::from_truth(seq, &truth)),
             fault: 0,
+            end: false,
         }
     }
 
@@ -43,5 +44,9 @@ impl Backend for Emulator {
 
     fn has_truth(&self) -> bool {
         true
+    }
+
+    fn resume(&mut self) {
+        self.safe = false;
     }
 }

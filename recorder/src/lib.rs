@@ -14,7 +14,9 @@ use std::time::Duration;
 use eha_rig::bus::{BUFFER, Bus, BusError, Reader, Subscriber};
 use eha_rig::msg::Message;
 use eha_rig::shutdown::Shutdown;
-use eha_rig::{CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample};
+use eha_rig::{
+    CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
+};
 use serde::{Deserialize, Serialize};
 
 pub use log::{LogError, column_f64, column_u32, column_u64, export_csv, read_log};
@@ -55,6 +57,16 @@ pub struct RecorderReport {
     pub peak_current_a: f64,
     /// CPU time of the recorder process, s.
     pub cpu_s: f64,
+    /// Why the log stopped being written (a full disk), if it did; rows after that are
+    /// counted in `rows_not_written`, not in `rows`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault: Option<String>,
+    #[serde(default)]
+    pub rows_not_written: u64,
+    /// The file that was open at the fault: without its footer it was unreadable, and it was
+    /// removed to free space for the run's reports.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partial_file: Option<String>,
 }
 
 struct Ports {
@@ -63,6 +75,7 @@ struct Ports {
     telemetry: Subscriber<TelemetrySample>,
     truth: Subscriber<TruthSample>,
     status: Subscriber<StatusSample>,
+    tuning: Subscriber<TuningSample>,
 }
 
 /// Joins samples of one tick; emits rows in `seq` order.
@@ -123,6 +136,10 @@ impl Joiner {
 
     /// Emits, in order, every row that is complete or has waited `JOIN_WINDOW` ticks; with
     /// `all`, every row there is.
+    ///
+    /// A complete row also waits for the next tick's sensor sample: the station publishes the
+    /// status of tick n (a trip, say) after command n and before sensor n + 1, and status is
+    /// drained after sensor in a pass, so once sensor n + 1 is seen no status of n is in flight.
     fn drain(&mut self, emit: &mut dyn FnMut(Row), all: bool) {
         while let Some(next) = self.next {
             if next > self.newest {
@@ -130,7 +147,10 @@ impl Joiner {
             }
             let stale = self.newest_sensor >= next + JOIN_WINDOW;
             let i = (next % RING as u64) as usize;
-            let ready = all || stale || self.ring[i].as_ref().is_some_and(|row| self.complete(row));
+            let ready = all
+                || stale
+                || (self.newest_sensor > next
+                    && self.ring[i].as_ref().is_some_and(|row| self.complete(row)));
             if !ready {
                 return;
             }
@@ -151,6 +171,10 @@ struct Sink {
 impl Sink {
     fn emit(&mut self, row: Row) {
         let r = &mut self.report;
+        if self.failure.is_some() {
+            r.rows_not_written += 1;
+            return;
+        }
         if let Some(last) = r.last_seq
             && row.seq > last + 1
         {
@@ -179,6 +203,7 @@ impl Sink {
         if self.failure.is_some() || self.batch.is_empty() {
             return;
         }
+        let rows = self.batch.len() as u64;
         let result = self
             .batch
             .take()
@@ -186,6 +211,14 @@ impl Sink {
             .and_then(|rb| self.writer.write(&rb).map_err(RecorderError::from));
         if let Err(e) = result {
             tracing::error!("recorder: {e}; no further rows are written");
+            // The rows of the batch that failed are not in the log.
+            self.report.rows_not_written += rows;
+            self.report.rows -= rows;
+            self.report.partial_file = self
+                .writer
+                .abandon()
+                .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()));
+            self.report.fault = Some(e.to_string());
             self.failure = Some(e);
         }
     }
@@ -195,7 +228,11 @@ pub struct RecorderOptions {
     pub out: PathBuf,
     pub rig_toml: String,
     pub max_file_bytes: u64,
+    /// ... or past this many rows.
+    pub max_file_rows: u64,
     pub batch_rows: usize,
+    /// After a failed write: stop (an error, the rig stops) or go on without a log.
+    pub stop_on_error: bool,
 }
 
 /// Records until `shutdown`, then drains the queues and closes the files cleanly.
@@ -211,6 +248,7 @@ pub fn run(
         telemetry: bus.subscriber(BUFFER, false, Reader::Every)?,
         truth: bus.subscriber(BUFFER, false, Reader::Every)?,
         status: bus.subscriber(BUFFER, false, Reader::Every)?,
+        tuning: bus.subscriber(64, false, Reader::Every)?,
     };
     write_sidecar(
         &opts.out,
@@ -220,7 +258,12 @@ pub fn run(
     )?;
     let mut sink = Sink {
         batch: Batch::new(opts.batch_rows),
-        writer: log::RotatingWriter::new(&opts.out, table::schema(), opts.max_file_bytes)?,
+        writer: log::RotatingWriter::new(
+            &opts.out,
+            table::schema(),
+            opts.max_file_bytes,
+            opts.max_file_rows,
+        )?,
         report: RecorderReport::default(),
         sum_e2: 0.0,
         failure: None,
@@ -250,9 +293,17 @@ pub fn run(
         got += drain_topic(&ports.status, &mut joiner, &mut emit, |r, s| {
             r.status = Some(s)
         })?;
+        got += drain_topic(&ports.tuning, &mut joiner, &mut emit, |r, s| {
+            r.tuning = Some(s)
+        })?;
         joiner.drain(&mut emit, finishing);
         if finishing {
             break;
+        }
+        if opts.stop_on_error
+            && let Some(e) = sink.failure.take()
+        {
+            return Err(e);
         }
         if got == 0 {
             std::thread::sleep(Duration::from_millis(2));
@@ -267,7 +318,7 @@ pub fn run(
         ..
     } = sink;
     let writer = writer.close()?;
-    if let Some(e) = failure {
+    if let (Some(e), true) = (failure, opts.stop_on_error) {
         return Err(e);
     }
     report.files = writer
@@ -329,6 +380,7 @@ fn write_sidecar(dir: &Path, rig_toml: &str, iceoryx2: &str) -> Result<(), Recor
         (TelemetrySample::TOPIC, TelemetrySample::layout()),
         (TruthSample::TOPIC, TruthSample::layout()),
         (StatusSample::TOPIC, StatusSample::layout()),
+        (TuningSample::TOPIC, TuningSample::layout()),
     ] {
         layouts.insert(topic.into(), toml::Value::String(layout));
     }
@@ -373,4 +425,48 @@ pub fn sidecar_rig(dir: &Path) -> Result<RigFile, String> {
         .unwrap_or(toml::Value::Table(Default::default()));
     let text = toml::to_string(&rig).map_err(|e| e.to_string())?;
     RigFile::parse(&text, &path.display().to_string(), &[]).map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn put(j: &mut Joiner, rows: &mut Vec<Row>, seq: u64, set: impl Fn(&mut Row)) {
+        let mut emit = |r: Row| rows.push(r);
+        set(j.slot(seq, &mut emit).unwrap());
+    }
+
+    /// The trip status of tick n comes after command and telemetry n: the row waits for it.
+    #[test]
+    fn a_status_after_a_complete_row_still_joins_it() {
+        let mut j = Joiner::new();
+        let mut rows = Vec::new();
+        put(&mut j, &mut rows, 0, |r| {
+            r.sensor = Some(SensorSample::default())
+        });
+        j.newest_sensor = 0;
+        put(&mut j, &mut rows, 0, |r| {
+            r.command = Some(CommandSample::default())
+        });
+        put(&mut j, &mut rows, 0, |r| {
+            r.telemetry = Some(TelemetrySample::default())
+        });
+        j.drain(&mut |r| rows.push(r), false);
+        assert!(rows.is_empty(), "row 0 waits for sensor 1");
+        put(&mut j, &mut rows, 0, |r| {
+            r.status = Some(StatusSample::default())
+        });
+        put(&mut j, &mut rows, 1, |r| {
+            r.sensor = Some(SensorSample {
+                seq: 1,
+                ..Default::default()
+            })
+        });
+        j.newest_sensor = 1;
+        j.drain(&mut |r| rows.push(r), false);
+        assert_eq!(rows.len(), 1);
+        assert!(rows[0].status.is_some());
+        j.drain(&mut |r| rows.push(r), true);
+        assert_eq!(rows.len(), 2);
+    }
 }

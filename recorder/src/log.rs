@@ -78,6 +78,8 @@ pub struct RotatingWriter {
     dir: PathBuf,
     schema: SchemaRef,
     max_bytes: u64,
+    max_rows: u64,
+    rows_in_current: u64,
     next_index: u32,
     current: Option<(PathBuf, ArrowWriter<File>)>,
     pub files: Vec<PathBuf>,
@@ -86,17 +88,39 @@ pub struct RotatingWriter {
 
 impl RotatingWriter {
     /// Continues after the highest existing index, so a restarted recorder never overwrites.
-    pub fn new(dir: &Path, schema: SchemaRef, max_bytes: u64) -> Result<Self, LogError> {
+    /// A file that a killed recorder left without its footer is renamed `*.parquet.partial`
+    /// so that the run folder still reads back.
+    pub fn new(
+        dir: &Path,
+        schema: SchemaRef,
+        max_bytes: u64,
+        max_rows: u64,
+    ) -> Result<Self, LogError> {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
-        let next_index = log_files(dir)?
+        let existing = log_files(dir)?;
+        let next_index = existing
             .iter()
             .filter_map(|p| index_of(p))
             .max()
             .map_or(0, |i| i + 1);
+        for path in &existing {
+            let open = File::open(path).map_err(io(path))?;
+            if ParquetRecordBatchReaderBuilder::try_new(open).is_err() {
+                let partial = path.with_extension("parquet.partial");
+                tracing::warn!(
+                    "{} has no footer (its recorder was killed); set aside as {}",
+                    path.display(),
+                    partial.display()
+                );
+                std::fs::rename(path, &partial).map_err(io(path))?;
+            }
+        }
         Ok(Self {
             dir: dir.to_path_buf(),
             schema,
             max_bytes,
+            max_rows,
+            rows_in_current: 0,
             next_index,
             current: None,
             files: Vec::new(),
@@ -129,19 +153,35 @@ impl RotatingWriter {
         writer.write(batch).map_err(pq(path))?;
         // A row group per batch keeps what a crash can lose to one batch's worth.
         writer.flush().map_err(pq(path))?;
-        if writer.bytes_written() as u64 >= self.max_bytes {
+        self.rows_in_current += batch.num_rows() as u64;
+        if writer.bytes_written() as u64 >= self.max_bytes || self.rows_in_current >= self.max_rows
+        {
             self.close_current()?;
         }
         Ok(())
     }
 
     fn close_current(&mut self) -> Result<(), LogError> {
+        self.rows_in_current = 0;
         if let Some((path, writer)) = self.current.take() {
             let written = writer.bytes_written() as u64;
             writer.close().map_err(pq(&path))?;
             self.bytes += written;
         }
         Ok(())
+    }
+
+    /// Gives up the open file after a failed write (a full disk). Its footer cannot be
+    /// written, so no Parquet reader would open it; it is removed, which gives the run's
+    /// reports (summary.json and the stages' own) room to be written, and the run folder keeps
+    /// only files that read back. Returns the removed file's name.
+    pub fn abandon(&mut self) -> Option<PathBuf> {
+        self.rows_in_current = 0;
+        let (path, writer) = self.current.take()?;
+        drop(writer);
+        self.files.retain(|p| p != &path);
+        let _ = std::fs::remove_file(&path);
+        Some(path)
     }
 
     /// Writes the footer of the open file so it stays readable.
@@ -276,4 +316,34 @@ pub fn export_csv(log: &Path, out: &Path) -> Result<u64, LogError> {
         rows += b.num_rows() as u64;
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A file whose recorder died before its footer is set aside by the next recorder, which
+    /// continues after it; the folder reads back.
+    #[test]
+    fn a_footerless_file_is_set_aside_on_restart() {
+        let dir = std::env::temp_dir().join(format!("eha-log-orphan-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let schema = crate::table::schema();
+        let mut batch = crate::table::Batch::new(64);
+        batch.push(&crate::table::Row::default());
+        let rb = batch.take().unwrap();
+        let mut first = RotatingWriter::new(&dir, schema.clone(), 1 << 30, 1 << 30).unwrap();
+        first.write(&rb).unwrap();
+        drop(first); // killed: no footer
+        let mut second = RotatingWriter::new(&dir, schema, 1 << 30, 1).unwrap();
+        assert!(dir.join("log-00000.parquet.partial").exists());
+        second.write(&rb).unwrap();
+        second.close().unwrap();
+        assert_eq!(
+            log_files(&dir).unwrap(),
+            vec![dir.join("log-00001.parquet")]
+        );
+        assert_eq!(read_log(&dir).unwrap()[0].num_rows(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -7,7 +7,9 @@ use arrow::array::{ArrayRef, Float64Builder, UInt32Builder, UInt64Builder};
 use arrow::datatypes::{DataType, Field as ArrowField, Schema, SchemaRef};
 use arrow::record_batch::RecordBatch;
 use eha_rig::msg::{FieldKind, Message, Value, column};
-use eha_rig::{CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample};
+use eha_rig::{
+    CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
+};
 
 /// Everything recorded for one tick; `None` where a topic had no sample for it.
 #[derive(Debug, Clone, Copy, Default)]
@@ -18,6 +20,7 @@ pub struct Row {
     pub telemetry: Option<TelemetrySample>,
     pub truth: Option<TruthSample>,
     pub status: Option<StatusSample>,
+    pub tuning: Option<TuningSample>,
 }
 
 enum Builder {
@@ -84,6 +87,7 @@ pub fn schema() -> SchemaRef {
     fields_of::<TelemetrySample>(&mut fields);
     fields_of::<TruthSample>(&mut fields);
     fields_of::<StatusSample>(&mut fields);
+    fields_of::<TuningSample>(&mut fields);
     Arc::new(Schema::new(fields))
 }
 
@@ -109,6 +113,7 @@ impl Batch {
         add(TelemetrySample::FIELDS);
         add(TruthSample::FIELDS);
         add(StatusSample::FIELDS);
+        add(TuningSample::FIELDS);
         Self {
             schema,
             columns,
@@ -140,6 +145,7 @@ impl Batch {
         push_topic(&mut self.columns, &mut k, row.telemetry.as_ref());
         push_topic(&mut self.columns, &mut k, row.truth.as_ref());
         push_topic(&mut self.columns, &mut k, row.status.as_ref());
+        push_topic(&mut self.columns, &mut k, row.tuning.as_ref());
         self.rows += 1;
     }
 

@@ -20,7 +20,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 
-use crate::msg::Message;
+use crate::msg::{Message, TuneReply, TuneRequest};
 
 pub type Ipc = ipc::Service;
 
@@ -48,6 +48,11 @@ pub enum BusError {
         ours: String,
         theirs: String,
     },
+}
+
+/// An iceoryx2 error as a [`BusError`], for ports built outside this module.
+pub fn iox_error(what: impl Into<String>, e: impl std::fmt::Debug) -> BusError {
+    iox(what, e)
 }
 
 fn iox(what: impl Into<String>, e: impl std::fmt::Debug) -> BusError {
@@ -468,4 +473,65 @@ pub fn list_services() -> Result<Vec<String>, BusError> {
     .map_err(|e| iox("service list", e))?;
     out.sort();
     Ok(out)
+}
+
+/// The controller's side of `tune` (iceoryx2 request-response): `eha set` and `eha get`.
+pub type TuneServer = iceoryx2::port::server::Server<Ipc, TuneRequest, (), TuneReply, ()>;
+pub type TuneClient = iceoryx2::port::client::Client<Ipc, TuneRequest, (), TuneReply, ()>;
+
+impl Bus {
+    fn tune_service(
+        &self,
+        create: bool,
+    ) -> Result<
+        iceoryx2::service::port_factory::request_response::PortFactory<
+            Ipc,
+            TuneRequest,
+            (),
+            TuneReply,
+            (),
+        >,
+        BusError,
+    > {
+        let name = self.service_name("tune");
+        let sname = ServiceName::new(&name).map_err(|e| iox(format!("service name {name}"), e))?;
+        // iceoryx2 checks the payload types by name ("eha::TuneRequest/1") and size.
+        let builder = self
+            .node
+            .service_builder(&sname)
+            .request_response::<TuneRequest, TuneReply>()
+            .max_servers(1)
+            .max_clients(4)
+            .max_nodes(MAX_NODES)
+            .max_active_requests_per_client(1)
+            .max_response_buffer_size(1);
+        if create {
+            builder
+                .open_or_create()
+                .map_err(|e| iox(format!("service {name}"), e))
+        } else {
+            builder.open().map_err(|e| {
+                iox(
+                    format!("service {name}"),
+                    format!("{e:?}: is a controller running on rig {}?", self.rig_id),
+                )
+            })
+        }
+    }
+
+    /// The controller's tuning server.
+    pub fn tune_server(&self) -> Result<TuneServer, BusError> {
+        self.tune_service(true)?
+            .server_builder()
+            .create()
+            .map_err(|e| iox("tune server", e))
+    }
+
+    /// A client of a running controller's tuning server; fails if no controller runs.
+    pub fn tune_client(&self) -> Result<TuneClient, BusError> {
+        self.tune_service(false)?
+            .client_builder()
+            .create()
+            .map_err(|e| iox("tune client", e))
+    }
 }

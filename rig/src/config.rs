@@ -321,6 +321,9 @@ pub struct ControllerConfig {
     pub p_gain: f64,
     /// P law: add the no-load valve current for the reference velocity.
     pub feedforward: bool,
+    /// After the station comes out of its safe state (`eha reset`), the reference blends from
+    /// where the actuator is back onto the programmed one over this time, s.
+    pub resume_time: f64,
     /// The external load the law compensates (Ḟ_L = k v + c ẍ); none by default.
     pub load: LoadParams,
     pub estimate: EstimateConfig,
@@ -338,6 +341,7 @@ impl Default for ControllerConfig {
             i_max: None,
             p_gain: 2.0,
             feedforward: true,
+            resume_time: 1.0,
             load: LoadParams::default(),
             estimate: EstimateConfig::default(),
             velocity: VelocityConfig::default(),
@@ -624,6 +628,9 @@ impl ControllerConfig {
         if !(self.p_gain.is_finite() && self.p_gain >= 0.0) {
             return err("p_gain", self.p_gain, ">= 0 A/m");
         }
+        if !(self.resume_time.is_finite() && self.resume_time > 0.0) {
+            return err("resume_time", self.resume_time, "> 0 s");
+        }
         if !(self.estimate.gamma.is_finite() && self.estimate.gamma > 0.0) {
             return err("estimate.gamma", self.estimate.gamma, "> 0 s/m");
         }
@@ -647,8 +654,216 @@ impl ControllerConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StationKind {
-    /// The plant emulator (`eha-plant`).
+    /// The plant emulator (`eha plant`).
     Emulator,
+    /// The hardware station (`eha io`): a DAQ behind a backend, calibration, limits.
+    Io,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum IoBackend {
+    /// A microcontroller or FPGA DAQ over UDP (docs/daq-protocol.md).
+    Udp,
+    /// A recorded log's sensor columns, played at the recorded rate.
+    Replay,
+}
+
+/// counts → SI: value = offset + gain·counts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelCalibration {
+    /// SI units per count.
+    pub gain: f64,
+    /// SI units at zero counts.
+    #[serde(default)]
+    pub offset: f64,
+}
+
+/// Calibration of every DAQ channel. The defaults are 16-bit converters (±32767 counts)
+/// spanning: LVDT ±50.8 mm, accelerometer ±50 g, pressures 0-34.5 MPa (5000 psi), valve
+/// current monitor and DAC ±60 mA.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Calibration {
+    pub x: ChannelCalibration,
+    pub a: ChannelCalibration,
+    pub p_t: ChannelCalibration,
+    pub p_b: ChannelCalibration,
+    pub p_s: ChannelCalibration,
+    pub p_r: ChannelCalibration,
+    pub i_meas: ChannelCalibration,
+    /// The valve current output: DAC counts = (i_v − offset)/gain.
+    pub i_v: ChannelCalibration,
+}
+
+impl Default for Calibration {
+    fn default() -> Self {
+        let full = 32_767.0;
+        let pressure = ChannelCalibration {
+            gain: 34.5e6 / 65_535.0,
+            offset: 34.5e6 / 2.0,
+        };
+        let current = ChannelCalibration {
+            gain: 0.060 / full,
+            offset: 0.0,
+        };
+        Self {
+            x: ChannelCalibration {
+                gain: 0.0508 / full,
+                offset: 0.0,
+            },
+            a: ChannelCalibration {
+                gain: 50.0 * 9.806_65 / full,
+                offset: 0.0,
+            },
+            p_t: pressure,
+            p_b: pressure,
+            p_s: pressure,
+            p_r: pressure,
+            i_meas: current,
+            i_v: current,
+        }
+    }
+}
+
+impl Calibration {
+    /// The channels in the wire order of an input frame.
+    pub fn inputs(&self) -> [ChannelCalibration; 7] {
+        [
+            self.x,
+            self.a,
+            self.p_t,
+            self.p_b,
+            self.p_s,
+            self.p_r,
+            self.i_meas,
+        ]
+    }
+}
+
+/// Soft limits: a reading outside them trips the station.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Limits {
+    /// Position, m.
+    pub x_min: f64,
+    pub x_max: f64,
+    /// Chamber pressures, Pa.
+    pub p_max: f64,
+    /// Below this the chamber cavitates or the transducer is broken, Pa.
+    pub p_min: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            x_min: -0.048,
+            x_max: 0.048,
+            p_max: 24e6,
+            p_min: -0.5e6,
+        }
+    }
+}
+
+/// The rig file's `[station.io]`: the hardware station's backend.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IoConfig {
+    pub backend: IoBackend,
+    /// UDP: the address the io station receives input frames on.
+    pub bind: String,
+    /// UDP: the DAQ's address, where output frames go.
+    pub device: String,
+    /// UDP: no input frame for this many ticks trips the station (DAQ silence).
+    pub silence_ticks: u32,
+    /// UDP: `eha up` also starts the emulator playing the DAQ board (`eha plant --daq`).
+    pub emulated_daq: bool,
+    /// Replay: the run folder (or log file) whose sensor columns are played.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replay_log: Option<std::path::PathBuf>,
+    pub calibration: Calibration,
+    pub limits: Limits,
+}
+
+impl Default for IoConfig {
+    fn default() -> Self {
+        Self {
+            backend: IoBackend::Udp,
+            bind: "127.0.0.1:7700".into(),
+            device: "127.0.0.1:7701".into(),
+            silence_ticks: 5,
+            emulated_daq: false,
+            replay_log: None,
+            calibration: Calibration::default(),
+            limits: Limits::default(),
+        }
+    }
+}
+
+impl IoConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let bad = |key: &str, value: f64, allowed: &str| ParamError {
+            key: format!("station.io.{key}"),
+            value,
+            allowed: allowed.into(),
+        };
+        for (key, addr) in [("bind", &self.bind), ("device", &self.device)] {
+            if addr.parse::<std::net::SocketAddr>().is_err() {
+                return Err(bad(key, f64::NAN, "an IP:PORT address like 127.0.0.1:7700"));
+            }
+        }
+        if !(1..=10_000).contains(&self.silence_ticks) {
+            return Err(bad(
+                "silence_ticks",
+                self.silence_ticks as f64,
+                "in [1, 10000]",
+            ));
+        }
+        if self.backend == IoBackend::Replay && self.replay_log.is_none() {
+            return Err(bad("replay_log", f64::NAN, "set for the replay backend"));
+        }
+        let cal = &self.calibration;
+        for (name, c) in [
+            ("x", cal.x),
+            ("a", cal.a),
+            ("p_t", cal.p_t),
+            ("p_b", cal.p_b),
+            ("p_s", cal.p_s),
+            ("p_r", cal.p_r),
+            ("i_meas", cal.i_meas),
+            ("i_v", cal.i_v),
+        ] {
+            if !(c.gain.is_finite() && c.gain != 0.0) {
+                return Err(bad(
+                    &format!("calibration.{name}.gain"),
+                    c.gain,
+                    "finite and non-zero",
+                ));
+            }
+            if !c.offset.is_finite() {
+                return Err(bad(
+                    &format!("calibration.{name}.offset"),
+                    c.offset,
+                    "finite",
+                ));
+            }
+        }
+        let l = &self.limits;
+        for (key, lo, hi) in [("x", l.x_min, l.x_max), ("p", l.p_min, l.p_max)] {
+            if !lo.is_finite() {
+                return Err(bad(&format!("limits.{key}_min"), lo, "finite"));
+            }
+            if !hi.is_finite() || hi <= lo {
+                return Err(bad(
+                    &format!("limits.{key}_max"),
+                    hi,
+                    &format!("finite and > {lo}"),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The rig file's `[station]`: timing, watchdog and status of the clock master (DESIGN §4).
@@ -656,6 +871,8 @@ pub enum StationKind {
 #[serde(deny_unknown_fields, default)]
 pub struct StationConfig {
     pub kind: StationKind,
+    /// The hardware station's backend (for `kind = "io"`).
+    pub io: IoConfig,
     /// Command deadline after the sample, s; Ts/2 when absent.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub deadline: Option<f64>,
@@ -678,6 +895,7 @@ impl Default for StationConfig {
     fn default() -> Self {
         Self {
             kind: StationKind::Emulator,
+            io: IoConfig::default(),
             deadline: None,
             watchdog_misses: 2,
             lockstep_timeout: 1.0,
@@ -729,6 +947,9 @@ impl StationConfig {
         if !(self.command_spin.is_finite() && self.command_spin >= 0.0) {
             return err("command_spin", self.command_spin, ">= 0 s".into());
         }
+        if self.kind == StationKind::Io {
+            self.io.validate()?;
+        }
         Ok(())
     }
 }
@@ -740,8 +961,22 @@ pub struct RecorderConfig {
     pub enabled: bool,
     /// A log file is closed and the next one started past this size, bytes.
     pub max_file_bytes: u64,
+    /// ... or past this much sample time, s: a Parquet file is readable only once closed (its
+    /// footer), so this bounds what a recorder killed with SIGKILL or a power cut can lose.
+    pub max_file_seconds: f64,
     /// Rows per Parquet row group (and per write).
     pub batch_rows: usize,
+    /// When the log cannot be written (the disk is full): `stop` the rig (the station goes
+    /// safe first), or `continue` the run without a log. Either way the fault is reported and
+    /// the files closed before it stay readable.
+    pub on_error: RecorderOnError,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RecorderOnError {
+    Stop,
+    Continue,
 }
 
 impl Default for RecorderConfig {
@@ -749,13 +984,22 @@ impl Default for RecorderConfig {
         Self {
             enabled: true,
             max_file_bytes: 256 << 20,
+            max_file_seconds: 10.0,
             batch_rows: 8192,
+            on_error: RecorderOnError::Stop,
         }
     }
 }
 
 impl RecorderConfig {
     pub fn validate(&self) -> Result<(), ParamError> {
+        if !(self.max_file_seconds.is_finite() && self.max_file_seconds > 0.0) {
+            return Err(ParamError {
+                key: "recorder.max_file_seconds".into(),
+                value: self.max_file_seconds,
+                allowed: "> 0 s".into(),
+            });
+        }
         if self.max_file_bytes < 1 << 16 {
             return Err(ParamError {
                 key: "recorder.max_file_bytes".into(),
@@ -840,6 +1084,15 @@ pub struct ProcessConfig {
     pub backoff: f64,
     /// Reactive stages only (the controller).
     pub wait: WaitStrategy,
+    /// Real-time priority under SCHED_FIFO (1-99); absent: the normal scheduler.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sched_fifo: Option<u8>,
+    /// CPUs the process may run on; empty: any.
+    pub cpus: Vec<usize>,
+    /// Lock all pages in memory (mlockall), so the loop never waits for a page-in.
+    pub mlockall: bool,
+    /// Touch this much stack at start so that the loop's stack pages are resident, KiB.
+    pub prefault_stack_kib: u32,
 }
 
 impl Default for ProcessConfig {
@@ -849,12 +1102,60 @@ impl Default for ProcessConfig {
             max_restarts: 3,
             backoff: 0.2,
             wait: WaitStrategy::SpinThenBlock,
+            sched_fifo: None,
+            cpus: Vec::new(),
+            mlockall: false,
+            prefault_stack_kib: 0,
         }
     }
 }
 
+impl ProcessConfig {
+    pub fn validate(&self, stage: &str) -> Result<(), ParamError> {
+        let err = |key: &str, value: f64, allowed: &str| ParamError {
+            key: format!("process.{stage}.{key}"),
+            value,
+            allowed: allowed.into(),
+        };
+        if let Some(p) = self.sched_fifo
+            && !(1..=99).contains(&p)
+        {
+            return Err(err("sched_fifo", p as f64, "1..=99"));
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if let Some(&c) = self.cpus.iter().find(|c| **c >= cores) {
+            return Err(err(
+                "cpus",
+                c as f64,
+                &format!("CPU numbers 0..={} on this machine", cores - 1),
+            ));
+        }
+        if self.prefault_stack_kib > 7 * 1024 {
+            return Err(err(
+                "prefault_stack_kib",
+                self.prefault_stack_kib as f64,
+                "<= 7168 KiB (the main thread's stack is 8 MiB)",
+            ));
+        }
+        if !(self.backoff.is_finite() && self.backoff >= 0.0) {
+            return Err(err("backoff", self.backoff, ">= 0 s"));
+        }
+        Ok(())
+    }
+}
+
+/// What `eha set` may change on a running rig (the rest needs a restart).
+pub const TUNABLE: &[&str] = &[
+    "controller.poles",
+    "controller.estimate.gamma",
+    "controller.estimate.mode",
+    "controller.p_gain",
+    "reference.amplitude",
+    "reference.frequency",
+];
+
 /// The stages a rig file may configure in `[process.<name>]`.
-pub const STAGES: &[&str] = &["plant", "controller", "recorder", "viewer"];
+pub const STAGES: &[&str] = &["plant", "io", "daq", "controller", "recorder", "viewer"];
 
 /// A whole rig.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -898,10 +1199,19 @@ impl RigFile {
         overrides: &[String],
         dir: &Path,
     ) -> Result<Self, ConfigError> {
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: origin.into(),
             message: one_line(&e.to_string()),
         })?;
+        Self::from_table(table, origin, overrides, dir)
+    }
+
+    fn from_table(
+        mut table: toml::Table,
+        origin: &str,
+        overrides: &[String],
+        dir: &Path,
+    ) -> Result<Self, ConfigError> {
         for arg in overrides {
             apply_override(&mut table, arg)?;
         }
@@ -955,13 +1265,7 @@ impl RigFile {
                     allowed: format!("a stage name, one of {}", STAGES.join(", ")),
                 });
             }
-            if !(p.backoff.is_finite() && p.backoff >= 0.0) {
-                return Err(ParamError {
-                    key: format!("process.{name}.backoff"),
-                    value: p.backoff,
-                    allowed: ">= 0 s".into(),
-                });
-            }
+            p.validate(name)?;
         }
         Ok(())
     }
@@ -969,6 +1273,46 @@ impl RigFile {
     /// The `[process.<name>]` settings of a stage (defaults when absent).
     pub fn process(&self, stage: &str) -> ProcessConfig {
         self.process.get(stage).cloned().unwrap_or_default()
+    }
+
+    /// This rig with the `KEY=VALUE` changes of `eha set`, validated as a whole; only keys of
+    /// [`TUNABLE`] are accepted.
+    pub fn retuned(&self, changes: &[String]) -> Result<RigFile, ConfigError> {
+        for arg in changes {
+            let key = arg.split_once('=').map_or(arg.as_str(), |(k, _)| k).trim();
+            if !TUNABLE.contains(&key) {
+                return Err(ConfigError::Override {
+                    arg: arg.clone(),
+                    message: format!(
+                        "`{key}` cannot be changed on a running rig; these can: {}",
+                        TUNABLE.join(", ")
+                    ),
+                });
+            }
+        }
+        let table = toml::Table::try_from(self).map_err(|e| ConfigError::Parse {
+            path: "the running rig".into(),
+            message: one_line(&e.to_string()),
+        })?;
+        Self::from_table(table, "the running rig", changes, Path::new("."))
+    }
+
+    /// The current value of each [`TUNABLE`] key, as TOML (`reference.amplitude = 0.02`);
+    /// keys the rig does not have (a step reference has no frequency) are left out.
+    pub fn tunables(&self) -> Vec<(String, String)> {
+        let Ok(table) = toml::Table::try_from(self) else {
+            return Vec::new();
+        };
+        TUNABLE
+            .iter()
+            .filter_map(|key| {
+                let mut node = &toml::Value::Table(table.clone());
+                for part in key.split('.') {
+                    node = node.get(part)?;
+                }
+                Some((key.to_string(), node.to_string()))
+            })
+            .collect()
     }
 
     /// The resolved file as TOML text (what a run's sidecar records).

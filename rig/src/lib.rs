@@ -12,9 +12,13 @@ pub mod clock;
 pub mod config;
 pub mod msg;
 pub mod reactor;
+pub mod rt;
 pub mod shutdown;
 pub mod station;
 pub mod stats;
 
 pub use config::{ConfigError, RigFile};
-pub use msg::{CommandSample, Message, SensorSample, StatusSample, TelemetrySample, TruthSample};
+pub use msg::{
+    CommandSample, Message, SensorSample, StageSample, StatusSample, TelemetrySample, TruthSample,
+    TuningSample,
+};

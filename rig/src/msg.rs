@@ -213,7 +213,11 @@ pub mod sensor_flags {
     pub const P_S: u32 = 1 << 4;
     pub const P_R: u32 = 1 << 5;
     pub const I_MEAS: u32 = 1 << 6;
+    /// Every channel valid.
     pub const ALL: u32 = 0x7f;
+    /// Not a channel: the station holds the valve in its safe state (tripped), so commands
+    /// are not applied and the controller follows the actuator instead of the reference.
+    pub const SAFE: u32 = 1 << 7;
 }
 
 message! {
@@ -304,6 +308,168 @@ message! {
         rtt_p99_ns: u64,
         rtt_max_ns: u64,
     }
+}
+
+message! {
+    /// A request to the station (`eha reset`).
+    ControlSample, topic "control", type_name "eha::ControlSample/1" {
+        /// The request's number, unique per sender.
+        seq: u64,
+        /// [`control_ops`].
+        op: u32,
+    }
+}
+
+message! {
+    /// The controller's tunable settings, published at tick 0 and at the tick where a change
+    /// made by `eha set` took effect, so the log has a `tuning.*` column for each.
+    TuningSample, topic "tuning", type_name "eha::TuningSample/1" {
+        /// The first tick computed with these settings.
+        seq: u64,
+        /// Closed-loop poles, 1/s: three real parts, and the imaginary part of the pair
+        /// (poles 2 and 3 are `re ± j·im`; 0 for three real poles).
+        pole_1: f64,
+        pole_2: f64,
+        pole_3: f64,
+        pole_im: f64,
+        /// Smoothing γ of the friction estimate, s/m.
+        gamma: f64,
+        /// Friction estimate: 0 none, 1 viscous, 2 nonlinear.
+        estimate: u32,
+        /// P law gain, A/m.
+        p_gain: f64,
+        /// Sine reference amplitude (m) and frequency (Hz); NaN for other references.
+        amplitude: f64,
+        frequency: f64,
+    }
+}
+
+message! {
+    /// One stage as the launcher supervises it, published for each stage about every 200 ms
+    /// (`eha status`).
+    StageSample, topic "stages", type_name "eha::StageSample/1" {
+        /// The launcher's report number; the stages of one report share it.
+        seq: u64,
+        /// [`stage_kinds`].
+        stage: u32,
+        pid: u32,
+        /// [`stage_states`].
+        state: u32,
+        restarts: u32,
+    }
+}
+
+/// Codes of [`StageSample::stage`], in start order.
+pub mod stage_kinds {
+    pub const NAMES: &[&str] = &["recorder", "viewer", "controller", "station", "daq"];
+
+    pub fn code(name: &str) -> u32 {
+        NAMES.iter().position(|n| *n == name).unwrap_or(NAMES.len()) as u32
+    }
+
+    pub fn name(code: u32) -> &'static str {
+        NAMES.get(code as usize).copied().unwrap_or("?")
+    }
+}
+
+/// Codes of [`StageSample::state`].
+pub mod stage_states {
+    pub const NAMES: &[&str] = &["starting", "running", "restarting", "exited", "failed"];
+    pub const STARTING: u32 = 0;
+    pub const RUNNING: u32 = 1;
+    pub const RESTARTING: u32 = 2;
+    pub const EXITED: u32 = 3;
+    pub const FAILED: u32 = 4;
+
+    pub fn name(code: u32) -> &'static str {
+        NAMES.get(code as usize).copied().unwrap_or("?")
+    }
+}
+
+/// Room for the text of a tuning request or reply, bytes.
+pub const TUNE_TEXT: usize = 1024;
+
+/// `eha set` and `eha get` to the controller (iceoryx2 request-response on `tune`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("eha::TuneRequest/1")]
+pub struct TuneRequest {
+    /// [`tune_ops`].
+    pub op: u32,
+    pub len: u32,
+    /// `KEY=VALUE` lines for a set; empty for a get.
+    pub text: [u8; TUNE_TEXT],
+}
+
+/// The controller's answer: for a set, whether it was applied and from which tick; the
+/// current settings as `KEY = VALUE` lines, or the reason of a refusal.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("eha::TuneReply/1")]
+pub struct TuneReply {
+    /// 1 applied (or read), 0 refused.
+    pub ok: u32,
+    pub len: u32,
+    /// The first tick computed with the settings.
+    pub tick: u64,
+    pub text: [u8; TUNE_TEXT],
+}
+
+pub mod tune_ops {
+    pub const GET: u32 = 0;
+    pub const SET: u32 = 1;
+}
+
+/// Text into a fixed buffer, cut at a character boundary if it does not fit.
+fn put_text(buf: &mut [u8; TUNE_TEXT], text: &str) -> u32 {
+    let mut n = text.len().min(TUNE_TEXT);
+    while !text.is_char_boundary(n) {
+        n -= 1;
+    }
+    buf[..n].copy_from_slice(&text.as_bytes()[..n]);
+    n as u32
+}
+
+fn get_text(buf: &[u8; TUNE_TEXT], len: u32) -> String {
+    String::from_utf8_lossy(&buf[..(len as usize).min(TUNE_TEXT)]).into_owned()
+}
+
+impl TuneRequest {
+    pub fn new(op: u32, text: &str) -> Self {
+        let mut r = Self {
+            op,
+            len: 0,
+            text: [0; TUNE_TEXT],
+        };
+        r.len = put_text(&mut r.text, text);
+        r
+    }
+
+    pub fn text(&self) -> String {
+        get_text(&self.text, self.len)
+    }
+}
+
+impl TuneReply {
+    pub fn new(ok: bool, tick: u64, text: &str) -> Self {
+        let mut r = Self {
+            ok: ok as u32,
+            len: 0,
+            tick,
+            text: [0; TUNE_TEXT],
+        };
+        r.len = put_text(&mut r.text, text);
+        r
+    }
+
+    pub fn text(&self) -> String {
+        get_text(&self.text, self.len)
+    }
+}
+
+pub mod control_ops {
+    /// Clear a latched trip; the station resumes if the fault is gone.
+    pub const RESET: u32 = 1;
 }
 
 /// The station's lifecycle.

@@ -5,10 +5,10 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{Bus, BusError, Delivery, Reader};
+use crate::bus::{Bus, BusError, Delivery, Publisher, Reader, TuneServer, iox_error};
 use crate::clock::now_ns;
 use crate::config::WaitStrategy;
-use crate::msg::{CommandSample, SensorSample, TelemetrySample};
+use crate::msg::{CommandSample, SensorSample, TelemetrySample, TuneReply, TuningSample, tune_ops};
 use crate::shutdown::Shutdown;
 use crate::stats::{Quantiles, RunHistogram, Window};
 
@@ -23,8 +23,11 @@ const GUARD_START_NS: u64 = 150_000;
 const GUARD_MARGIN_NS: u64 = 30_000;
 const GUARD_MAX_NS: u64 = 1_000_000;
 const GUARD_WINDOW: usize = 256;
-/// ... and keeps busy-polling this long past the expected time before it blocks.
-const LATE_NS: u64 = 400_000;
+/// ... and keeps busy-polling this many ticks past the expected time before it blocks (a
+/// station that paces on a DAQ's clock, or a late tick, must not send the controller to sleep).
+const LATE_TICKS: u64 = 20;
+/// This many samples in a row faster than Ts/2 mean lockstep.
+const LOCKSTEP_STREAK: u32 = 16;
 /// Before the first sample, busy-poll this long (the station starts ticking right after the
 /// controller connects, and a blocked first wake-up would miss the first deadline).
 const START_SPIN_NS: u64 = 5_000_000_000;
@@ -40,7 +43,20 @@ pub struct ReactorReport {
     pub guard_ns: u64,
 }
 
-/// Answers every sensor sample with `step(sample, telemetry) -> command` until shutdown.
+/// What the reactor runs: a law with one step per sample, and settings that `eha set` may
+/// change between two steps.
+pub trait Task {
+    /// Answers sensor sample `s` with the command of the same tick, and fills `tel`.
+    fn step(&mut self, s: &SensorSample, tel: &mut TelemetrySample) -> CommandSample;
+    /// Applies `KEY=VALUE` changes from tick `tick` on, all or none; the reason of a refusal.
+    fn tune(&mut self, changes: &[String], tick: u64) -> Result<(), String>;
+    /// The current settings, for `eha get`, the reply to `eha set` and the log.
+    fn settings(&self) -> (String, TuningSample);
+}
+
+/// Answers every sensor sample with `task.step` until shutdown; between two steps, answers
+/// `eha set` / `eha get` (a change takes effect at the next tick, and the new settings are
+/// published on `tuning` with that tick).
 pub fn run(
     bus: &Bus,
     ts_ns: u64,
@@ -48,18 +64,25 @@ pub fn run(
     delivery: &Delivery,
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
-    mut step: impl FnMut(&SensorSample, &mut TelemetrySample) -> CommandSample,
+    task: &mut impl Task,
 ) -> Result<ReactorReport, BusError> {
     let sensor = bus.subscriber::<SensorSample>(4, true, Reader::Every)?;
     let command = bus.publisher::<CommandSample>(false, delivery)?;
     let telemetry = bus.publisher::<TelemetrySample>(false, delivery)?;
+    let tuning = bus.publisher::<TuningSample>(false, delivery)?;
+    let server = bus.tune_server()?;
+    let (_, mut settings) = task.settings();
+    settings.seq = 0;
+    tuning.send(&settings)?;
     on_ready();
 
     let mut report = ReactorReport::default();
     let mut compute = RunHistogram::default();
     let mut telem = TelemetrySample::default();
     let mut last_arrival: Option<u64> = None;
-    let mut last_gap = u64::MAX;
+    // Consecutive samples that came faster than Ts/2: a sustained run of them is lockstep (a
+    // burst after a late tick is not).
+    let mut fast_streak = 0u32;
     let mut last_seq: Option<u64> = None;
     let started = now_ns();
     crate::clock::tight_timer_slack();
@@ -69,7 +92,7 @@ pub fn run(
     while !shutdown.requested() {
         if let Some(s) = sensor.try_recv()? {
             let t0 = now_ns();
-            let cmd = step(&s, &mut telem);
+            let cmd = task.step(&s, &mut telem);
             let dt = now_ns() - t0;
             telem.compute_ns = dt;
             command.send(&cmd)?;
@@ -83,10 +106,18 @@ pub fn run(
             }
             last_seq = Some(s.seq);
             if let Some(prev) = last_arrival {
-                last_gap = t0 - prev;
+                if t0 - prev < ts_ns / 2 {
+                    fast_streak = fast_streak.saturating_add(1);
+                } else {
+                    fast_streak = 0;
+                }
             }
             last_arrival = Some(t0);
+            answer_tuning(&server, &tuning, task, s.seq + 1)?;
             continue;
+        }
+        if last_seq.is_none() {
+            answer_tuning(&server, &tuning, task, 0)?;
         }
         match wait {
             WaitStrategy::Spin => std::hint::spin_loop(),
@@ -97,7 +128,7 @@ pub fn run(
                     None if now - started < START_SPIN_NS => std::hint::spin_loop(),
                     // Samples come faster than Ts (lockstep): keep polling, and after a few µs
                     // let another process on this core run between polls.
-                    Some(t) if last_gap < ts_ns / 2 && now < t + LATE_NS => {
+                    Some(t) if fast_streak >= LOCKSTEP_STREAK && now < t + LATE_TICKS * ts_ns => {
                         crate::clock::poll_pause(now - t)
                     }
                     // Real time: sleep through most of the gap on the clock (a sample never
@@ -112,7 +143,7 @@ pub fn run(
                             guard = (max + GUARD_MARGIN_NS).min(GUARD_MAX_NS);
                         }
                     }
-                    Some(t) if now < t + ts_ns + LATE_NS => std::hint::spin_loop(),
+                    Some(t) if now < t + (1 + LATE_TICKS) * ts_ns => std::hint::spin_loop(),
                     _ => sensor.wait(IDLE)?,
                 }
             }
@@ -122,4 +153,45 @@ pub fn run(
     report.cpu_s = crate::clock::cpu_time_s();
     report.guard_ns = guard;
     Ok(report)
+}
+
+/// Answers the pending `eha set` / `eha get`, if any; a change applies from tick `next`.
+fn answer_tuning(
+    server: &TuneServer,
+    tuning: &Publisher<TuningSample>,
+    task: &mut impl Task,
+    next: u64,
+) -> Result<(), BusError> {
+    let Some(request) = server.receive().map_err(|e| iox_error("tune receive", e))? else {
+        return Ok(());
+    };
+    let reply = match request.op {
+        tune_ops::SET => {
+            let changes: Vec<String> = request
+                .text()
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .map(String::from)
+                .collect();
+            match task.tune(&changes, next) {
+                Ok(()) => {
+                    let (text, mut sample) = task.settings();
+                    sample.seq = next;
+                    tuning.send(&sample)?;
+                    tracing::info!(tick = next, "tuned: {}", changes.join(", "));
+                    TuneReply::new(true, next, &text)
+                }
+                Err(reason) => {
+                    tracing::warn!("tuning refused: {reason}");
+                    TuneReply::new(false, next, &reason)
+                }
+            }
+        }
+        _ => TuneReply::new(true, next, &task.settings().0),
+    };
+    request
+        .send_copy(reply)
+        .map_err(|e| iox_error("tune reply", e))?;
+    Ok(())
 }

@@ -13,7 +13,8 @@ use crate::bus::{Bus, BusError, Delivery, Publisher, Reader, Subscriber};
 use crate::clock::{now_ns, wait_until_ns};
 use crate::config::StationConfig;
 use crate::msg::{
-    CommandSample, SensorSample, StationState, StatusSample, TruthSample, command_flags, fault,
+    CommandSample, ControlSample, SensorSample, StationState, StatusSample, TruthSample,
+    command_flags, control_ops, fault, sensor_flags,
 };
 use crate::shutdown::Shutdown;
 use crate::stats::{Quantiles, RunHistogram, Window};
@@ -26,11 +27,15 @@ pub struct Reading {
     pub truth: Option<TruthSample>,
     /// Fault bits the backend detected in this reading (limits, invalid channels, silence).
     pub fault: u32,
+    /// The backend has no more samples (a replayed log ended): the run stops.
+    pub end: bool,
 }
 
 /// The hardware or its model, as the station sees it (read / write / safe, as in ros2_control).
 pub trait Backend {
-    /// Samples the actuator for tick `seq` at sample time `t_ns`.
+    /// Samples the actuator for tick `seq` at sample time `t_ns`. A backend with its own clock
+    /// may answer with a later tick in `sensor.seq` (frames were lost, or overtaken while the
+    /// station was late): the station moves on to that tick, and the ticks between are gaps.
     fn read(&mut self, seq: u64, t_ns: u64) -> Reading;
     /// Applies the valve current `i_v` (A) for the coming tick.
     fn write(&mut self, i_v: f64);
@@ -38,6 +43,13 @@ pub trait Backend {
     fn safe(&mut self);
     /// Whether this backend publishes `truth`.
     fn has_truth(&self) -> bool;
+    /// Whether `read` waits for the hardware's own clock (a DAQ that samples by itself); the
+    /// station then does not pace the ticks.
+    fn external_clock(&self) -> bool {
+        false
+    }
+    /// Leaves the safe state after a reset (`eha reset`).
+    fn resume(&mut self) {}
 }
 
 pub struct StationOptions {
@@ -61,6 +73,9 @@ pub struct StationReport {
     /// Tick at which the station tripped, if it did.
     pub trip_seq: Option<u64>,
     pub rtt_ns: Quantiles,
+    /// The round trips per power-of-two bucket: (upper bound ns, count).
+    #[serde(default)]
+    pub rtt_histogram: Vec<(u64, u64)>,
     pub stopped_by_signal: bool,
     /// Wall time from tick 0 to the end of the last tick, s.
     pub loop_wall_s: f64,
@@ -73,6 +88,7 @@ struct Ports {
     truth: Option<Publisher<TruthSample>>,
     status: Publisher<StatusSample>,
     command: Subscriber<CommandSample>,
+    control: Subscriber<ControlSample>,
 }
 
 /// Runs the station until `opts.ticks` ticks are done or `shutdown` is requested. The backend
@@ -106,6 +122,7 @@ fn run_inner(
         },
         status: bus.publisher::<StatusSample>(false, &delivery)?,
         command: bus.subscriber::<CommandSample>(64, false, Reader::Every)?,
+        control: bus.subscriber::<ControlSample>(16, false, Reader::BestEffort)?,
     };
     let cfg = &opts.cfg;
     let ts = opts.ts_ns;
@@ -162,9 +179,10 @@ fn run_inner(
     let mut hist = RunHistogram::default();
     let mut window = Window::new(status_every as usize);
     let mut i_hold = 0.0;
+    let mut answered_once = false;
     let mut consecutive: u32 = 0;
     let mut tripped: u32 = 0;
-    let t0 = now_ns() + if opts.lockstep { 0 } else { 2 * ts };
+    let mut t0 = now_ns() + if opts.lockstep { 0 } else { 2 * ts };
     status.state = StationState::Running as u32;
 
     let mut seq: u64 = 0;
@@ -177,10 +195,36 @@ fn run_inner(
             break;
         }
         let t_tick = t0 + seq * ts;
-        if !opts.lockstep {
+        if !opts.lockstep && !backend.external_clock() {
             wait_until_ns(t_tick, spin_ns);
         }
-        let reading = backend.read(seq, seq * ts);
+        while let Some(c) = ports.control.try_recv()? {
+            if c.op == control_ops::RESET && tripped != 0 {
+                tracing::warn!(seq, fault = %fault::describe(tripped), "station reset: resuming");
+                tripped = 0;
+                consecutive = 0;
+                // The command held before the trip is stale.
+                i_hold = 0.0;
+                status.state = StationState::Running as u32;
+                // The report keeps the fault of the last trip: the run had one.
+                status.fault = 0;
+                backend.resume();
+            }
+        }
+        let mut reading = backend.read(seq, seq * ts);
+        if reading.end {
+            break;
+        }
+        if reading.sensor.seq > seq && backend.external_clock() {
+            seq = reading.sensor.seq;
+            if opts.ticks.is_some_and(|n| seq >= n) {
+                break;
+            }
+        }
+        reading.sensor.seq = seq;
+        if tripped != 0 {
+            reading.sensor.flags |= sensor_flags::SAFE;
+        }
         ports.sensor.send(&reading.sensor)?;
         if let (Some(p), Some(truth)) = (&ports.truth, &reading.truth) {
             p.send(truth)?;
@@ -191,7 +235,9 @@ fn run_inner(
         // Wait for command `seq`; older ones are late answers to past ticks.
         // The deadline counts from the sample, so a tick that starts late (a slow wake-up) is
         // jitter, not a miss.
-        let give_up = if opts.lockstep {
+        // Until the controller has answered once (its first step pays for page faults and cold
+        // caches) the valve holds its initial state rather than being driven by a miss.
+        let give_up = if opts.lockstep || !answered_once {
             t_pub + lockstep_timeout_ns
         } else {
             t_pub + deadline_ns
@@ -208,6 +254,7 @@ fn run_inner(
         }
         match answer {
             Some((cmd, t_rx)) => {
+                answered_once = true;
                 let rtt = t_rx.saturating_sub(t_pub);
                 hist.record(rtt);
                 window.record(rtt);
@@ -258,11 +305,16 @@ fn run_inner(
             status.rtt_max_ns = max;
             ports.status.send(&status)?;
         }
+        if seq == 0 && !opts.lockstep {
+            // A slow first answer moves the schedule instead of making the next ticks late.
+            t0 = t0.max(now_ns().saturating_sub(ts / 2));
+        }
         seq += 1;
     }
 
     report.ticks = seq;
     report.rtt_ns = hist.quantiles();
+    report.rtt_histogram = hist.buckets();
     report.loop_wall_s = (now_ns().saturating_sub(t0)) as f64 * 1e-9;
     report.cpu_s = crate::clock::cpu_time_s();
     status.seq = seq.saturating_sub(1);

@@ -28,6 +28,18 @@ impl RunHistogram {
         self.0.saturating_record(ns.max(1));
     }
 
+    /// Counts per power-of-two bucket from 1 µs: (upper bound ns, count), empty buckets
+    /// after the last one left out.
+    pub fn buckets(&self) -> Vec<(u64, u64)> {
+        if self.0.is_empty() {
+            return Vec::new();
+        }
+        self.0
+            .iter_log(1_000, 2.0)
+            .map(|v| (v.value_iterated_to(), v.count_since_last_iteration()))
+            .collect()
+    }
+
     pub fn quantiles(&self) -> Quantiles {
         let h = &self.0;
         if h.is_empty() {

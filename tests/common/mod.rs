@@ -23,6 +23,12 @@ pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// Test binaries are unoptimized and share two cores with the build: they stall for tens of
+/// milliseconds where a release rig stalls for a few. The command watchdog of the tests is
+/// 50 ms so that a trip is the one a test provokes; tests of the watchdog read the value from
+/// the run's rig.toml. A test's own `--set` comes later and wins.
+pub const SLACK: [&str; 2] = ["--set", "station.watchdog_misses=250"];
+
 /// A test's private world: run folder, rig id and iceoryx2 prefix. Dropping it removes the
 /// shared-memory files of its prefix.
 pub struct World {
@@ -69,6 +75,7 @@ impl World {
             .arg(self.out(run))
             .arg("--rig-id")
             .arg(self.rig_id())
+            .args(SLACK)
             .args(args)
             .output()
             .expect("eha runs")
@@ -83,6 +90,7 @@ impl World {
             .arg(self.out(run))
             .arg("--rig-id")
             .arg(self.rig_id())
+            .args(SLACK)
             .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

@@ -1,0 +1,251 @@
+//! The UDP DAQ backend: the DAQ samples on its own clock and sends an input frame per sample;
+//! the io station answers each with an output frame. Silence, malformed frames and unsafe
+//! readings are counted and, where they matter, trip the station.
+
+use std::io::ErrorKind;
+use std::net::{SocketAddr, UdpSocket};
+use std::time::Duration;
+
+use eha_rig::config::{IoConfig, RigFile};
+use eha_rig::msg::{SensorSample, fault};
+use eha_rig::station::{Backend, Reading};
+use serde::{Deserialize, Serialize};
+
+use crate::protocol::{InputFrame, OutputFrame, Reject, outputs};
+use crate::{sample_from_counts, to_counts};
+
+/// What the link saw, for `io.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct LinkStats {
+    pub frames: u64,
+    pub rejected_short: u64,
+    pub rejected_long: u64,
+    pub rejected_magic: u64,
+    pub rejected_version: u64,
+    pub rejected_crc: u64,
+    /// Well-formed frames from an address other than the DAQ's.
+    pub rejected_sender: u64,
+    /// Frames whose sequence number skipped ahead (samples the DAQ sent that never arrived).
+    pub lost: u64,
+    /// Frames overtaken by a newer one while the station was late; the station acts on the
+    /// newest sample only, so that a backlog never becomes a permanent delay in the loop.
+    pub stale: u64,
+    /// Times the DAQ fell silent for `silence_ticks`.
+    pub silences: u64,
+    pub outputs: u64,
+}
+
+impl LinkStats {
+    pub fn rejected(&self) -> u64 {
+        self.rejected_short
+            + self.rejected_long
+            + self.rejected_magic
+            + self.rejected_version
+            + self.rejected_crc
+            + self.rejected_sender
+    }
+}
+
+/// How long the station waits for the DAQ's first frame.
+const STARTUP: Duration = Duration::from_secs(10);
+
+pub struct UdpDaq {
+    socket: UdpSocket,
+    device: SocketAddr,
+    cfg: IoConfig,
+    i_max: f64,
+    silence: Duration,
+    last_input: Option<u32>,
+    t0_ns: Option<u64>,
+    last_sample: SensorSample,
+    safe: bool,
+    pub stats: LinkStats,
+}
+
+impl UdpDaq {
+    pub fn open(rig: &RigFile) -> std::io::Result<Self> {
+        let cfg = rig.station.io.clone();
+        let socket = UdpSocket::bind(&cfg.bind)?;
+        let device: SocketAddr = cfg
+            .device
+            .parse()
+            .map_err(|e| std::io::Error::new(ErrorKind::InvalidInput, format!("{e}")))?;
+        let silence = Duration::from_secs_f64(rig.rig.ts * cfg.silence_ticks as f64);
+        // Non-blocking, waited on with ppoll: one socket serves both "wait for the next frame"
+        // and "is a newer one already queued?".
+        socket.set_nonblocking(true)?;
+        Ok(Self {
+            socket,
+            device,
+            i_max: rig.i_max(),
+            silence,
+            cfg,
+            last_input: None,
+            t0_ns: None,
+            last_sample: SensorSample::default(),
+            safe: false,
+            stats: LinkStats::default(),
+        })
+    }
+
+    /// Drops what queued before the run started.
+    fn drain(&mut self) {
+        let mut buf = [0u8; 2048];
+        while self.socket.recv_from(&mut buf).is_ok() {}
+    }
+
+    /// The next valid input frame, or `None` after `patience` without one (at once for zero).
+    fn next_frame(&mut self, patience: Duration) -> Option<InputFrame> {
+        let mut buf = [0u8; 2048];
+        let deadline = std::time::Instant::now() + patience;
+        loop {
+            let (n, from) = match self.socket.recv_from(&mut buf) {
+                Ok(r) => r,
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                    let left = deadline.saturating_duration_since(std::time::Instant::now());
+                    if left.is_zero() {
+                        return None;
+                    }
+                    wait_readable(&self.socket, left);
+                    continue;
+                }
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    tracing::error!("io: receive failed: {e}");
+                    return None;
+                }
+            };
+            match InputFrame::decode(&buf[..n]) {
+                // A well-formed frame from anyone but the DAQ is not a sample of this rig.
+                Ok(_) if from != self.device => self.stats.rejected_sender += 1,
+                Ok(f) => {
+                    self.stats.frames += 1;
+                    return Some(f);
+                }
+                Err(Reject::Short) => self.stats.rejected_short += 1,
+                Err(Reject::Long) => self.stats.rejected_long += 1,
+                Err(Reject::Magic) => self.stats.rejected_magic += 1,
+                Err(Reject::Version) => self.stats.rejected_version += 1,
+                Err(Reject::Crc) => self.stats.rejected_crc += 1,
+            }
+        }
+    }
+
+    fn send(&mut self, i_v: f64, dump: bool) {
+        let frame = OutputFrame {
+            seq: self.last_input.unwrap_or(0),
+            dac: to_counts(
+                &self.cfg.calibration.i_v,
+                i_v.clamp(-self.i_max, self.i_max),
+            ),
+            outputs: if dump { outputs::DUMP_ENABLE } else { 0 },
+        };
+        match self.socket.send_to(&frame.encode(), self.device) {
+            Ok(_) => self.stats.outputs += 1,
+            Err(e) => tracing::error!("io: send to the DAQ failed: {e}"),
+        }
+    }
+}
+
+impl Backend for UdpDaq {
+    fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
+        // The first frame may take as long as the DAQ takes to start; after it, a gap of
+        // `silence_ticks` is a dead or disconnected DAQ.
+        let patience = if self.last_input.is_none() {
+            STARTUP
+        } else {
+            self.silence
+        };
+        if seq == 0 {
+            // Frames that queued while the rig was starting are stale.
+            self.drain();
+        }
+        let Some(mut frame) = self.next_frame(patience) else {
+            self.stats.silences += 1;
+            // Keep the last values so the log shows where the actuator was.
+            let mut sensor = self.last_sample;
+            sensor.seq = seq;
+            sensor.flags = 0;
+            return Reading {
+                sensor,
+                truth: None,
+                fault: fault::DAQ_SILENCE,
+                end: false,
+            };
+        };
+        let mut overtaken = 0;
+        while let Some(newer) = self.next_frame(Duration::ZERO) {
+            overtaken += 1;
+            frame = newer;
+        }
+        self.stats.stale += overtaken;
+        // The device's sequence number is the clock: the station's tick advances with it.
+        let mut tick = seq;
+        if let Some(prev) = self.last_input {
+            let skipped = frame.seq.wrapping_sub(prev).wrapping_sub(1);
+            // A jump backwards or by half the counter is a restarted board, not lost frames.
+            if skipped < u32::MAX / 2 {
+                tick += skipped as u64;
+                self.stats.lost += (skipped as u64).saturating_sub(overtaken);
+            }
+        }
+        self.last_input = Some(frame.seq);
+        let t0 = *self.t0_ns.get_or_insert(frame.t_ns);
+        let (sensor, faults) = sample_from_counts(
+            tick,
+            frame.t_ns.saturating_sub(t0),
+            &frame.counts,
+            &self.cfg.calibration,
+            &self.cfg.limits,
+        );
+        self.last_sample = sensor;
+        Reading {
+            sensor,
+            truth: None,
+            fault: faults,
+            end: false,
+        }
+    }
+
+    fn write(&mut self, i_v: f64) {
+        if self.safe {
+            self.send(0.0, false);
+        } else {
+            self.send(i_v, true);
+        }
+    }
+
+    fn safe(&mut self) {
+        self.safe = true;
+        self.send(0.0, false);
+    }
+
+    fn resume(&mut self) {
+        self.safe = false;
+    }
+
+    fn has_truth(&self) -> bool {
+        false
+    }
+
+    fn external_clock(&self) -> bool {
+        true
+    }
+}
+
+/// Sleeps until `socket` has a datagram or `timeout` passes (ppoll: nanosecond timeout, where
+/// poll's milliseconds would be coarser than the silence limit).
+fn wait_readable(socket: &UdpSocket, timeout: Duration) {
+    use std::os::fd::AsRawFd;
+    let mut fd = libc::pollfd {
+        fd: socket.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+    unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+}

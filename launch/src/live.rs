@@ -1,0 +1,228 @@
+//! `eha set`, `eha get` and `eha status`: a running rig, from another terminal.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use eha_rig::bus::{Bus, BusError, Reader};
+use eha_rig::msg::tune_ops;
+use eha_rig::msg::{StationState, TuneReply, TuneRequest, fault, stage_kinds, stage_states};
+use eha_rig::{StageSample, StatusSample};
+
+use crate::cli::{LiveArgs, SetArgs, StatusArgs};
+use crate::exit::Failure;
+
+/// How long a tool waits for a running rig to answer.
+const PATIENCE: Duration = Duration::from_secs(3);
+
+fn runtime(e: BusError) -> Failure {
+    Failure::Runtime(e.into())
+}
+
+fn open(live: &LiveArgs, tool: &str) -> Result<Bus, Failure> {
+    Bus::open(&live.rig_id, &format!("{tool}-{}", std::process::id())).map_err(runtime)
+}
+
+/// Sends one request to the controller's tuning server and waits for its reply.
+fn ask(live: &LiveArgs, op: u32, text: &str) -> Result<TuneReply, Failure> {
+    let bus = open(live, "tune")?;
+    let client = bus.tune_client().map_err(|_| {
+        Failure::Failed(format!(
+            "no controller runs on rig {} (service {})",
+            live.rig_id,
+            bus.service_name("tune")
+        ))
+    })?;
+    let pending = client
+        .send_copy(TuneRequest::new(op, text))
+        .map_err(|e| Failure::Runtime(anyhow::anyhow!("tune request: {e:?}")))?;
+    let t0 = Instant::now();
+    while t0.elapsed() < PATIENCE {
+        if let Some(reply) = pending
+            .receive()
+            .map_err(|e| Failure::Runtime(anyhow::anyhow!("tune reply: {e:?}")))?
+        {
+            return Ok(*reply);
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Err(Failure::Failed(format!(
+        "the controller of rig {} did not answer within {} s (is the station ticking?)",
+        live.rig_id,
+        PATIENCE.as_secs()
+    )))
+}
+
+pub fn set(args: &SetArgs) -> Result<(), Failure> {
+    for c in &args.changes {
+        if !c.contains('=') {
+            return Err(Failure::Usage(format!("`{c}`: expected KEY=VALUE")));
+        }
+    }
+    let reply = ask(&args.live, tune_ops::SET, &args.changes.join("\n"))?;
+    if reply.ok == 0 {
+        return Err(Failure::Usage(format!(
+            "refused, nothing changed: {}",
+            reply.text()
+        )));
+    }
+    println!("rig {}: applied from tick {}", args.live.rig_id, reply.tick);
+    print!("{}", reply.text());
+    Ok(())
+}
+
+pub fn get(args: &LiveArgs) -> Result<(), Failure> {
+    let reply = ask(args, tune_ops::GET, "")?;
+    println!("rig {} at tick {}", args.rig_id, reply.tick);
+    print!("{}", reply.text());
+    Ok(())
+}
+
+/// CPU time (s) and resident memory (bytes) of a process, from /proc.
+fn proc_usage(pid: u32) -> Option<(f64, u64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name, which may hold spaces: state is field 3.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    let rss_pages: u64 = f.get(21)?.parse().ok()?;
+    // SAFETY: as above.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as u64;
+    Some((ticks / hz, rss_pages * page))
+}
+
+/// One look at the rig over `window`: the stages the launcher reports and the station's
+/// status at the start and the end of the window.
+struct Snapshot {
+    stages: BTreeMap<u32, StageSample>,
+    first: Option<(Instant, StatusSample)>,
+    last: Option<(Instant, StatusSample)>,
+    cpu: BTreeMap<u32, (f64, f64)>,
+    window: Duration,
+}
+
+fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
+    let status = bus
+        .subscriber::<StatusSample>(256, false, Reader::BestEffort)
+        .map_err(runtime)?;
+    let stages = bus
+        .subscriber::<StageSample>(64, false, Reader::BestEffort)
+        .map_err(runtime)?;
+    let mut snap = Snapshot {
+        stages: BTreeMap::new(),
+        first: None,
+        last: None,
+        cpu: BTreeMap::new(),
+        window,
+    };
+    let t0 = Instant::now();
+    let mut cpu0: BTreeMap<u32, f64> = BTreeMap::new();
+    while t0.elapsed() < window {
+        while let Some(s) = status.try_recv().map_err(runtime)? {
+            let now = Instant::now();
+            snap.first.get_or_insert((now, s));
+            snap.last = Some((now, s));
+        }
+        while let Some(s) = stages.try_recv().map_err(runtime)? {
+            if let Some((cpu, _)) = proc_usage(s.pid) {
+                cpu0.entry(s.pid).or_insert(cpu);
+            }
+            snap.stages.insert(s.stage, s);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for s in snap.stages.values() {
+        if let (Some(start), Some((cpu, rss))) = (cpu0.get(&s.pid), proc_usage(s.pid)) {
+            let share = (cpu - start) / window.as_secs_f64();
+            snap.cpu
+                .insert(s.pid, (share * 100.0, rss as f64 / (1 << 20) as f64));
+        }
+    }
+    Ok(snap)
+}
+
+fn render(rig_id: &str, snap: &Snapshot) -> String {
+    let mut out = format!("rig {rig_id}\n");
+    out += &format!(
+        "  {:<11} {:>8}  {:<10} {:>8} {:>6} {:>9}\n",
+        "stage", "pid", "state", "restarts", "cpu %", "rss MiB"
+    );
+    for s in snap.stages.values() {
+        let (cpu, rss) = snap
+            .cpu
+            .get(&s.pid)
+            .map_or(("-".to_string(), "-".to_string()), |(c, r)| {
+                (format!("{c:.0}"), format!("{r:.1}"))
+            });
+        out += &format!(
+            "  {:<11} {:>8}  {:<10} {:>8} {:>6} {:>9}\n",
+            stage_kinds::name(s.stage),
+            s.pid,
+            stage_states::name(s.state),
+            s.restarts,
+            cpu,
+            rss
+        );
+    }
+    match (&snap.first, &snap.last) {
+        (Some((t1, a)), Some((t2, b))) => {
+            let dt = t2.duration_since(*t1).as_secs_f64();
+            let rate = if dt > 0.0 {
+                format!("{:.0} ticks/s", (b.seq - a.seq) as f64 / dt)
+            } else {
+                "-".into()
+            };
+            let state = StationState::from_u32(b.state).map_or("?", |s| s.name());
+            out += &format!(
+                "  loop: station {state} (fault {}), tick {}, {rate}, deadline misses {} ({} in a row), trips {}\n",
+                fault::describe(b.fault),
+                b.seq,
+                b.deadline_misses,
+                b.consecutive_misses,
+                b.trips
+            );
+            out += &format!(
+                "  round trip (last 10 ms): p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs\n",
+                b.rtt_p50_ns as f64 * 1e-3,
+                b.rtt_p99_ns as f64 * 1e-3,
+                b.rtt_max_ns as f64 * 1e-3
+            );
+        }
+        _ => {
+            out += &format!(
+                "  loop: no status from the station in {:.1} s\n",
+                snap.window.as_secs_f64()
+            )
+        }
+    }
+    out
+}
+
+pub fn status(args: &StatusArgs) -> Result<(), Failure> {
+    let bus = open(&args.live, "status")?;
+    let shutdown =
+        eha_rig::shutdown::Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
+    loop {
+        let snap = snapshot(
+            &bus,
+            Duration::from_millis(if args.watch { 1000 } else { 600 }),
+        )?;
+        if snap.stages.is_empty() && snap.last.is_none() {
+            return Err(Failure::Failed(format!(
+                "no rig runs with id {} (no stage report, no station status)",
+                args.live.rig_id
+            )));
+        }
+        let text = render(&args.live.rig_id, &snap);
+        if args.watch {
+            // Clear the screen and home the cursor, as `watch` does.
+            print!("\x1b[2J\x1b[H{text}");
+        } else {
+            print!("{text}");
+        }
+        if !args.watch || shutdown.requested() {
+            return Ok(());
+        }
+    }
+}
