@@ -246,8 +246,10 @@ fn a_recorded_log_replays() {
 fn a_trip_latches_until_eha_reset() {
     let _one = exclusive();
     let w = World::new("reset");
-    // The 200 ms stop below must trip; SLACK's 50 ms limits ride through ordinary stalls.
-    let child = hil(&w, "run", 3, &["--duration", "5"]);
+    // The 200 ms stop below must trip; SLACK's 50 ms limits ride through ordinary stalls. At
+    // 2 kHz the unoptimized test build keeps its deadlines after the reset (at 5 kHz on two
+    // shared cores it misses a tenth of them, and the loop it closes degrades).
+    let child = hil(&w, "run", 3, &["--duration", "5", "--set", "rig.ts=0.0005"]);
     let dir = w.out("run");
     let ctl = stage_pid(&dir, "controller");
     stage_pid(&dir, "io");
@@ -273,7 +275,7 @@ fn a_trip_latches_until_eha_reset() {
         "{}",
         s["fault"]
     );
-    assert_eq!(s["ticks"], 25_000);
+    assert_eq!(s["ticks"], 10_000);
 
     let log = read_log(&dir).unwrap();
     let state = column_u32(&log, "status.state", "log").unwrap();
@@ -293,9 +295,9 @@ fn a_trip_latches_until_eha_reset() {
         .find(|s| s.0 > trip && s.1 == running)
         .expect("running after the trip")
         .0;
-    // Stalled for 0.2 s and latched for 0.5 s more: at least 0.6 s (3000 ticks) of trip.
+    // Stalled for 0.2 s and latched for 0.5 s more: at least 0.6 s (1200 ticks) of trip.
     assert!(
-        resumed - trip >= 3_000,
+        resumed - trip >= 1_200,
         "trip at {trip}, running again at {resumed}"
     );
     let current = |from: u64, to: u64| {
@@ -311,7 +313,7 @@ fn a_trip_latches_until_eha_reset() {
         "the valve is at 0 A while tripped"
     );
     assert!(
-        current(resumed + 100, 25_000) > 1e-4,
+        current(resumed + 100, 10_000) > 1e-4,
         "the valve is driven after the reset"
     );
 }

@@ -616,6 +616,10 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
                 &seconds.to_string(),
                 "--set",
                 "viewer.mode=off",
+                // A soak measures the loop: a latched trip would end the measurement at the
+                // first 10 ms VM stall, so the watchdog is 50 ms; misses and trips are counted.
+                "--set",
+                "station.watchdog_misses=250",
             ])
             .stdout(Stdio::null())
             .spawn()?;
@@ -665,7 +669,7 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
             seq_gaps: summary["seq_gaps"].as_u64().unwrap_or(0),
             deadline_misses: summary["deadline_misses"].as_u64().unwrap_or(0),
             trips: summary["trips"].as_u64().unwrap_or(0),
-            rtt_ns: quantiles_of(&summary),
+            rtt_ns: quantiles_of(&station),
             rtt_histogram: histogram,
             rss_bytes: rss,
         })

@@ -28,6 +28,8 @@ const GUARD_WINDOW: usize = 256;
 const LATE_TICKS: u64 = 20;
 /// This many samples in a row faster than Ts/2 mean lockstep.
 const LOCKSTEP_STREAK: u32 = 16;
+/// `eha set` / `eha get` are answered between the steps of every this many ticks.
+const TUNE_POLL_TICKS: u64 = 32;
 /// Before the first sample, busy-poll this long (the station starts ticking right after the
 /// controller connects, and a blocked first wake-up would miss the first deadline).
 const START_SPIN_NS: u64 = 5_000_000_000;
@@ -113,7 +115,10 @@ pub fn run(
                 }
             }
             last_arrival = Some(t0);
-            answer_tuning(&server, &tuning, task, s.seq + 1)?;
+            // A person's request waits at most a few ms; the loop pays for the poll rarely.
+            if s.seq.is_multiple_of(TUNE_POLL_TICKS) {
+                answer_tuning(&server, &tuning, task, s.seq + 1)?;
+            }
             continue;
         }
         if last_seq.is_none() {

@@ -67,8 +67,9 @@ pub fn apply(stage: &str, cfg: &ProcessConfig) -> RtReport {
             r.refused.push(format!("{what}: {}", errno()));
         }
     }
+    // On stdout: the launcher passes a stage's stdout through, so the operator sees it.
     for a in &r.applied {
-        tracing::info!("{stage}: real-time setting applied: {a}");
+        println!("{stage}: real-time setting applied: {a}");
     }
     for w in &r.refused {
         tracing::warn!("{stage}: real-time setting not permitted, running without it: {w}");
