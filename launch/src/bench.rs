@@ -296,12 +296,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         "lockstep default rig: {:.0}x real time ({:.0}x without the recorder)",
         report.lockstep_realtime_factor, report.lockstep_realtime_factor_without_recorder
     );
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report).map_err(|e| Failure::Runtime(e.into()))?;
-        std::fs::write(path, text)
-            .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
-    }
-    Ok(())
+    write_json(args.json.as_deref(), &report)
 }
 
 /// Resident memory of a process, bytes.
@@ -458,12 +453,7 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
             .join(", "),
         r.viewer_dropped
     );
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&r).map_err(|e| Failure::Runtime(e.into()))?;
-        std::fs::write(path, text)
-            .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
-    }
-    Ok(())
+    write_json(args.json.as_deref(), &r)
 }
 
 #[derive(Debug, Serialize)]
@@ -563,12 +553,7 @@ pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
         "  answers after 90 % of the tick: {}; deadline misses: {}; frames lost: {}",
         report.daq_late, report.deadline_misses, report.frames_lost
     );
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report).map_err(|e| Failure::Runtime(e.into()))?;
-        std::fs::write(path, text)
-            .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
-    }
-    Ok(())
+    write_json(args.json.as_deref(), &report)
 }
 
 #[derive(Debug, Serialize)]
@@ -699,10 +684,12 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
             (*end as f64 - *start as f64) / 1048576.0
         );
     }
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report).map_err(|e| Failure::Runtime(e.into()))?;
-        std::fs::write(path, text)
-            .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?;
-    }
-    Ok(())
+    write_json(args.json.as_deref(), &report)
+}
+
+/// Writes a benchmark's report as JSON to `--json FILE`, if given.
+fn write_json(path: Option<&Path>, report: &impl Serialize) -> Result<(), Failure> {
+    let Some(path) = path else { return Ok(()) };
+    let text = serde_json::to_string_pretty(report).map_err(|e| Failure::Runtime(e.into()))?;
+    std::fs::write(path, text).map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))
 }

@@ -324,7 +324,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
         if last_report.elapsed() >= STAGE_REPORT_EVERY {
             last_report = Instant::now();
             if let Some(r) = &report {
-                r.publish(&mut stages, station);
+                r.publish(&mut stages);
             }
         }
         let mut ended = None;
@@ -426,7 +426,7 @@ impl StageReport {
         }
     }
 
-    fn publish(&self, stages: &mut [Stage], station: &str) {
+    fn publish(&self, stages: &mut [Stage]) {
         use eha_rig::msg::{stage_kinds, stage_states};
         let seq = self.seq.get() + 1;
         self.seq.set(seq);
@@ -436,10 +436,9 @@ impl StageReport {
                 Ok(Some(status)) if status.success() => stage_states::EXITED,
                 _ => stage_states::FAILED,
             };
-            let kind = if s.name == station { "station" } else { s.name };
             let _ = self.publisher.send(&eha_rig::StageSample {
                 seq,
-                stage: stage_kinds::code(kind),
+                stage: stage_kinds::code(s.name),
                 pid: s.child.id(),
                 state,
                 restarts: s.restarts,

@@ -359,27 +359,28 @@ message! {
     }
 }
 
-/// Codes of [`StageSample::stage`], in start order.
+/// Codes of [`StageSample::stage`]: the stage names of rig files' `[process.<stage>]`.
 pub mod stage_kinds {
-    pub const NAMES: &[&str] = &["recorder", "viewer", "controller", "station", "daq"];
+    use crate::config::STAGES;
 
     pub fn code(name: &str) -> u32 {
-        NAMES.iter().position(|n| *n == name).unwrap_or(NAMES.len()) as u32
+        STAGES
+            .iter()
+            .position(|n| *n == name)
+            .unwrap_or(STAGES.len()) as u32
     }
 
     pub fn name(code: u32) -> &'static str {
-        NAMES.get(code as usize).copied().unwrap_or("?")
+        STAGES.get(code as usize).copied().unwrap_or("?")
     }
 }
 
 /// Codes of [`StageSample::state`].
 pub mod stage_states {
-    pub const NAMES: &[&str] = &["starting", "running", "restarting", "exited", "failed"];
-    pub const STARTING: u32 = 0;
-    pub const RUNNING: u32 = 1;
-    pub const RESTARTING: u32 = 2;
-    pub const EXITED: u32 = 3;
-    pub const FAILED: u32 = 4;
+    pub const NAMES: &[&str] = &["running", "exited", "failed"];
+    pub const RUNNING: u32 = 0;
+    pub const EXITED: u32 = 1;
+    pub const FAILED: u32 = 2;
 
     pub fn name(code: u32) -> &'static str {
         NAMES.get(code as usize).copied().unwrap_or("?")
