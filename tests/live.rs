@@ -20,6 +20,10 @@ fn ok(o: &std::process::Output) -> String {
 fn a_running_rig_is_tuned_and_watched() {
     let _one = exclusive();
     let w = World::new("tune");
+    // Pinned to the machine's last CPU: the controller validates its rig file again after
+    // pinning itself (and at every `eha set`), and must still accept that CPU.
+    let last_cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
+    let cpus = format!("process.controller.cpus=[{last_cpu}]");
     let child = w.spawn_up(
         "run",
         &[
@@ -29,6 +33,8 @@ fn a_running_rig_is_tuned_and_watched() {
             "viewer.mode=off",
             "--set",
             "process.controller.prefault_stack_kib=256",
+            "--set",
+            &cpus,
         ],
     );
     let dir = w.out("run");
@@ -85,9 +91,15 @@ fn a_running_rig_is_tuned_and_watched() {
     let o = child.wait_with_output().unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}{out}", stderr(&o));
-    // The real-time setting was applied and said so.
+    // The real-time settings were applied and said so.
     assert!(
         out.contains("controller: real-time setting applied: 256 KiB of stack prefaulted"),
+        "{out}"
+    );
+    assert!(
+        out.contains(&format!(
+            "controller: real-time setting applied: CPUs [{last_cpu}]"
+        )),
         "{out}"
     );
     let log = read_log(&dir).unwrap();

@@ -61,6 +61,37 @@ fn lockstep_run_equals_the_in_process_loop() {
     assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
 }
 
+/// Every wait strategy answers: with `wait = "block"` the station's notification wakes the
+/// controller, so each lockstep tick is answered well within a command timeout shorter than the
+/// controller's idle wait (unwoken, it would miss about every other tick); `spin` never blocks.
+#[test]
+fn every_wait_strategy_is_answered() {
+    let _one = exclusive();
+    let w = World::new("wait");
+    for wait in ["block", "spin"] {
+        let o = w.up(
+            wait,
+            &[
+                "--lockstep",
+                "--duration",
+                "0.2",
+                "--set",
+                &format!("process.controller.wait={wait}"),
+                "--set",
+                "station.lockstep_timeout=0.04",
+                "--set",
+                "viewer.mode=off",
+            ],
+        );
+        let s = summary(&w.out(wait));
+        assert_eq!(s["ticks"], 1000, "{wait}: {}", stderr(&o));
+        // Only a machine stall over 40 ms makes a miss here.
+        let misses = s["deadline_misses"].as_u64().unwrap();
+        assert!(misses < 100, "{wait}: {misses} of 1000 ticks missed");
+        assert_eq!(s["recorded_rows"], 1000, "{wait}");
+    }
+}
+
 /// `eha up` for 2 s in real time starts, runs and stops cleanly, and counts its misses.
 #[test]
 fn realtime_run_starts_runs_and_stops() {

@@ -43,7 +43,11 @@ fn main() {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                // The viewer saves .rrd files without rerun's footer on purpose (see
+                // eha_viewer::live), and rerun warns about it on every run.
+                .unwrap_or_else(|_| {
+                    tracing_subscriber::EnvFilter::new("warn,re_log_encoding::rrd::file_sink=error")
+                }),
         )
         .with_writer(std::io::stderr)
         .init();

@@ -62,12 +62,8 @@ pub fn plant(args: &StageArgs) -> Result<(), Failure> {
     }
     let mut emulator = Emulator::new(&rig, &initial).map_err(|e| Failure::Usage(e.to_string()))?;
     let bus = Bus::open(&rig.rig.id, "plant").map_err(|e| Failure::Runtime(e.into()))?;
-    let opts = StationOptions {
-        ts_ns: rig.rig.ts_ns(),
-        ticks: Some(rig.rig.ticks(args.duration.unwrap_or(rig.rig.duration))),
-        lockstep: args.lockstep,
-        cfg: rig.station.clone(),
-    };
+    let ticks = rig.rig.ticks(args.duration.unwrap_or(rig.rig.duration));
+    let opts = StationOptions::new(&rig, Some(ticks), args.lockstep);
     let report = station::run(&bus, &mut emulator, &opts, &shutdown, || {
         announce_ready("plant")
     })
@@ -281,12 +277,7 @@ pub fn io(args: &StageArgs) -> Result<(), Failure> {
     let dir = out_dir(args);
     let run = |backend: &mut dyn eha_rig::station::Backend, ticks: u64| {
         let bus = Bus::open(&rig.rig.id, "io").map_err(|e| Failure::Runtime(e.into()))?;
-        let opts = StationOptions {
-            ts_ns: rig.rig.ts_ns(),
-            ticks: Some(ticks),
-            lockstep: args.lockstep,
-            cfg: rig.station.clone(),
-        };
+        let opts = StationOptions::new(&rig, Some(ticks), args.lockstep);
         let report = station::run(&bus, backend, &opts, &shutdown, || announce_ready("io"))
             .map_err(|e| Failure::Runtime(e.into()))?;
         write_json(&dir, "station.json", &report).map_err(Failure::Runtime)

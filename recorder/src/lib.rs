@@ -137,9 +137,9 @@ impl Joiner {
     /// Emits, in order, every row that is complete or has waited `JOIN_WINDOW` ticks; with
     /// `all`, every row there is.
     ///
-    /// A complete row also waits for the next tick's sensor sample: the station publishes the
-    /// status of tick n (a trip, say) after command n and before sensor n + 1, and status is
-    /// drained after sensor in a pass, so once sensor n + 1 is seen no status of n is in flight.
+    /// A complete row also waits for the next tick's sensor sample: the station publishes truth
+    /// and status of tick n (a trip, say) after command n and before sensor n + 1, and both are
+    /// drained after sensor in a pass, so once sensor n + 1 is seen neither is in flight.
     fn drain(&mut self, emit: &mut dyn FnMut(Row), all: bool) {
         while let Some(next) = self.next {
             if next > self.newest {
@@ -275,8 +275,7 @@ pub fn run(
         // After a shutdown request, one more pass takes what is still queued.
         let finishing = shutdown.requested();
         let mut emit = |row: Row| sink.emit(row);
-        let mut got = 0;
-        got += drain_topic(&ports.sensor, &mut joiner, &mut emit, |r, s| {
+        let mut got = drain_topic(&ports.sensor, &mut joiner, &mut emit, |r, s| {
             r.sensor = Some(s)
         })?;
         got += drain_topic(&ports.command, &mut joiner, &mut emit, |r, s| {

@@ -3,10 +3,11 @@
 
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float64Builder, UInt32Builder, UInt64Builder};
+use arrow::array::{ArrayRef, Float64Array, UInt32Array, UInt64Array};
+use arrow::buffer::NullBuffer;
 use arrow::datatypes::{DataType, Field as ArrowField, Schema, SchemaRef};
 use arrow::record_batch::RecordBatch;
-use eha_rig::msg::{FieldKind, Message, Value, column};
+use eha_rig::msg::{FieldKind, Message, column, gather};
 use eha_rig::{
     CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
 };
@@ -21,48 +22,6 @@ pub struct Row {
     pub truth: Option<TruthSample>,
     pub status: Option<StatusSample>,
     pub tuning: Option<TuningSample>,
-}
-
-enum Builder {
-    U64(UInt64Builder),
-    U32(UInt32Builder),
-    F64(Float64Builder),
-}
-
-impl Builder {
-    fn new(kind: FieldKind, capacity: usize) -> Self {
-        match kind {
-            FieldKind::U64 => Builder::U64(UInt64Builder::with_capacity(capacity)),
-            FieldKind::U32 => Builder::U32(UInt32Builder::with_capacity(capacity)),
-            FieldKind::F64 => Builder::F64(Float64Builder::with_capacity(capacity)),
-        }
-    }
-
-    fn push(&mut self, v: Value) {
-        match (self, v) {
-            (Builder::U64(b), Value::U64(x)) => b.append_value(x),
-            (Builder::U32(b), Value::U32(x)) => b.append_value(x),
-            (Builder::F64(b), Value::F64(x)) => b.append_value(x),
-            // The field lists and values come from the same macro; kinds always agree.
-            (b, _) => b.push_null(),
-        }
-    }
-
-    fn push_null(&mut self) {
-        match self {
-            Builder::U64(b) => b.append_null(),
-            Builder::U32(b) => b.append_null(),
-            Builder::F64(b) => b.append_null(),
-        }
-    }
-
-    fn finish(&mut self) -> ArrayRef {
-        match self {
-            Builder::U64(b) => Arc::new(b.finish()),
-            Builder::U32(b) => Arc::new(b.finish()),
-            Builder::F64(b) => Arc::new(b.finish()),
-        }
-    }
 }
 
 fn arrow_type(kind: FieldKind) -> DataType {
@@ -91,32 +50,74 @@ pub fn schema() -> SchemaRef {
     Arc::new(Schema::new(fields))
 }
 
-/// Column builders for a batch of rows.
+/// The samples of one topic in a batch, and which rows have one.
+struct Topic<M> {
+    samples: Vec<M>,
+    present: Vec<bool>,
+}
+
+impl<M: Message> Topic<M> {
+    fn new(capacity: usize) -> Self {
+        Self {
+            samples: Vec::with_capacity(capacity),
+            present: Vec::with_capacity(capacity),
+        }
+    }
+
+    fn push(&mut self, sample: Option<&M>) {
+        self.samples.push(sample.copied().unwrap_or_default());
+        self.present.push(sample.is_some());
+    }
+
+    /// Appends one array per field (rows without a sample are null) and starts over.
+    fn take_into(&mut self, arrays: &mut Vec<ArrayRef>) {
+        let nulls = (!self.present.iter().all(|p| *p)).then(|| NullBuffer::from(&self.present[..]));
+        for f in M::FIELDS {
+            let array: ArrayRef = match f.kind {
+                FieldKind::U64 => Arc::new(UInt64Array::new(
+                    gather::<u64, M>(&self.samples, f).into(),
+                    nulls.clone(),
+                )),
+                FieldKind::U32 => Arc::new(UInt32Array::new(
+                    gather::<u32, M>(&self.samples, f).into(),
+                    nulls.clone(),
+                )),
+                FieldKind::F64 => Arc::new(Float64Array::new(
+                    gather::<f64, M>(&self.samples, f).into(),
+                    nulls.clone(),
+                )),
+            };
+            arrays.push(array);
+        }
+        self.samples.clear();
+        self.present.clear();
+    }
+}
+
+/// A batch of rows, kept as samples per topic and turned into columns when taken: a row costs
+/// six copies, not a builder call per field (that was a third of the recorder's time).
 pub struct Batch {
     schema: SchemaRef,
-    columns: Vec<Builder>,
+    sensor: Topic<SensorSample>,
+    command: Topic<CommandSample>,
+    telemetry: Topic<TelemetrySample>,
+    truth: Topic<TruthSample>,
+    status: Topic<StatusSample>,
+    tuning: Topic<TuningSample>,
     rows: usize,
     capacity: usize,
 }
 
 impl Batch {
     pub fn new(capacity: usize) -> Self {
-        let schema = schema();
-        let mut columns = Vec::with_capacity(schema.fields().len());
-        let mut add = |fields: &[eha_rig::msg::Field]| {
-            for f in fields {
-                columns.push(Builder::new(f.kind, capacity));
-            }
-        };
-        add(SensorSample::FIELDS);
-        add(CommandSample::FIELDS);
-        add(TelemetrySample::FIELDS);
-        add(TruthSample::FIELDS);
-        add(StatusSample::FIELDS);
-        add(TuningSample::FIELDS);
         Self {
-            schema,
-            columns,
+            schema: schema(),
+            sensor: Topic::new(capacity),
+            command: Topic::new(capacity),
+            telemetry: Topic::new(capacity),
+            truth: Topic::new(capacity),
+            status: Topic::new(capacity),
+            tuning: Topic::new(capacity),
             rows: 0,
             capacity,
         }
@@ -139,40 +140,28 @@ impl Batch {
     }
 
     pub fn push(&mut self, row: &Row) {
-        let mut k = 0;
-        push_topic(&mut self.columns, &mut k, row.sensor.as_ref());
-        push_topic(&mut self.columns, &mut k, row.command.as_ref());
-        push_topic(&mut self.columns, &mut k, row.telemetry.as_ref());
-        push_topic(&mut self.columns, &mut k, row.truth.as_ref());
-        push_topic(&mut self.columns, &mut k, row.status.as_ref());
-        push_topic(&mut self.columns, &mut k, row.tuning.as_ref());
+        self.sensor.push(row.sensor.as_ref());
+        self.command.push(row.command.as_ref());
+        self.telemetry.push(row.telemetry.as_ref());
+        self.truth.push(row.truth.as_ref());
+        self.status.push(row.status.as_ref());
+        self.tuning.push(row.tuning.as_ref());
         self.rows += 1;
     }
 
-    /// The rows so far as one record batch; the builders start over.
+    /// The rows so far as one record batch, in the column order of [`schema`]; the batch starts
+    /// over.
     pub fn take(&mut self) -> Result<RecordBatch, arrow::error::ArrowError> {
-        let arrays: Vec<ArrayRef> = self.columns.iter_mut().map(Builder::finish).collect();
+        let mut arrays = Vec::with_capacity(self.schema.fields().len());
+        self.sensor.take_into(&mut arrays);
+        self.command.take_into(&mut arrays);
+        self.telemetry.take_into(&mut arrays);
+        self.truth.take_into(&mut arrays);
+        self.status.take_into(&mut arrays);
+        self.tuning.take_into(&mut arrays);
         self.rows = 0;
         RecordBatch::try_new(self.schema.clone(), arrays)
     }
-}
-
-fn push_topic<M: Message>(columns: &mut [Builder], k: &mut usize, sample: Option<&M>) {
-    match sample {
-        Some(s) => {
-            let mut i = *k;
-            s.visit(&mut |v| {
-                columns[i].push(v);
-                i += 1;
-            });
-        }
-        None => {
-            for c in &mut columns[*k..*k + M::FIELDS.len()] {
-                c.push_null();
-            }
-        }
-    }
-    *k += M::FIELDS.len();
 }
 
 #[cfg(test)]

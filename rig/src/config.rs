@@ -1122,7 +1122,11 @@ impl ProcessConfig {
         {
             return Err(err("sched_fifo", p as f64, "1..=99"));
         }
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // The machine's CPUs, not this process's affinity: a stage validates its rig file again
+        // after pinning itself (the law's constructor, `eha set`) and then sees only its own.
+        // SAFETY: sysconf reads a system setting; no memory is passed.
+        let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+        let cores = usize::try_from(online).unwrap_or(1).max(1);
         if let Some(&c) = self.cpus.iter().find(|c| **c >= cores) {
             return Err(err(
                 "cpus",

@@ -580,9 +580,92 @@ pub fn column<M: Message>(field: &Field) -> String {
     format!("{}.{}", M::TOPIC, field.name)
 }
 
+/// The scalar types of message fields.
+pub trait Scalar: Copy + sealed::Sealed {
+    const KIND: FieldKind;
+}
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for u64 {}
+    impl Sealed for u32 {}
+    impl Sealed for f64 {}
+}
+
+impl Scalar for u64 {
+    const KIND: FieldKind = FieldKind::U64;
+}
+impl Scalar for u32 {
+    const KIND: FieldKind = FieldKind::U32;
+}
+impl Scalar for f64 {
+    const KIND: FieldKind = FieldKind::F64;
+}
+
+/// Field `field` of every sample: one column of the log, read at the field's offset (a tight
+/// loop per column instead of a call per field and row).
+///
+/// Panics if `field` is not a field of `M` of kind `T`.
+pub fn gather<T: Scalar, M: Message>(samples: &[M], field: &Field) -> Vec<T> {
+    assert!(
+        field.kind == T::KIND && M::FIELDS.contains(field),
+        "{} is not a {:?} field of {}",
+        field.name,
+        T::KIND,
+        M::TOPIC
+    );
+    samples
+        .iter()
+        .map(|m| {
+            // SAFETY: `M` is #[repr(C)] plain data declared by `message!`, and `field` is one of
+            // its fields (checked above), of type `T`, at `offset_of!` bytes from its start: the
+            // read is in bounds, initialized and of the field's own type.
+            unsafe {
+                std::ptr::read_unaligned((m as *const M).cast::<u8>().add(field.offset).cast::<T>())
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gather_reads_every_field_as_visit_does() {
+        let samples: Vec<TelemetrySample> = (0..5u64)
+            .map(|k| TelemetrySample {
+                seq: k,
+                e: k as f64 * 0.5,
+                saturated: (k % 2) as u32,
+                ..Default::default()
+            })
+            .collect();
+        for (i, f) in TelemetrySample::FIELDS.iter().enumerate() {
+            let want: Vec<Value> = samples.iter().map(|s| s.value(i)).collect();
+            let got: Vec<Value> = match f.kind {
+                FieldKind::U64 => gather::<u64, _>(&samples, f)
+                    .into_iter()
+                    .map(Value::U64)
+                    .collect(),
+                FieldKind::U32 => gather::<u32, _>(&samples, f)
+                    .into_iter()
+                    .map(Value::U32)
+                    .collect(),
+                FieldKind::F64 => gather::<f64, _>(&samples, f)
+                    .into_iter()
+                    .map(Value::F64)
+                    .collect(),
+            };
+            assert_eq!(got, want, "{}", f.name);
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "not a")]
+    fn gather_refuses_a_field_of_another_kind() {
+        gather::<u64, _>(&[SensorSample::default()], &SensorSample::FIELDS[2]);
+    }
 
     #[test]
     fn field_lists_match_the_structs() {

@@ -1,9 +1,9 @@
 //! The station loop (DESIGN §4): the clock master, and the only stage that touches the
 //! actuator.
 //!
-//! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n (and `truth` n
-//! for an emulator), waits for `command` n until the deadline, and writes the command for
-//! [t_n, t_n+1). A missed deadline holds the last command; `watchdog_misses` misses in a row, a
+//! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n, waits for
+//! `command` n until the deadline, writes the command for [t_n, t_n+1), and then publishes
+//! `truth` n for an emulator. A missed deadline holds the last command; `watchdog_misses` misses in a row, a
 //! fault reported by the backend, a non-finite command or a safe request from the controller
 //! trip the station: the valve goes to its safe state and stays there (the trip latches).
 
@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::bus::{Bus, BusError, Delivery, Publisher, Reader, Subscriber};
 use crate::clock::{now_ns, wait_until_ns};
-use crate::config::StationConfig;
+use crate::config::{RigFile, StationConfig};
 use crate::msg::{
     CommandSample, ControlSample, SensorSample, StationState, StatusSample, TruthSample,
     command_flags, control_ops, fault, sensor_flags,
@@ -58,6 +58,18 @@ pub struct StationOptions {
     pub ticks: Option<u64>,
     pub lockstep: bool,
     pub cfg: StationConfig,
+}
+
+impl StationOptions {
+    /// The station of `rig` for `ticks` ticks.
+    pub fn new(rig: &RigFile, ticks: Option<u64>, lockstep: bool) -> Self {
+        Self {
+            ts_ns: rig.rig.ts_ns(),
+            ticks,
+            lockstep,
+            cfg: rig.station.clone(),
+        }
+    }
 }
 
 /// What a station run did, written by the stage as `station.json` for the run summary.
@@ -226,9 +238,6 @@ fn run_inner(
             reading.sensor.flags |= sensor_flags::SAFE;
         }
         ports.sensor.send(&reading.sensor)?;
-        if let (Some(p), Some(truth)) = (&ports.truth, &reading.truth) {
-            p.send(truth)?;
-        }
         let t_pub = now_ns();
         let mut new_fault = reading.fault;
 
@@ -250,6 +259,7 @@ fn run_inner(
                 give_up,
                 &mut report.late_commands,
                 command_spin_ns,
+                opts.lockstep,
             )?;
         }
         match answer {
@@ -293,6 +303,11 @@ fn run_inner(
             );
         }
         backend.write(if tripped != 0 { 0.0 } else { i_hold });
+        // Truth is for the log and the viewer only: sent after the round trip, so that taking
+        // back the samples its readers released is not on the loop's critical path.
+        if let (Some(p), Some(truth)) = (&ports.truth, &reading.truth) {
+            p.send(truth)?;
+        }
 
         if seq % status_every == status_every - 1 || just_tripped {
             let (p50, p99, max) = window.quantiles();
@@ -332,12 +347,17 @@ fn run_inner(
 /// controller on the same core can run. (A blocking wait on the command's event would be
 /// woken by the answer, but its timeout has a granularity of milliseconds, too coarse for a
 /// deadline of 100 µs.) Returns the command and the time it was seen.
+///
+/// In real time the busy-poll never calls `sched_yield`: a yield hands the core to any other
+/// runnable process (the viewer or the recorder) for up to a scheduler slice, milliseconds.
+/// In lockstep (`yielding`) it does, after a µs, so that a controller sharing the core runs.
 fn wait_for_command(
     sub: &Subscriber<CommandSample>,
     seq: u64,
     give_up: u64,
     late: &mut u64,
     spin_ns: u64,
+    yielding: bool,
 ) -> Result<Option<(CommandSample, u64)>, BusError> {
     const STEP_NS: u64 = 20_000;
     let start = now_ns();
@@ -355,7 +375,11 @@ fn wait_for_command(
             return Ok(None);
         }
         if now - start < spin_ns {
-            crate::clock::poll_pause(now - start);
+            if yielding {
+                crate::clock::poll_pause(now - start);
+            } else {
+                std::hint::spin_loop();
+            }
         } else {
             crate::clock::sleep_until_ns(give_up.min(now + STEP_NS));
         }

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use eha_rig::bus::{BUFFER, Bus, BusError, Reader, Subscriber};
 use eha_rig::msg::{StationState, fault};
 use eha_rig::shutdown::Shutdown;
-use eha_rig::{CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample};
+use eha_rig::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
 use serde::{Deserialize, Serialize};
 
@@ -202,9 +202,10 @@ pub fn entity_paths() -> Vec<&'static str> {
     SERIES.iter().map(|s| s.0).chain(["station/log"]).collect()
 }
 
+/// No `command`: telemetry carries the current, and a reader of the command would hand its
+/// released samples back to the controller's send, inside the loop's round trip.
 struct Ports {
     sensor: Subscriber<SensorSample>,
-    command: Subscriber<CommandSample>,
     telemetry: Subscriber<TelemetrySample>,
     truth: Subscriber<TruthSample>,
     status: Subscriber<StatusSample>,
@@ -231,7 +232,19 @@ impl Gaps {
 fn open(sink: &Sink) -> Result<RecordingStream, ViewerError> {
     let builder = rerun::RecordingStreamBuilder::new("eha-rig").with_blueprint(blueprint::live());
     match sink {
-        Sink::Save(path) => builder.save(path).map_err(rr),
+        Sink::Save(path) => {
+            // No footer: its index of every chunk is held in memory until the file closes, so
+            // the viewer's memory grew with the length of the run (about 25 KiB/s here; rerun
+            // #12623). The file stays valid; `rerun rrd optimize` adds the index afterwards.
+            let file = rerun::sink::FileSink::with_options(
+                path,
+                rerun::sink::FileSinkOptions {
+                    write_footer: false,
+                },
+            )
+            .map_err(rr)?;
+            builder.set_sinks((file,)).map_err(rr)
+        }
         Sink::Spawn => builder.spawn().map_err(rr),
         Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(rr),
     }
@@ -247,9 +260,6 @@ pub fn run(
     let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
     let ports = Ports {
         sensor: bus
-            .subscriber(BUFFER, false, Reader::BestEffort)
-            .map_err(bus_err)?,
-        command: bus
             .subscriber(BUFFER, false, Reader::BestEffort)
             .map_err(bus_err)?,
         telemetry: bus
@@ -275,7 +285,7 @@ pub fn run(
         sink: format!("{:?}", opts.sink),
         ..Default::default()
     };
-    let mut gaps: [Gaps; 5] = Default::default();
+    let mut gaps: [Gaps; 3] = Default::default();
     let mut last_state: Option<(u32, u32)> = None;
     let mut last_flush = Instant::now();
     let ts = opts.ts;
@@ -316,13 +326,9 @@ pub fn run(
             series[i_pt].push(s.seq, s.p_t, ts);
             series[i_pl].push(s.seq, s.p_b - s.p_t, ts);
         }
-        while let Some(c) = ports.command.try_recv().map_err(bus_err)? {
-            got += 1;
-            gaps[1].see(c.seq);
-        }
         while let Some(t) = ports.telemetry.try_recv().map_err(bus_err)? {
             got += 1;
-            gaps[2].see(t.seq);
+            gaps[1].see(t.seq);
             series[i_xd].push(t.seq, t.x_d, ts);
             series[i_e].push(t.seq, t.e, ts);
             series[i_iv].push(t.seq, t.i_v, ts);
@@ -333,7 +339,7 @@ pub fn run(
         }
         while let Some(t) = ports.truth.try_recv().map_err(bus_err)? {
             got += 1;
-            gaps[3].see(t.seq);
+            gaps[2].see(t.seq);
             series[i_f].push(t.seq, t.f_friction, ts);
             series[i_v].push(t.seq, t.v, ts);
         }
