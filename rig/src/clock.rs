@@ -60,10 +60,12 @@ pub fn tight_timer_slack() -> bool {
 }
 
 /// One pause of a polling loop that has waited `waited_ns`: a CPU spin hint for the first
-/// few µs (an answer from another core comes that fast), then `sched_yield`, so that a peer
+/// 20 µs (an answer from another core comes within a few), then `sched_yield`, so that a peer
 /// on the same core (two cores, three busy processes) can produce what is being waited for.
+/// Yielding after 1 µs instead made the lockstep loop 30-40 % slower: each yield is a system
+/// call, and one that hands the core to the recorder or viewer costs a scheduler slice.
 pub fn poll_pause(waited_ns: u64) {
-    if waited_ns < 1_000 {
+    if waited_ns < 20_000 {
         std::hint::spin_loop();
     } else {
         std::thread::yield_now();
