@@ -3,9 +3,10 @@
 //!
 //! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n, waits for
 //! `command` n until the deadline, writes the command for [t_n, t_n+1), and then publishes
-//! `truth` n for an emulator. A missed deadline holds the last command; `watchdog_misses` misses in a row, a
-//! fault reported by the backend, a non-finite command or a safe request from the controller
-//! trip the station: the valve goes to its safe state and stays there (the trip latches).
+//! `truth` n for an emulator. A missed deadline holds the last command; `watchdog_misses`
+//! misses in a row, a fault reported by the backend, a non-finite command or a safe request
+//! from the controller trip the station: the valve goes to its safe state and stays there (the
+//! trip latches).
 
 use serde::{Deserialize, Serialize};
 
@@ -350,7 +351,7 @@ fn run_inner(
 ///
 /// In real time the busy-poll never calls `sched_yield`: a yield hands the core to any other
 /// runnable process (the viewer or the recorder) for up to a scheduler slice, milliseconds.
-/// In lockstep (`yielding`) it does, after a µs, so that a controller sharing the core runs.
+/// In lockstep (`yielding`) it does, after 20 µs, so that a controller sharing the core runs.
 fn wait_for_command(
     sub: &Subscriber<CommandSample>,
     seq: u64,
