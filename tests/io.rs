@@ -180,8 +180,14 @@ fn hostile_datagrams_are_counted_and_dropped() {
         std::thread::sleep(Duration::from_millis(5));
     }
     let o = child.wait_with_output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
     let s = summary(&dir);
+    // The datagrams never stop the rig; a machine stall of over 50 ms may trip its watchdog
+    // (the station then runs on, latched safe), and that is the only failure allowed here.
+    if !o.status.success() {
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        assert!(s["trips"].as_u64().unwrap() > 0, "{}", stderr(&o));
+        assert!(stderr(&o).contains("watchdog"), "{}", stderr(&o));
+    }
     assert_eq!(s["ticks"], 10_000);
     // A tick the station skipped (a frame overtaken while it was late) is a gap, not a row.
     assert_eq!(

@@ -90,7 +90,12 @@ fn a_running_rig_is_tuned_and_watched() {
 
     let o = child.wait_with_output().unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}{out}", stderr(&o));
+    // A machine stall of over 50 ms may trip the watchdog of this real-time run (tuning goes
+    // on regardless); that is the only failure allowed here.
+    if !o.status.success() {
+        assert_eq!(o.status.code(), Some(1), "{}{out}", stderr(&o));
+        assert!(stderr(&o).contains("watchdog"), "{}{out}", stderr(&o));
+    }
     // The real-time settings were applied and said so.
     assert!(
         out.contains("controller: real-time setting applied: 256 KiB of stack prefaulted"),
