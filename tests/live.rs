@@ -72,6 +72,7 @@ fn a_running_rig_is_tuned_and_watched() {
         assert_eq!(o.status.code(), Some(2), "{bad}: {}", stderr(&o));
         assert!(stderr(&o).contains(why), "{bad}: {}", stderr(&o));
         assert!(stderr(&o).contains("nothing changed"), "{}", stderr(&o));
+        assert!(!stderr(&o).contains("--set"), "{}", stderr(&o));
     }
     let got = ok(&live(&["get"]));
     assert!(got.contains("controller.estimate.gamma = 50.0"), "{got}");

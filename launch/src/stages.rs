@@ -119,7 +119,11 @@ impl reactor::Task for ControlTask {
     }
 
     fn tune(&mut self, changes: &[String], tick: u64) -> Result<(), String> {
-        let rig = self.rig.retuned(changes).map_err(|e| e.to_string())?;
+        // An `eha set` change is not a `--set` flag: name the change alone.
+        let rig = self.rig.retuned(changes).map_err(|e| match e {
+            eha_rig::ConfigError::Override { arg, message } => format!("{arg}: {message}"),
+            e => e.to_string(),
+        })?;
         self.law.retune(&rig, tick)?;
         self.rig = rig;
         Ok(())
