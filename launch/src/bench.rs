@@ -301,10 +301,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
 
 /// Resident memory of a process, bytes.
 fn rss_bytes(pid: i32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
+    crate::live::proc_usage(u32::try_from(pid).ok()?).map(|(_, rss)| rss)
 }
 
 /// The pid of the stage `stage` of the run in `dir`.

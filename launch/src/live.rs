@@ -78,7 +78,7 @@ pub fn get(args: &LiveArgs) -> Result<(), Failure> {
 }
 
 /// CPU time (s) and resident memory (bytes) of a process, from /proc.
-fn proc_usage(pid: u32) -> Option<(f64, u64)> {
+pub(crate) fn proc_usage(pid: u32) -> Option<(f64, u64)> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // Fields after the command name, which may hold spaces: state is field 3.
     let rest = &stat[stat.rfind(')')? + 2..];
