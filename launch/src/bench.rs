@@ -27,6 +27,30 @@ struct Latency {
     samples: u64,
 }
 
+/// A table of round trips under `title`, one row per `(name, latency)`, in µs.
+fn print_latencies(title: &str, rows: &[(String, &Latency)]) {
+    let us = |ns: u64| ns as f64 / 1e3;
+    let w = rows
+        .iter()
+        .map(|(n, _)| n.chars().count())
+        .max()
+        .unwrap_or(0);
+    println!("{title}");
+    println!(
+        "  {:<w$} {:>8} {:>8} {:>10} {:>8}",
+        "µs", "p50", "p99", "p99.9", "max"
+    );
+    for (name, l) in rows {
+        println!(
+            "  {name:<w$} {:>8.1} {:>8.1} {:>10.1} {:>8.1}",
+            us(l.p50_ns),
+            us(l.p99_ns),
+            us(l.p999_ns),
+            us(l.max_ns)
+        );
+    }
+}
+
 impl From<Quantiles> for Latency {
     fn from(q: Quantiles) -> Self {
         Self {
@@ -273,21 +297,17 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         })
     };
     let report = run().map_err(Failure::Runtime)?;
-    let us = |ns: u64| ns as f64 / 1e3;
     println!("machine: {}", report.machine);
-    println!(
-        "round trip at {} Hz over {} s   p50 µs   p99 µs   p99.9 µs   max µs",
-        report.rate_hz, report.seconds
+    print_latencies(
+        &format!(
+            "round trip at {} Hz over {} s",
+            report.rate_hz, report.seconds
+        ),
+        &[
+            ("iceoryx2".into(), &report.iceoryx2),
+            ("unix socket".into(), &report.uds),
+        ],
     );
-    for (name, l) in [("iceoryx2", &report.iceoryx2), ("unix socket", &report.uds)] {
-        println!(
-            "  {name:<12} {:>28.1} {:>8.1} {:>10.1} {:>8.1}",
-            us(l.p50_ns),
-            us(l.p99_ns),
-            us(l.p999_ns),
-            us(l.max_ns)
-        );
-    }
     println!(
         "  p99 ratio (unix socket / iceoryx2): {:.1}x; iceoryx2 deadline misses: {}",
         report.ratio_p99, report.iceoryx2_deadline_misses
@@ -421,25 +441,27 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
         Ok(bench)
     };
     let r = run().map_err(Failure::Runtime)?;
-    let us = |ns: u64| ns as f64 / 1e3;
     println!("machine: {}", r.machine);
-    println!(
-        "round trip, {} pair(s) of {} s real-time runs   p50 µs   p99 µs   p99.9 µs   max µs",
-        r.without_viewer.len(),
-        r.seconds
+    let rows: Vec<(String, &Latency)> = r
+        .without_viewer
+        .iter()
+        .zip(&r.with_viewer)
+        .enumerate()
+        .flat_map(|(k, (a, b))| {
+            [
+                (format!("{} without viewer", k + 1), a),
+                (format!("{} with viewer", k + 1), b),
+            ]
+        })
+        .collect();
+    print_latencies(
+        &format!(
+            "round trip, {} pair(s) of {} s real-time runs",
+            r.without_viewer.len(),
+            r.seconds
+        ),
+        &rows,
     );
-    for (k, (a, b)) in r.without_viewer.iter().zip(&r.with_viewer).enumerate() {
-        for (name, l) in [("without viewer", a), ("with viewer", b)] {
-            println!(
-                "  {} {name:<15} {:>30.1} {:>8.1} {:>10.1} {:>8.1}",
-                k + 1,
-                us(l.p50_ns),
-                us(l.p99_ns),
-                us(l.p999_ns),
-                us(l.max_ns)
-            );
-        }
-    }
     println!("  median p99 ratio (with / without): {:.2}", r.ratio_p99);
     println!(
         "viewer resident memory (last run): {}; samples it missed: {}",
@@ -522,30 +544,23 @@ pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
         })
     };
     let report = run().map_err(Failure::Runtime)?;
-    let us = |ns: u64| ns as f64 / 1e3;
     println!("machine: {}", report.machine);
-    println!(
-        "round trip at {} Hz over {} s                          p50 µs   p99 µs   p99.9 µs   max µs",
-        report.rate_hz, report.seconds
+    print_latencies(
+        &format!(
+            "round trip at {} Hz over {} s",
+            report.rate_hz, report.seconds
+        ),
+        &[
+            (
+                "input frame → output frame, at the DAQ".into(),
+                &report.daq_round_trip,
+            ),
+            (
+                "sample → command, at the io station".into(),
+                &report.station_round_trip,
+            ),
+        ],
     );
-    for (name, l) in [
-        (
-            "input frame → output frame, at the DAQ",
-            &report.daq_round_trip,
-        ),
-        (
-            "sample → command, at the io station",
-            &report.station_round_trip,
-        ),
-    ] {
-        println!(
-            "  {name:<44} {:>8.1} {:>8.1} {:>10.1} {:>8.1}",
-            us(l.p50_ns),
-            us(l.p99_ns),
-            us(l.p999_ns),
-            us(l.max_ns)
-        );
-    }
     println!(
         "  answers after 90 % of the tick: {}; deadline misses: {}; frames lost: {}",
         report.daq_late, report.deadline_misses, report.frames_lost
