@@ -252,27 +252,47 @@ fn a_recorded_log_replays() {
 fn a_trip_latches_until_eha_reset() {
     let _one = exclusive();
     let w = World::new("reset");
-    // The 200 ms stop below must trip; SLACK's 50 ms limits ride through ordinary stalls. At
-    // 2 kHz the unoptimized test build keeps its deadlines after the reset (at 5 kHz on two
-    // shared cores it misses a tenth of them, and the loop it closes degrades).
-    let child = hil(&w, "run", 3, &["--duration", "5", "--set", "rig.ts=0.0005"]);
+    // The controller stays stopped until the station reports the trip (SLACK's 250 ticks,
+    // 125 ms, ride through ordinary stalls). At 2 kHz the unoptimized test build keeps its
+    // deadlines after the reset (at 5 kHz on two shared cores it misses a tenth of them, and
+    // the loop it closes degrades).
+    let child = hil(&w, "run", 3, &["--duration", "6", "--set", "rig.ts=0.0005"]);
     let dir = w.out("run");
+    let rig_id = format!("{}-run", w.rig_id());
     let ctl = stage_pid(&dir, "controller");
     stage_pid(&dir, "io");
     std::thread::sleep(Duration::from_millis(1200));
     kill(ctl, libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(200));
+    let t_stop = std::time::Instant::now();
+    loop {
+        let o = w
+            .command()
+            .args(["status", "--rig-id", &rig_id])
+            .output()
+            .unwrap();
+        if String::from_utf8_lossy(&o.stdout).contains("station tripped") {
+            break;
+        }
+        assert!(
+            t_stop.elapsed() < Duration::from_secs(3),
+            "no trip 3 s after the controller stopped: {}",
+            String::from_utf8_lossy(&o.stdout)
+        );
+    }
     kill(ctl, libc::SIGCONT);
     // Latched: the answers are back, the valve is not.
     std::thread::sleep(Duration::from_millis(500));
     let o = w
         .command()
-        .args(["reset", "launch/hil-udp.toml", "--rig-id"])
-        .arg(format!("{}-run", w.rig_id()))
+        .args(["reset", "launch/hil-udp.toml", "--rig-id", &rig_id])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("running again"));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("running again"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
     let o = child.wait_with_output().unwrap();
     let s = summary(&dir);
     assert_eq!(s["trips"], 1, "{}", stderr(&o));
@@ -281,7 +301,7 @@ fn a_trip_latches_until_eha_reset() {
         "{}",
         s["fault"]
     );
-    assert_eq!(s["ticks"], 10_000);
+    assert_eq!(s["ticks"], 12_000);
 
     let log = read_log(&dir).unwrap();
     let state = column_u32(&log, "status.state", "log").unwrap();
@@ -301,9 +321,9 @@ fn a_trip_latches_until_eha_reset() {
         .find(|s| s.0 > trip && s.1 == running)
         .expect("running after the trip")
         .0;
-    // Stalled for 0.2 s and latched for 0.5 s more: at least 0.6 s (1200 ticks) of trip.
+    // Latched for 0.5 s after the trip was seen: at least 1000 ticks.
     assert!(
-        resumed - trip >= 1_200,
+        resumed - trip >= 1_000,
         "trip at {trip}, running again at {resumed}"
     );
     let current = |from: u64, to: u64| {
@@ -319,7 +339,7 @@ fn a_trip_latches_until_eha_reset() {
         "the valve is at 0 A while tripped"
     );
     assert!(
-        current(resumed + 100, 10_000) > 1e-4,
+        current(resumed + 100, 12_000) > 1e-4,
         "the valve is driven after the reset"
     );
 }

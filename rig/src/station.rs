@@ -228,7 +228,11 @@ fn run_inner(
         if reading.end {
             break;
         }
+        // Ticks of an external clock that this loop did not see (lost or overtaken frames)
+        // went by without a fresh command too: the watchdog counts ticks, not iterations.
+        let mut unseen: u32 = 0;
         if reading.sensor.seq > seq && backend.external_clock() {
+            unseen = u32::try_from(reading.sensor.seq - seq).unwrap_or(u32::MAX);
             seq = reading.sensor.seq;
             if opts.ticks.is_some_and(|n| seq >= n) {
                 break;
@@ -281,7 +285,7 @@ fn run_inner(
             }
             None if tripped == 0 => {
                 report.deadline_misses += 1;
-                consecutive += 1;
+                consecutive = consecutive.saturating_add(1).saturating_add(unseen);
                 if consecutive >= cfg.watchdog_misses {
                     new_fault |= fault::WATCHDOG;
                 }
@@ -384,5 +388,104 @@ fn wait_for_command(
         } else {
             crate::clock::sleep_until_ns(give_up.min(now + STEP_NS));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    /// A DAQ with its own clock whose frames reach the station only every `stride` ticks (the
+    /// others were lost or overtaken).
+    struct SparseDaq {
+        stride: u64,
+    }
+
+    impl Backend for SparseDaq {
+        fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
+            let tick = if seq == 0 { 0 } else { seq + self.stride - 1 };
+            Reading {
+                sensor: SensorSample {
+                    seq: tick,
+                    ..Default::default()
+                },
+                ..Default::default()
+            }
+        }
+        fn write(&mut self, _i_v: f64) {}
+        fn safe(&mut self) {}
+        fn has_truth(&self) -> bool {
+            false
+        }
+        fn external_clock(&self) -> bool {
+            true
+        }
+    }
+
+    /// The watchdog counts ticks of the station's clock, not loop iterations: with a controller
+    /// that went silent after its first answer, the station trips `watchdog_misses` ticks
+    /// later even when it sees only every fourth tick of its DAQ.
+    #[test]
+    fn the_watchdog_counts_ticks_the_station_did_not_see() {
+        let id = format!("watchdog-{}", std::process::id());
+        let bus = Bus::open(&id, "station").unwrap();
+        let done = Arc::new(AtomicBool::new(false));
+        let controller = {
+            let (id, done) = (id.clone(), done.clone());
+            std::thread::spawn(move || {
+                let bus = Bus::open(&id, "controller").unwrap();
+                // Subscribed before the station can start (it waits for the command
+                // publisher), so sample 0 is not missed.
+                let sensor = bus
+                    .subscriber::<SensorSample>(64, false, Reader::Every)
+                    .unwrap();
+                let command = bus
+                    .publisher::<CommandSample>(false, &Delivery::Lossy)
+                    .unwrap();
+                let mut answered = false;
+                while !done.load(Ordering::Relaxed) {
+                    match sensor.try_recv().unwrap() {
+                        Some(s) if !answered => {
+                            command
+                                .send(&CommandSample {
+                                    seq: s.seq,
+                                    ..Default::default()
+                                })
+                                .unwrap();
+                            answered = true;
+                        }
+                        _ => std::thread::sleep(std::time::Duration::from_micros(50)),
+                    }
+                }
+            })
+        };
+        let opts = StationOptions {
+            ts_ns: 200_000,
+            ticks: Some(10_000),
+            lockstep: false,
+            cfg: StationConfig {
+                watchdog_misses: 40,
+                ..Default::default()
+            },
+        };
+        let report = run(
+            &bus,
+            &mut SparseDaq { stride: 4 },
+            &opts,
+            &Shutdown::never(),
+            || {},
+        )
+        .unwrap();
+        done.store(true, Ordering::Relaxed);
+        controller.join().unwrap();
+        assert_eq!(report.trips, 1);
+        assert_eq!(report.fault, "watchdog");
+        // Tick 0 was answered; ticks 1..=40 were not (seen or not): the trip is at the first
+        // seen tick at or after 40, not at the 40th seen tick (160).
+        let trip = report.trip_seq.unwrap();
+        assert!((40..44).contains(&trip), "tripped at tick {trip}");
+        assert_eq!(report.deadline_misses, 10);
     }
 }
