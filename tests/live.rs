@@ -163,7 +163,8 @@ fn live_tools_refuse_bad_input_in_one_line() {
 fn a_killed_recorder_restarts_into_a_new_file() {
     let _one = exclusive();
     let w = World::new("killrec");
-    let child = w.spawn_up(
+    // The recorder of a debug build runs a second or so behind the loop: killed at 2.5 s.
+    let o = w.up_killing(
         "run",
         &[
             "--duration",
@@ -177,14 +178,10 @@ fn a_killed_recorder_restarts_into_a_new_file() {
             "--set",
             "recorder.max_file_seconds=0.4",
         ],
+        "recorder",
+        Duration::from_millis(2500),
     );
     let dir = w.out("run");
-    let rec = stage_pid(&dir, "recorder");
-    stage_pid(&dir, "plant");
-    // The recorder of a debug build runs a second or so behind the loop.
-    std::thread::sleep(Duration::from_millis(2500));
-    kill(rec, libc::SIGKILL);
-    let o = child.wait_with_output().unwrap();
     // A stage died: the run says so, but it ran to its end.
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(stderr(&o).contains("stage recorder died"), "{}", stderr(&o));
@@ -222,13 +219,13 @@ fn a_killed_recorder_restarts_into_a_new_file() {
 fn a_killed_viewer_does_not_disturb_the_loop() {
     let _one = exclusive();
     let w = World::new("killview");
-    let child = w.spawn_up("run", &["--duration", "3", "--set", "viewer.mode=save"]);
+    let o = w.up_killing(
+        "run",
+        &["--duration", "3", "--set", "viewer.mode=save"],
+        "viewer",
+        Duration::from_secs(1),
+    );
     let dir = w.out("run");
-    let viewer = stage_pid(&dir, "viewer");
-    stage_pid(&dir, "plant");
-    std::thread::sleep(Duration::from_millis(1000));
-    kill(viewer, libc::SIGKILL);
-    let o = child.wait_with_output().unwrap();
     assert!(stderr(&o).contains("stage viewer died"), "{}", stderr(&o));
     let s = summary(&dir);
     assert_eq!(s["ticks"], 15_000);
@@ -242,17 +239,13 @@ fn a_killed_viewer_does_not_disturb_the_loop() {
 fn a_killed_station_stops_the_rig() {
     let _one = exclusive();
     let w = World::new("killstation");
-    let child = w.spawn_up("run", &["--duration", "10", "--set", "viewer.mode=off"]);
-    let dir = w.out("run");
-    let plant = stage_pid(&dir, "plant");
-    std::thread::sleep(Duration::from_millis(1000));
-    kill(plant, libc::SIGKILL);
-    let t0 = std::time::Instant::now();
-    let o = child.wait_with_output().unwrap();
-    assert!(
-        t0.elapsed() < Duration::from_secs(8),
-        "the rig was not stopped"
+    let o = w.up_killing(
+        "run",
+        &["--duration", "10", "--set", "viewer.mode=off"],
+        "plant",
+        Duration::from_secs(1),
     );
+    let dir = w.out("run");
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("the station stopped"), "{}", stderr(&o));
     assert!(pids_with(&[&dir.display().to_string()]).is_empty());

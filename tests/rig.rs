@@ -161,13 +161,13 @@ fn trip_and_last_command(dir: &std::path::Path) -> (u64, u64) {
 fn killed_controller_trips_the_station_and_stops_the_rig() {
     let _one = exclusive();
     let w = World::new("killctl");
-    let child = w.spawn_up("run", &["--duration", "6"]);
+    let o = w.up_killing(
+        "run",
+        &["--duration", "6"],
+        "controller",
+        Duration::from_millis(1500),
+    );
     let dir = w.out("run");
-    let ctl = stage_pid(&dir, "controller");
-    stage_pid(&dir, "plant");
-    std::thread::sleep(Duration::from_millis(1500));
-    kill(ctl, libc::SIGKILL);
-    let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     let err = stderr(&o);
     assert!(err.contains("controller"), "{err}");
@@ -195,7 +195,7 @@ fn killed_controller_trips_the_station_and_stops_the_rig() {
 fn killed_controller_is_restarted_by_policy() {
     let _one = exclusive();
     let w = World::new("restart");
-    let child = w.spawn_up(
+    let o = w.up_killing(
         "run",
         &[
             "--duration",
@@ -203,13 +203,10 @@ fn killed_controller_is_restarted_by_policy() {
             "--set",
             "process.controller.restart=on-failure",
         ],
+        "controller",
+        Duration::from_secs(1),
     );
     let dir = w.out("run");
-    let ctl = stage_pid(&dir, "controller");
-    stage_pid(&dir, "plant");
-    std::thread::sleep(Duration::from_millis(1000));
-    kill(ctl, libc::SIGKILL);
-    let o = child.wait_with_output().unwrap();
     let s = summary(&dir);
     assert_eq!(
         s["ticks"],

@@ -66,36 +66,43 @@ impl World {
         c
     }
 
-    /// `eha up RIG --out DIR --rig-id ID ARGS...`, waited for.
-    pub fn up(&self, run: &str, args: &[&str]) -> Output {
-        self.command()
-            .arg("up")
+    /// `eha up RIG --out DIR --rig-id ID ARGS...`, to run.
+    fn up_command(&self, run: &str, args: &[&str]) -> Command {
+        let mut c = self.command();
+        c.arg("up")
             .arg("launch/emulator.toml")
             .arg("--out")
             .arg(self.out(run))
             .arg("--rig-id")
             .arg(self.rig_id())
             .args(SLACK)
-            .args(args)
-            .output()
-            .expect("eha runs")
+            .args(args);
+        c
+    }
+
+    /// `eha up`, waited for.
+    pub fn up(&self, run: &str, args: &[&str]) -> Output {
+        self.up_command(run, args).output().expect("eha runs")
     }
 
     /// The same, in the background.
     pub fn spawn_up(&self, run: &str, args: &[&str]) -> Child {
-        self.command()
-            .arg("up")
-            .arg("launch/emulator.toml")
-            .arg("--out")
-            .arg(self.out(run))
-            .arg("--rig-id")
-            .arg(self.rig_id())
-            .args(SLACK)
-            .args(args)
+        self.up_command(run, args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .expect("eha starts")
+    }
+
+    /// `eha up` with a kill -9 of `stage` `after` into the loop (counted from when both the
+    /// stage and the station run), waited for.
+    pub fn up_killing(&self, run: &str, args: &[&str], stage: &str, after: Duration) -> Output {
+        let child = self.spawn_up(run, args);
+        let victim = stage_pid(&self.out(run), stage);
+        stage_pid(&self.out(run), "plant");
+        std::thread::sleep(after);
+        kill(victim, libc::SIGKILL);
+        child.wait_with_output().expect("eha ends")
     }
 
     /// Files of this world's prefix left in /dev/shm, other than the one management file that
