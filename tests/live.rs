@@ -3,6 +3,7 @@
 
 mod common;
 
+use std::path::Path;
 use std::time::Duration;
 
 use common::*;
@@ -163,7 +164,15 @@ fn live_tools_refuse_bad_input_in_one_line() {
 fn a_killed_recorder_restarts_into_a_new_file() {
     let _one = exclusive();
     let w = World::new("killrec");
-    // The recorder of a debug build runs a second or so behind the loop: killed at 2.5 s.
+    // Killed once its first file is closed (the second exists; files open at a batch), however
+    // far behind the loop a debug build's recorder runs on a loaded machine.
+    let first_closed = |dir: &Path| {
+        let t0 = std::time::Instant::now();
+        while !dir.join("log-00001.parquet").exists() {
+            assert!(t0.elapsed() < Duration::from_secs(20), "no second log file");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
     let o = w.up_killing(
         "run",
         &[
@@ -179,7 +188,7 @@ fn a_killed_recorder_restarts_into_a_new_file() {
             "recorder.max_file_seconds=0.4",
         ],
         "recorder",
-        Duration::from_millis(2500),
+        first_closed,
     );
     let dir = w.out("run");
     // A stage died: the run says so, but it ran to its end.
@@ -223,7 +232,7 @@ fn a_killed_viewer_does_not_disturb_the_loop() {
         "run",
         &["--duration", "3", "--set", "viewer.mode=save"],
         "viewer",
-        Duration::from_secs(1),
+        after(Duration::from_secs(1)),
     );
     let dir = w.out("run");
     assert!(stderr(&o).contains("stage viewer died"), "{}", stderr(&o));
@@ -243,7 +252,7 @@ fn a_killed_station_stops_the_rig() {
         "run",
         &["--duration", "10", "--set", "viewer.mode=off"],
         "plant",
-        Duration::from_secs(1),
+        after(Duration::from_secs(1)),
     );
     let dir = w.out("run");
     assert_eq!(o.status.code(), Some(1));
@@ -312,7 +321,7 @@ fn two_rigs_run_side_by_side() {
 struct SmallDisk(std::path::PathBuf);
 
 impl SmallDisk {
-    fn mount(dir: &std::path::Path, kib: u32) -> Self {
+    fn mount(dir: &Path, kib: u32) -> Self {
         std::fs::create_dir_all(dir).unwrap();
         let o = std::process::Command::new("mount")
             .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])

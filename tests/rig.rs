@@ -165,7 +165,7 @@ fn killed_controller_trips_the_station_and_stops_the_rig() {
         "run",
         &["--duration", "6"],
         "controller",
-        Duration::from_millis(1500),
+        after(Duration::from_millis(1500)),
     );
     let dir = w.out("run");
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
@@ -204,7 +204,7 @@ fn killed_controller_is_restarted_by_policy() {
             "process.controller.restart=on-failure",
         ],
         "controller",
-        Duration::from_secs(1),
+        after(Duration::from_secs(1)),
     );
     let dir = w.out("run");
     let s = summary(&dir);

@@ -94,13 +94,19 @@ impl World {
             .expect("eha starts")
     }
 
-    /// `eha up` with a kill -9 of `stage` `after` into the loop (counted from when both the
-    /// stage and the station run), waited for.
-    pub fn up_killing(&self, run: &str, args: &[&str], stage: &str, after: Duration) -> Output {
+    /// `eha up` with a kill -9 of `stage` once `until` returns (it is called with the run
+    /// folder when both the stage and the station run), waited for.
+    pub fn up_killing(
+        &self,
+        run: &str,
+        args: &[&str],
+        stage: &str,
+        until: impl FnOnce(&Path),
+    ) -> Output {
         let child = self.spawn_up(run, args);
         let victim = stage_pid(&self.out(run), stage);
         stage_pid(&self.out(run), "plant");
-        std::thread::sleep(after);
+        until(&self.out(run));
         kill(victim, libc::SIGKILL);
         child.wait_with_output().expect("eha ends")
     }
@@ -139,6 +145,11 @@ pub fn summary(dir: &Path) -> serde_json::Value {
 
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// For [`World::up_killing`]: a fixed time into the run.
+pub fn after(d: Duration) -> impl FnOnce(&Path) {
+    move |_| std::thread::sleep(d)
 }
 
 /// Pids of the processes whose command line has every one of `needles`.
