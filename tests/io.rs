@@ -86,7 +86,8 @@ fn daq_silence_trips_the_station() {
         &w,
         "run",
         1,
-        &["--duration", "6", "--set", "station.watchdog_misses=500"],
+        // Long enough for any start-up: the trip stops the run.
+        &["--duration", "30", "--set", "station.watchdog_misses=500"],
     );
     let dir = w.out("run");
     let daq = {
@@ -99,7 +100,8 @@ fn daq_silence_trips_the_station() {
             std::thread::sleep(Duration::from_millis(10));
         }
     };
-    std::thread::sleep(Duration::from_millis(1500));
+    w.wait_running(&format!("{}-run", w.rig_id()));
+    std::thread::sleep(Duration::from_millis(1000));
     kill(daq, libc::SIGKILL);
     let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
@@ -150,10 +152,9 @@ fn hostile_datagrams_are_counted_and_dropped() {
     let _one = exclusive();
     let w = World::new("hostile");
     let (bind, _) = ports(2);
-    let child = hil(&w, "run", 2, &["--duration", "2"]);
+    let child = hil(&w, "run", 2, &["--duration", "5"]);
     let dir = w.out("run");
-    stage_pid(&dir, "io");
-    std::thread::sleep(Duration::from_millis(500));
+    w.wait_running(&format!("{}-run", w.rig_id()));
     let attacker = UdpSocket::bind("127.0.0.1:0").unwrap();
     let good = InputFrame::default().encode();
     let mut crc = good;
@@ -188,11 +189,11 @@ fn hostile_datagrams_are_counted_and_dropped() {
         assert!(s["trips"].as_u64().unwrap() > 0, "{}", stderr(&o));
         assert!(stderr(&o).contains("watchdog"), "{}", stderr(&o));
     }
-    assert_eq!(s["ticks"], 10_000);
+    assert_eq!(s["ticks"], 25_000);
     // A tick the station skipped (a frame overtaken while it was late) is a gap, not a row.
     assert_eq!(
         s["recorded_rows"].as_u64().unwrap() + s["seq_gaps"].as_u64().unwrap(),
-        10_000
+        25_000
     );
     let io: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("io.json")).unwrap()).unwrap();
@@ -202,7 +203,7 @@ fn hostile_datagrams_are_counted_and_dropped() {
     assert_eq!(io["rejected_crc"], 20);
     assert_eq!(io["rejected_version"], 20);
     assert_eq!(io["rejected_sender"], 20);
-    assert_eq!(io["frames"], 10_000);
+    assert_eq!(io["frames"], 25_000);
 }
 
 /// The replay backend plays a recorded log's sensor columns to the controller.
@@ -260,8 +261,8 @@ fn a_trip_latches_until_eha_reset() {
     let dir = w.out("run");
     let rig_id = format!("{}-run", w.rig_id());
     let ctl = stage_pid(&dir, "controller");
-    stage_pid(&dir, "io");
-    std::thread::sleep(Duration::from_millis(1200));
+    w.wait_running(&rig_id);
+    std::thread::sleep(Duration::from_millis(700));
     kill(ctl, libc::SIGSTOP);
     let t_stop = std::time::Instant::now();
     loop {

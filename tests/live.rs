@@ -39,7 +39,7 @@ fn a_running_rig_is_tuned_and_watched() {
         ],
     );
     let dir = w.out("run");
-    stage_pid(&dir, "plant");
+    w.wait_running(&w.rig_id());
     std::thread::sleep(Duration::from_millis(500));
     let live = |args: &[&str]| {
         w.command()

@@ -310,7 +310,7 @@ fn sigint_is_a_graceful_stop() {
     let w = World::new("sigint");
     let child = w.spawn_up("run", &["--duration", "6"]);
     let dir = w.out("run");
-    stage_pid(&dir, "plant");
+    w.wait_running(&w.rig_id());
     std::thread::sleep(Duration::from_millis(1000));
     kill(child.id() as i32, libc::SIGINT);
     let o = child.wait_with_output().unwrap();

@@ -63,14 +63,21 @@ pub struct UdpDaq {
 }
 
 impl UdpDaq {
-    pub fn open(rig: &RigFile) -> std::io::Result<Self> {
+    /// The link of `rig`'s io station. In `lockstep` the board sends its next sample only when
+    /// it has the answer, so silence is measured against `station.lockstep_timeout`, as the
+    /// station's own wait for a command is: a stalled process is not a dead board there.
+    pub fn open(rig: &RigFile, lockstep: bool) -> std::io::Result<Self> {
         let cfg = rig.station.io.clone();
         let socket = UdpSocket::bind(&cfg.bind)?;
         let device: SocketAddr = cfg
             .device
             .parse()
             .map_err(|e| std::io::Error::new(ErrorKind::InvalidInput, format!("{e}")))?;
-        let silence = Duration::from_secs_f64(rig.rig.ts * cfg.silence_ticks as f64);
+        let silence = Duration::from_secs_f64(if lockstep {
+            rig.station.lockstep_timeout
+        } else {
+            rig.rig.ts * cfg.silence_ticks as f64
+        });
         // Non-blocking, waited on with ppoll: one socket serves both "wait for the next frame"
         // and "is a newer one already queued?".
         socket.set_nonblocking(true)?;

@@ -288,7 +288,7 @@ pub fn io(args: &StageArgs) -> Result<(), Failure> {
     };
     match rig.station.io.backend {
         IoBackend::Udp => {
-            let mut daq = eha_io::udp::UdpDaq::open(&rig).map_err(|e| {
+            let mut daq = eha_io::udp::UdpDaq::open(&rig, args.lockstep).map_err(|e| {
                 Failure::Usage(format!("station.io.bind = {}: {e}", rig.station.io.bind))
             })?;
             let result = run(&mut daq, ticks);

@@ -266,6 +266,10 @@ fn run_inner(
                 command_spin_ns,
                 opts.lockstep,
             )?;
+        } else {
+            // Tripped, the answers are not used but still taken off the queue: in lockstep a
+            // full queue makes the controller wait to send, and then the station wait for it.
+            while ports.command.try_recv()?.is_some() {}
         }
         match answer {
             Some((cmd, t_rx)) => {
@@ -424,6 +428,105 @@ mod tests {
         }
     }
 
+    /// An emulator-like backend on the station's clock that reports a fault at `fault_at`.
+    struct FaultAt {
+        fault_at: u64,
+    }
+
+    impl Backend for FaultAt {
+        fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
+            Reading {
+                sensor: SensorSample {
+                    seq,
+                    ..Default::default()
+                },
+                fault: if seq == self.fault_at {
+                    fault::DAQ_SILENCE
+                } else {
+                    0
+                },
+                ..Default::default()
+            }
+        }
+        fn write(&mut self, _i_v: f64) {}
+        fn safe(&mut self) {}
+        fn has_truth(&self) -> bool {
+            false
+        }
+    }
+
+    /// A controller thread that answers the first `answers` sensor samples until `done` (the
+    /// controller stage answers every one, a tripped station's too: it follows the actuator).
+    fn controller(
+        id: String,
+        delivery: Delivery,
+        answers: usize,
+        done: Arc<AtomicBool>,
+    ) -> std::thread::JoinHandle<()> {
+        std::thread::spawn(move || {
+            let bus = Bus::open(&id, "controller").unwrap();
+            // Subscribed before the station can start (it waits for the command publisher),
+            // so sample 0 is not missed.
+            let sensor = bus
+                .subscriber::<SensorSample>(64, false, Reader::Every)
+                .unwrap();
+            let command = bus.publisher::<CommandSample>(false, &delivery).unwrap();
+            let mut answered = 0;
+            while !done.load(Ordering::Relaxed) {
+                match sensor.try_recv().unwrap() {
+                    Some(s) if answered < answers => {
+                        command
+                            .send(&CommandSample {
+                                seq: s.seq,
+                                ..Default::default()
+                            })
+                            .unwrap();
+                        answered += 1;
+                    }
+                    _ => std::hint::spin_loop(),
+                }
+            }
+        })
+    }
+
+    /// In lockstep every sample waits for room in its readers' queues. A tripped station that
+    /// stopped reading commands filled its command queue, the controller then waited to send,
+    /// stopped reading samples, and the station waited for it: the run stalled for good.
+    #[test]
+    fn a_tripped_lockstep_station_runs_to_its_end() {
+        let id = format!("tripped-lockstep-{}", std::process::id());
+        let bus = Bus::open(&id, "station").unwrap();
+        let done = Arc::new(AtomicBool::new(false));
+        let stop = Shutdown::never();
+        let controller = controller(
+            id.clone(),
+            Delivery::Lossless(stop.clone()),
+            usize::MAX,
+            done.clone(),
+        );
+        // Stalled, a send gives up only after LOSSLESS_PATIENCE: a run that takes 4 s is stuck.
+        let guard = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(std::time::Duration::from_secs(4));
+                stop.request();
+            })
+        };
+        let opts = StationOptions {
+            ts_ns: 200_000,
+            ticks: Some(2_000),
+            lockstep: true,
+            cfg: StationConfig::default(),
+        };
+        let report = run(&bus, &mut FaultAt { fault_at: 10 }, &opts, &stop, || {}).unwrap();
+        done.store(true, Ordering::Relaxed);
+        controller.join().unwrap();
+        drop(guard);
+        assert!(!report.stopped_by_signal, "the run stalled after the trip");
+        assert_eq!(report.ticks, 2_000);
+        assert_eq!((report.trips, report.trip_seq), (1, Some(10)));
+    }
+
     /// The watchdog counts ticks of the station's clock, not loop iterations: with a controller
     /// that went silent after its first answer, the station trips `watchdog_misses` ticks
     /// later even when it sees only every fourth tick of its DAQ.
@@ -432,35 +535,7 @@ mod tests {
         let id = format!("watchdog-{}", std::process::id());
         let bus = Bus::open(&id, "station").unwrap();
         let done = Arc::new(AtomicBool::new(false));
-        let controller = {
-            let (id, done) = (id.clone(), done.clone());
-            std::thread::spawn(move || {
-                let bus = Bus::open(&id, "controller").unwrap();
-                // Subscribed before the station can start (it waits for the command
-                // publisher), so sample 0 is not missed.
-                let sensor = bus
-                    .subscriber::<SensorSample>(64, false, Reader::Every)
-                    .unwrap();
-                let command = bus
-                    .publisher::<CommandSample>(false, &Delivery::Lossy)
-                    .unwrap();
-                let mut answered = false;
-                while !done.load(Ordering::Relaxed) {
-                    match sensor.try_recv().unwrap() {
-                        Some(s) if !answered => {
-                            command
-                                .send(&CommandSample {
-                                    seq: s.seq,
-                                    ..Default::default()
-                                })
-                                .unwrap();
-                            answered = true;
-                        }
-                        _ => std::thread::sleep(std::time::Duration::from_micros(50)),
-                    }
-                }
-            })
-        };
+        let controller = controller(id.clone(), Delivery::Lossy, 1, done.clone());
         let opts = StationOptions {
             ts_ns: 200_000,
             ticks: Some(10_000),

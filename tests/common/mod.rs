@@ -105,10 +105,32 @@ impl World {
     ) -> Output {
         let child = self.spawn_up(run, args);
         let victim = stage_pid(&self.out(run), stage);
-        stage_pid(&self.out(run), "plant");
+        self.wait_running(&self.rig_id());
         until(&self.out(run));
         kill(victim, libc::SIGKILL);
         child.wait_with_output().expect("eha ends")
+    }
+
+    /// Returns once the station of rig `rig_id` reports that it runs (its loop has started,
+    /// however long a loaded machine took to start the stages).
+    pub fn wait_running(&self, rig_id: &str) {
+        let t0 = Instant::now();
+        loop {
+            let o = self
+                .command()
+                .args(["status", "--rig-id", rig_id])
+                .output()
+                .expect("eha status runs");
+            if String::from_utf8_lossy(&o.stdout).contains("station running") {
+                return;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "the station of {rig_id} did not start: {}",
+                String::from_utf8_lossy(&o.stdout)
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
     }
 
     /// Files of this world's prefix left in /dev/shm, other than the one management file that
