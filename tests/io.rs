@@ -264,22 +264,7 @@ fn a_trip_latches_until_eha_reset() {
     w.wait_running(&rig_id);
     std::thread::sleep(Duration::from_millis(700));
     kill(ctl, libc::SIGSTOP);
-    let t_stop = std::time::Instant::now();
-    loop {
-        let o = w
-            .command()
-            .args(["status", "--rig-id", &rig_id])
-            .output()
-            .unwrap();
-        if String::from_utf8_lossy(&o.stdout).contains("station tripped") {
-            break;
-        }
-        assert!(
-            t_stop.elapsed() < Duration::from_secs(3),
-            "no trip 3 s after the controller stopped: {}",
-            String::from_utf8_lossy(&o.stdout)
-        );
-    }
+    w.wait_status(&rig_id, "station tripped", Duration::from_secs(3));
     kill(ctl, libc::SIGCONT);
     // Latched: the answers are back, the valve is not.
     std::thread::sleep(Duration::from_millis(500));

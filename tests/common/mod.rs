@@ -114,6 +114,11 @@ impl World {
     /// Returns once the station of rig `rig_id` reports that it runs (its loop has started,
     /// however long a loaded machine took to start the stages).
     pub fn wait_running(&self, rig_id: &str) {
+        self.wait_status(rig_id, "station running", Duration::from_secs(30));
+    }
+
+    /// Polls `eha status` until it `shows` a text; fails after `limit`.
+    pub fn wait_status(&self, rig_id: &str, shows: &str, limit: Duration) {
         let t0 = Instant::now();
         loop {
             let o = self
@@ -121,14 +126,11 @@ impl World {
                 .args(["status", "--rig-id", rig_id])
                 .output()
                 .expect("eha status runs");
-            if String::from_utf8_lossy(&o.stdout).contains("station running") {
+            let text = String::from_utf8_lossy(&o.stdout);
+            if text.contains(shows) {
                 return;
             }
-            assert!(
-                t0.elapsed() < Duration::from_secs(30),
-                "the station of {rig_id} did not start: {}",
-                String::from_utf8_lossy(&o.stdout)
-            );
+            assert!(t0.elapsed() < limit, "{rig_id}: no `{shows}` in {text}");
             std::thread::sleep(Duration::from_millis(20));
         }
     }
