@@ -182,12 +182,14 @@ fn hostile_datagrams_are_counted_and_dropped() {
     }
     let o = child.wait_with_output().unwrap();
     let s = summary(&dir);
-    // The datagrams never stop the rig; a machine stall of over 50 ms may trip its watchdog
-    // (the station then runs on, latched safe), and that is the only failure allowed here.
+    // The datagrams never stop the rig. A machine stall may trip it (the station then runs on,
+    // latched safe): past 50 ms its watchdog, or the loop it degrades rails the accelerometer
+    // (bad-reading; seen under a loaded test build). That is the only failure allowed here, and
+    // `frames` below shows that no stranger's frame was taken for a sample.
     if !o.status.success() {
         assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
         assert!(s["trips"].as_u64().unwrap() > 0, "{}", stderr(&o));
-        assert!(stderr(&o).contains("watchdog"), "{}", stderr(&o));
+        assert!(stderr(&o).contains("the station tripped"), "{}", stderr(&o));
     }
     assert_eq!(s["ticks"], 25_000);
     // A tick the station skipped (a frame overtaken while it was late) is a gap, not a row.
