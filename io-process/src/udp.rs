@@ -30,7 +30,7 @@ pub struct LinkStats {
     /// Frames overtaken by a newer one while the station was late; the station acts on the
     /// newest sample only, so that a backlog never becomes a permanent delay in the loop.
     pub stale: u64,
-    /// Times the DAQ fell silent for `silence_ticks`.
+    /// Times the DAQ fell silent for `silence_ticks` (in lockstep: `station.lockstep_timeout`).
     pub silences: u64,
     pub outputs: u64,
 }

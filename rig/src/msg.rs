@@ -32,22 +32,14 @@ pub struct Field {
     pub offset: usize,
 }
 
-/// A field's value, as read by [`Message::value`].
+/// A field's value, as read by [`Message::value`]. The field-by-field reads are the tests'
+/// reference for [`gather`]'s offset reads, which the log and the viewer use.
+#[cfg(test)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Value {
     U64(u64),
     U32(u32),
     F64(f64),
-}
-
-impl Value {
-    pub fn as_f64(self) -> f64 {
-        match self {
-            Value::U64(v) => v as f64,
-            Value::U32(v) => v as f64,
-            Value::F64(v) => v,
-        }
-    }
 }
 
 /// What every sample type offers besides its fields.
@@ -60,9 +52,11 @@ pub trait Message: Copy + Default + ZeroCopySend + std::fmt::Debug + 'static {
     /// The tick this sample belongs to.
     fn seq(&self) -> u64;
     /// Calls `f` with every field's value, in the order of [`Message::FIELDS`].
+    #[cfg(test)]
     fn visit(&self, f: &mut dyn FnMut(Value));
 
     /// The value of field `index` of [`Message::FIELDS`].
+    #[cfg(test)]
     fn value(&self, index: usize) -> Value {
         let (mut k, mut out) = (0, Value::U64(0));
         self.visit(&mut |v| {
@@ -133,6 +127,7 @@ macro_rules! kind_of {
     };
 }
 
+#[cfg(test)]
 macro_rules! value_of {
     (u64, $e:expr) => {
         Value::U64($e)
@@ -173,6 +168,7 @@ macro_rules! message {
             fn seq(&self) -> u64 {
                 self.seq
             }
+            #[cfg(test)]
             fn visit(&self, f: &mut dyn FnMut(Value)) {
                 $( f(value_of!($ty, self.$field)); )*
             }
