@@ -4,10 +4,9 @@
 //! `cargo bench -p eha-controller --bench core`
 
 use std::hint::black_box;
-use std::time::Instant;
 
+use eha_controller::Controller;
 use eha_controller::closed_loop::initial_state;
-use eha_controller::{ClosedLoop, Controller};
 use eha_model::Plant;
 use eha_rig::{RigFile, SensorSample, TelemetrySample};
 
@@ -58,20 +57,11 @@ fn controller_step(bencher: divan::Bencher) {
 /// Simulated seconds per wall second of the default rig in process (best of 5 runs of 10 s).
 fn realtime_factor() {
     let rig = RigFile::default();
-    let ticks = rig.rig.ticks(10.0);
-    let mut best = f64::MAX;
-    for _ in 0..5 {
-        let mut cl = ClosedLoop::new(&rig).unwrap();
-        let t0 = Instant::now();
-        for _ in 0..ticks {
-            black_box(cl.tick());
-        }
-        best = best.min(t0.elapsed().as_secs_f64());
-    }
+    let factor = eha_controller::closed_loop::realtime_factor(&rig, 10.0, 5).unwrap();
     println!(
         "in-process closed loop, default rig (20 mm / 2 Hz, smooth friction, Ts 200 us, {} RK4 substeps): {:.0}x real time ({:.3} s wall for 10 s simulated)",
         rig.plant.substeps,
-        10.0 / best,
-        best
+        factor,
+        10.0 / factor
     );
 }

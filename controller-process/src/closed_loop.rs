@@ -24,6 +24,22 @@ pub fn initial_state(rig: &RigFile) -> PlantState {
     Plant::equilibrium(&rig.actuator, &rig.plant, r.x, r.v, r.a)
 }
 
+/// Simulated seconds per wall second of `rig`'s closed loop in this thread, the best of `runs`
+/// runs of `seconds` simulated: the ceiling of any multi-process run of the rig on this machine.
+pub fn realtime_factor(rig: &RigFile, seconds: f64, runs: usize) -> Result<f64, ParamError> {
+    let ticks = rig.rig.ticks(seconds);
+    let mut best = f64::INFINITY;
+    for _ in 0..runs.max(1) {
+        let mut cl = ClosedLoop::new(rig)?;
+        let t0 = std::time::Instant::now();
+        for _ in 0..ticks {
+            std::hint::black_box(cl.tick());
+        }
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    Ok(ticks as f64 * rig.rig.ts / best)
+}
+
 pub struct ClosedLoop {
     plant: Plant,
     controller: Controller,

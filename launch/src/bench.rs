@@ -74,6 +74,9 @@ struct Report {
     ratio_p99: f64,
     lockstep_realtime_factor: f64,
     lockstep_realtime_factor_without_recorder: f64,
+    /// The same rig's plant and law stepped in one process, without a bus: the ceiling of any
+    /// lockstep run on this machine.
+    in_process_realtime_factor: f64,
 }
 
 fn machine() -> String {
@@ -257,7 +260,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
         let uds = uds_round_trip(&args.rig, args.rate, args.seconds)?;
         eprintln!(
-            "lockstep real-time factor: 20 s of the default rig, with and without recorder ..."
+            "lockstep real-time factor: 20 s of the default rig, with and without recorder, and in one process ..."
         );
         let lock = run_rig(
             &args.rig,
@@ -275,6 +278,8 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 "recorder.enabled=false",
             ],
         )?;
+        let in_process =
+            eha_controller::closed_loop::realtime_factor(&RigFile::load(&args.rig, &[])?, 20.0, 3)?;
         let factor = |v: &serde_json::Value| {
             let ticks = v["ticks"].as_f64().unwrap_or(0.0);
             let ts = RigFile::load(&args.rig, &[])
@@ -294,6 +299,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             uds: uds.into(),
             lockstep_realtime_factor: factor(&lock),
             lockstep_realtime_factor_without_recorder: factor(&lock_bare),
+            in_process_realtime_factor: in_process,
         })
     };
     let report = run().map_err(Failure::Runtime)?;
@@ -313,8 +319,10 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         report.ratio_p99, report.iceoryx2_deadline_misses
     );
     println!(
-        "lockstep default rig: {:.0}x real time ({:.0}x without the recorder)",
-        report.lockstep_realtime_factor, report.lockstep_realtime_factor_without_recorder
+        "lockstep default rig: {:.0}x real time ({:.0}x without the recorder; {:.0}x in one process, no bus)",
+        report.lockstep_realtime_factor,
+        report.lockstep_realtime_factor_without_recorder,
+        report.in_process_realtime_factor
     );
     write_json(args.json.as_deref(), &report)
 }
