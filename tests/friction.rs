@@ -463,5 +463,13 @@ fn bad_input_exits_2_with_one_line() {
     let o = fit(&w, &[csv.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--rig"), "{}", stderr(&o));
+    // A log that is not there is named as missing, not as lacking a sidecar.
+    let o = fit(&w, &[&file("nowhere")]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("nowhere: no such file or folder"),
+        "{}",
+        stderr(&o)
+    );
     assert!(!w.dir.join("never.toml").exists());
 }

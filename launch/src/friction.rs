@@ -19,6 +19,12 @@ fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
         return RigFile::load(path, &[]).map_err(usage);
     }
     let first = &args.logs[0];
+    if !first.exists() {
+        return Err(Failure::Usage(format!(
+            "{}: no such file or folder",
+            first.display()
+        )));
+    }
     if first.is_dir() && first.join("run.toml").exists() {
         return eha_recorder::sidecar_rig(first).map_err(Failure::Usage);
     }
