@@ -220,10 +220,6 @@ pub fn viewer(args: &crate::cli::ViewerArgs) -> Result<(), Failure> {
     if !(rate.is_finite() && rate > 0.0) {
         return Err(Failure::Usage(format!("--rate {rate}: must be > 0 Hz")));
     }
-    // The viewer must never take a core from the loop: it runs when nothing else wants one.
-    if !eha_rig::clock::idle_priority() {
-        tracing::warn!("viewer: SCHED_IDLE refused; it runs at normal priority");
-    }
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let bus = Bus::open(&rig.rig.id, "viewer").map_err(|e| Failure::Runtime(e.into()))?;
     let opts = Options {

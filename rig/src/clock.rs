@@ -52,6 +52,26 @@ pub fn idle_priority() -> bool {
     unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) == 0 }
 }
 
+/// Puts every thread of this process back in the normal class (SCHED_OTHER), undoing
+/// [`idle_priority`] for the threads started since. A stage at idle priority calls it once the
+/// loop has stopped, so that what it still has to do (drain its queues, close a file) is not
+/// starved by whatever else keeps the cores busy. Leaving SCHED_IDLE needs CAP_SYS_NICE or an
+/// RLIMIT_NICE of 20; returns false if any thread was refused.
+pub fn normal_priority() -> bool {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return false;
+    };
+    let param = libc::sched_param { sched_priority: 0 };
+    let mut all = true;
+    for tid in tasks.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok()) {
+        // SAFETY: sched_setscheduler on a thread of this process with a parameter we own.
+        let ok = unsafe { libc::sched_setscheduler(tid, libc::SCHED_OTHER, &param) == 0 };
+        // A thread that ended since the listing needs nothing.
+        all &= ok || std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+    }
+    all
+}
+
 /// Asks the kernel for 1 ns timer slack on this thread (the default 50 µs would be added to
 /// every sleep of a 200 µs tick). Returns false if refused.
 pub fn tight_timer_slack() -> bool {
@@ -112,6 +132,45 @@ mod tests {
         assert_eq!(utc_iso8601(0), "1970-01-01T00:00:00Z");
         assert_eq!(utc_iso8601(951_782_400), "2000-02-29T00:00:00Z");
         assert_eq!(utc_iso8601(1_797_205_230), "2026-12-13T23:40:30Z");
+    }
+
+    /// A thread started at idle priority inherits it; `normal_priority` returns every thread
+    /// to the normal class where the process may leave SCHED_IDLE (root, or RLIMIT_NICE ≥ 20).
+    #[test]
+    fn normal_priority_undoes_idle_priority_in_every_thread() {
+        use std::sync::mpsc;
+        let policy = |tid: i32| unsafe { libc::sched_getscheduler(tid) };
+        let tid = || unsafe { libc::syscall(libc::SYS_gettid) } as i32;
+        let (tids_tx, tids_rx) = mpsc::channel();
+        let (done_tx, done_rx) = mpsc::channel::<()>();
+        let idle = std::thread::spawn(move || {
+            assert!(idle_priority());
+            let tx = tids_tx.clone();
+            let child = std::thread::spawn(move || {
+                tx.send(tid()).unwrap();
+                done_rx.recv().unwrap();
+            });
+            tids_tx.send(tid()).unwrap();
+            child.join().unwrap();
+        });
+        let tids = [tids_rx.recv().unwrap(), tids_rx.recv().unwrap()];
+        for t in tids {
+            assert_eq!(policy(t), libc::SCHED_IDLE, "thread {t}");
+        }
+        let mut nice = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        unsafe { libc::getrlimit(libc::RLIMIT_NICE, &mut nice) };
+        let privileged = unsafe { libc::geteuid() } == 0 || nice.rlim_cur >= 20;
+        assert_eq!(normal_priority(), privileged);
+        if privileged {
+            for t in tids {
+                assert_eq!(policy(t), libc::SCHED_OTHER, "thread {t}");
+            }
+        }
+        done_tx.send(()).unwrap();
+        idle.join().unwrap();
     }
 
     #[test]

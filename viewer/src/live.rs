@@ -257,6 +257,11 @@ pub fn run(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<ViewerReport, ViewerError> {
+    // While the loop runs the viewer must never take a core from it: it (and the threads
+    // rerun starts for it below) run only when nothing else wants a core.
+    if !eha_rig::clock::idle_priority() {
+        tracing::warn!("viewer: SCHED_IDLE refused; it runs at normal priority");
+    }
     let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
     let ports = Ports {
         sensor: bus
@@ -315,8 +320,18 @@ pub fn run(
         idx("timing/deadline_misses"),
         idx("timing/viewer_dropped"),
     );
+    let mut finishing = false;
     loop {
-        let finishing = shutdown.requested();
+        if !finishing && shutdown.requested() {
+            finishing = true;
+            // The loop has stopped (the launcher stops the station and the controller first):
+            // the last samples and the file must not wait for a core nothing else wants.
+            if !eha_rig::clock::normal_priority() {
+                tracing::warn!(
+                    "viewer: not allowed to leave SCHED_IDLE; finishing at idle priority"
+                );
+            }
+        }
         let mut got = 0u64;
         while let Some(s) = ports.sensor.try_recv().map_err(bus_err)? {
             got += 1;
