@@ -19,6 +19,24 @@ impl Shutdown {
         Ok(Self(flag))
     }
 
+    /// Runs `f` on a thread of its own when SIGINT or SIGTERM arrives; until then the thread
+    /// is blocked. It has the scheduling class of the caller at this call, whatever the
+    /// caller's threads do later.
+    pub fn on_signal(f: impl FnOnce() + Send + 'static) -> std::io::Result<()> {
+        let mut signals = signal_hook::iterator::Signals::new([
+            signal_hook::consts::SIGINT,
+            signal_hook::consts::SIGTERM,
+        ])?;
+        std::thread::Builder::new()
+            .name("on-signal".into())
+            .spawn(move || {
+                if signals.forever().next().is_some() {
+                    f();
+                }
+            })?;
+        Ok(())
+    }
+
     /// A flag that no signal sets (tests, in-process use).
     pub fn never() -> Self {
         Self(Arc::new(AtomicBool::new(false)))
@@ -30,5 +48,21 @@ impl Shutdown {
 
     pub fn request(&self) {
         self.0.store(true, Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn on_signal_runs_its_action_when_sigterm_arrives() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        Shutdown::on_signal(move || tx.send(()).unwrap()).unwrap();
+        assert!(rx.try_recv().is_err(), "not before the signal");
+        // SAFETY: raise(3) with a signal that on_signal handles.
+        unsafe { libc::raise(libc::SIGTERM) };
+        rx.recv_timeout(std::time::Duration::from_secs(10))
+            .expect("the action ran after SIGTERM");
     }
 }

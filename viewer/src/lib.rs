@@ -16,6 +16,8 @@ pub const TIMELINE: &str = "sample_time";
 pub enum ViewerError {
     #[error("rerun: {0}")]
     Rerun(String),
+    #[error("signal watcher: {0}")]
+    Signals(std::io::Error),
 }
 
 pub(crate) fn rr<E: std::fmt::Display>(e: E) -> ViewerError {

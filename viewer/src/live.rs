@@ -257,6 +257,15 @@ pub fn run(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<ViewerReport, ViewerError> {
+    // A stop comes once the loop has stopped (the launcher stops the station and the
+    // controller first): from then on, what is queued and the file must not wait for a core
+    // that nothing else wants, wherever the viewer's threads are.
+    Shutdown::on_signal(|| {
+        if !eha_rig::clock::normal_priority() {
+            tracing::warn!("viewer: not allowed to leave SCHED_IDLE; finishing at idle priority");
+        }
+    })
+    .map_err(ViewerError::Signals)?;
     // While the loop runs the viewer must never take a core from it: it (and the threads
     // rerun starts for it below) run only when nothing else wants a core.
     if !eha_rig::clock::idle_priority() {
@@ -320,18 +329,8 @@ pub fn run(
         idx("timing/deadline_misses"),
         idx("timing/viewer_dropped"),
     );
-    let mut finishing = false;
     loop {
-        if !finishing && shutdown.requested() {
-            finishing = true;
-            // The loop has stopped (the launcher stops the station and the controller first):
-            // the last samples and the file must not wait for a core nothing else wants.
-            if !eha_rig::clock::normal_priority() {
-                tracing::warn!(
-                    "viewer: not allowed to leave SCHED_IDLE; finishing at idle priority"
-                );
-            }
-        }
+        let finishing = shutdown.requested();
         let mut got = 0u64;
         while let Some(s) = ports.sensor.try_recv().map_err(bus_err)? {
             got += 1;
