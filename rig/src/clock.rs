@@ -135,7 +135,8 @@ mod tests {
     }
 
     /// A thread started at idle priority inherits it; `normal_priority` returns every thread
-    /// to the normal class where the process may leave SCHED_IDLE (root, or RLIMIT_NICE ≥ 20).
+    /// to the normal class where the process may leave SCHED_IDLE (CAP_SYS_NICE or
+    /// RLIMIT_NICE ≥ 20).
     #[test]
     fn normal_priority_undoes_idle_priority_in_every_thread() {
         use std::sync::mpsc;
@@ -162,7 +163,14 @@ mod tests {
             rlim_max: 0,
         };
         unsafe { libc::getrlimit(libc::RLIMIT_NICE, &mut nice) };
-        let privileged = unsafe { libc::geteuid() } == 0 || nice.rlim_cur >= 20;
+        const CAP_SYS_NICE: u32 = 23;
+        let caps = std::fs::read_to_string("/proc/self/status").unwrap();
+        let effective = caps
+            .lines()
+            .find_map(|l| l.strip_prefix("CapEff:"))
+            .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
+            .unwrap();
+        let privileged = effective & (1 << CAP_SYS_NICE) != 0 || nice.rlim_cur >= 20;
         assert_eq!(normal_priority(), privileged);
         if privileged {
             for t in tids {
