@@ -236,7 +236,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             args.seconds
         )));
     }
-    RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
     let run = || -> anyhow::Result<Report> {
         let tmp = std::env::temp_dir().join(format!("eha-bench-{}", std::process::id()));
         let ts = format!("rig.ts={}", 1.0 / args.rate);
@@ -278,14 +278,10 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 "recorder.enabled=false",
             ],
         )?;
-        let in_process =
-            eha_controller::closed_loop::realtime_factor(&RigFile::load(&args.rig, &[])?, 20.0, 3)?;
+        let in_process = eha_controller::closed_loop::realtime_factor(&rig, 20.0, 3)?;
         let factor = |v: &serde_json::Value| {
             let ticks = v["ticks"].as_f64().unwrap_or(0.0);
-            let ts = RigFile::load(&args.rig, &[])
-                .map(|r| r.rig.ts)
-                .unwrap_or(2e-4);
-            ticks * ts / v["loop_wall_s"].as_f64().unwrap_or(f64::INFINITY)
+            ticks * rig.rig.ts / v["loop_wall_s"].as_f64().unwrap_or(f64::INFINITY)
         };
         let _ = std::fs::remove_dir_all(&tmp);
         let iox = quantiles_of(&rt);

@@ -504,11 +504,13 @@ mod tests {
             usize::MAX,
             done.clone(),
         );
-        // Stalled, a send gives up only after LOSSLESS_PATIENCE: a run that takes 4 s is stuck.
+        // Stalled, the run never ends (each send gives up only after LOSSLESS_PATIENCE, and the
+        // next waits again); a healthy one takes well under a second, a loaded debug build's a
+        // few. The guard ends a stalled run, which the assertions below then fail.
         let guard = {
             let stop = stop.clone();
             std::thread::spawn(move || {
-                std::thread::sleep(std::time::Duration::from_secs(4));
+                std::thread::sleep(std::time::Duration::from_secs(30));
                 stop.request();
             })
         };
