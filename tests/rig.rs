@@ -303,7 +303,9 @@ fn bad_input_exits_2_with_one_line() {
 }
 
 /// Ctrl-C on `eha up`: the station goes to its safe state first, the recorder drains and
-/// closes its files last, every tick is in a readable log, and nothing failed.
+/// closes its files last, every tick is in a readable log, and nothing failed. While it runs,
+/// a second `eha up` of the same rig id is refused before it starts anything: its stages
+/// would have joined the running rig's topics.
 #[test]
 fn sigint_is_a_graceful_stop() {
     let _one = exclusive();
@@ -311,6 +313,15 @@ fn sigint_is_a_graceful_stop() {
     let child = w.spawn_up("run", &["--duration", "6"]);
     let dir = w.out("run");
     w.wait_running(&w.rig_id());
+    let second = w.up("second", &["--duration", "1"]);
+    assert_eq!(second.status.code(), Some(1), "{}", stderr(&second));
+    let why = stderr(&second);
+    assert!(
+        why.contains(&format!("rig `{}` is already running", w.rig_id()))
+            && why.contains(&format!("pid {}", child.id())),
+        "{why}"
+    );
+    assert!(!w.out("second").exists());
     std::thread::sleep(Duration::from_millis(1000));
     kill(child.id() as i32, libc::SIGINT);
     let o = child.wait_with_output().unwrap();

@@ -231,6 +231,29 @@ fn prepare_out(out: &Path) -> Result<(), Failure> {
     std::fs::create_dir_all(out).map_err(|e| Failure::Usage(format!("{}: {e}", out.display())))
 }
 
+/// The nodes a running rig's processes open on the bus (`eha-<rig-id>-<stage>`).
+const NODES: [&str; 6] = [
+    "launcher",
+    "plant",
+    "io",
+    "controller",
+    "recorder",
+    "viewer",
+];
+
+/// A rig whose processes still run (or are still stopping) owns its id: a second one would
+/// publish sensor samples and commands into the same topics, and its controller would drive
+/// the first rig's valve.
+fn refuse_if_running(rig_id: &str) -> Result<(), Failure> {
+    let live = eha_rig::bus::live_stages(rig_id, &NODES).map_err(|e| Failure::Runtime(e.into()))?;
+    let Some((stage, pid)) = live.iter().find(|(s, _)| s == "launcher").or(live.first()) else {
+        return Ok(());
+    };
+    Err(Failure::Failed(format!(
+        "rig `{rig_id}` is already running (its {stage} is pid {pid}): stop it first (Ctrl-C on its eha up, or kill -INT {pid}), or give this one another --rig-id"
+    )))
+}
+
 pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let rig = load_rig(&args.rig)?;
     let duration = args.duration.unwrap_or(rig.rig.duration);
@@ -239,6 +262,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
             "--duration {duration}: must be > 0 s"
         )));
     }
+    refuse_if_running(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;
     let rig_path = out.join("rig.toml");

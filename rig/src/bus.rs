@@ -6,10 +6,11 @@
 //! `eha/<rig-id>/<topic>`; the event service that wakes blocked readers is
 //! `eha/<rig-id>/<topic>/event`.
 
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use iceoryx2::config::Config;
+use iceoryx2::node::NodeView;
 use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::port::listener::{Listener as IoxListener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier as IoxNotifier;
@@ -244,20 +245,17 @@ impl Bus {
         wake: bool,
         delivery: &Delivery,
     ) -> Result<Publisher<M>, BusError> {
-        let service = self.service::<M>()?;
+        let service = Arc::new(self.service::<M>()?);
         let builder = service.publisher_builder();
-        let best_effort: Arc<RwLock<Vec<u128>>> = Arc::default();
         let builder = match delivery {
             Delivery::Lossy => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
             Delivery::Lossless(shutdown) => {
                 let shutdown = shutdown.clone();
-                let best_effort = best_effort.clone();
+                let readers = Readers::new(service.clone());
                 builder.set_backpressure_handler(move |info: &BackpressureInfo| {
                     let drop = shutdown.requested()
                         || info.elapsed_time > LOSSLESS_PATIENCE
-                        || best_effort
-                            .read()
-                            .map_or(true, |ids| ids.contains(&info.receiver_port_id));
+                        || readers.best_effort(info.receiver_port_id);
                     if drop {
                         BackpressureAction::DiscardData
                     } else {
@@ -284,8 +282,6 @@ impl Bus {
             port,
             notifier,
             service,
-            best_effort,
-            known_subscribers: std::cell::Cell::new(usize::MAX),
         })
     }
 
@@ -344,38 +340,58 @@ fn layout_value<M: Message>() -> String {
 pub struct Publisher<M: Message> {
     port: IoxPublisher<Ipc, M, ()>,
     notifier: Option<IoxNotifier<Ipc>>,
-    service: PubSub<Ipc, M, ()>,
-    /// Port ids of the connected best-effort readers, for the backpressure handler.
-    best_effort: Arc<RwLock<Vec<u128>>>,
-    known_subscribers: std::cell::Cell<usize>,
+    service: Arc<PubSub<Ipc, M, ()>>,
 }
 
-impl<M: Message> Publisher<M> {
-    /// Keeps the list of best-effort readers current (looked up again only when the number of
-    /// subscribers changes).
-    fn refresh_readers(&self) {
-        let config = self.service.dynamic_config();
-        let n = config.number_of_subscribers();
-        if n == self.known_subscribers.get() {
-            return;
-        }
-        self.known_subscribers.set(n);
-        let mut ids = Vec::new();
-        let wanted = Reader::BestEffort.port_name();
-        config.list_subscribers(|details| {
-            if details.subscriber_name.as_str() == wanted {
-                ids.push(details.subscriber_id.value());
-            }
-            CallbackProgression::Continue
-        });
-        if let Ok(mut guard) = self.best_effort.write() {
-            *guard = ids;
+/// Which subscribers of a topic are [`Reader::BestEffort`], for a lossless publisher's
+/// backpressure handler. Looked up when a queue is first found full, not on every send:
+/// counting the subscribers was a tenth of a lockstep station's send.
+struct Readers<M: Message> {
+    service: Arc<PubSub<Ipc, M, ()>>,
+    /// Receiver port id and whether it is best effort, for every port seen full so far.
+    known: Mutex<Vec<(u128, bool)>>,
+}
+
+impl<M: Message> Readers<M> {
+    fn new(service: Arc<PubSub<Ipc, M, ()>>) -> Self {
+        Self {
+            service,
+            known: Mutex::default(),
         }
     }
 
+    /// Whether the receiver `id` is best effort; a receiver that is no longer listed is
+    /// waited for like any other until the patience runs out, and looked up again next time.
+    fn best_effort(&self, id: u128) -> bool {
+        let Ok(mut known) = self.known.lock() else {
+            return true;
+        };
+        if let Some(&(_, best)) = known.iter().find(|(k, _)| *k == id) {
+            return best;
+        }
+        let wanted = Reader::BestEffort.port_name();
+        let mut found = None;
+        self.service.dynamic_config().list_subscribers(|details| {
+            if details.subscriber_id.value() == id {
+                found = Some(details.subscriber_name.as_str() == wanted);
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        match found {
+            Some(best) => {
+                known.push((id, best));
+                best
+            }
+            None => false,
+        }
+    }
+}
+
+impl<M: Message> Publisher<M> {
     /// Copies `sample` into shared memory and delivers it to every subscriber.
     pub fn send(&self, sample: &M) -> Result<(), BusError> {
-        self.refresh_readers();
         self.port
             .send_copy(*sample)
             .map_err(|e| iox(format!("send on {}", M::TOPIC), e))?;
@@ -462,6 +478,27 @@ pub fn clean_dead_nodes() -> Result<(usize, usize), BusError> {
     Ok((cleaned, failed))
 }
 
+/// The live processes of rig `rig_id` among `stages`, as (stage, pid): the nodes named
+/// `eha-<rig-id>-<stage>` whose processes are alive. A second rig with the same id would
+/// publish into this one's topics.
+pub fn live_stages(rig_id: &str, stages: &[&str]) -> Result<Vec<(String, i32)>, BusError> {
+    let config = iox_config()?;
+    let mut found = Vec::new();
+    Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Alive(view) = state
+            && let Some(details) = view.details()
+        {
+            let name = details.name().as_str();
+            if let Some(stage) = stages.iter().find(|s| name == format!("eha-{rig_id}-{s}")) {
+                found.push((stage.to_string(), details.process_id().value()));
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| iox("node list", e))?;
+    Ok(found)
+}
+
 /// Names of the services that exist under this process's prefix.
 pub fn list_services() -> Result<Vec<String>, BusError> {
     let config = iox_config()?;
@@ -533,5 +570,65 @@ impl Bus {
             .client_builder()
             .create()
             .map_err(|e| iox("tune client", e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::StatusSample;
+    use crate::shutdown::Shutdown;
+
+    /// A lossless publisher's backpressure handler tells the viewer's queue (dropped when full)
+    /// from the recorder's (waited for), by the port name each reader subscribed with.
+    #[test]
+    fn lossless_readers_are_told_apart_by_their_port_name() {
+        let id = format!("readers-{}", std::process::id());
+        let bus = Bus::open(&id, "test").unwrap();
+        let viewer = bus
+            .subscriber::<StatusSample>(1, false, Reader::BestEffort)
+            .unwrap();
+        let recorder = bus
+            .subscriber::<StatusSample>(1, false, Reader::Every)
+            .unwrap();
+        let readers = Readers::new(Arc::new(bus.service::<StatusSample>().unwrap()));
+        let (v, r) = (viewer.port.id().value(), recorder.port.id().value());
+        assert!(readers.best_effort(v));
+        assert!(!readers.best_effort(r));
+        // Asked again, from what it learned.
+        assert!(readers.best_effort(v));
+        assert!(!readers.best_effort(r));
+        // A reader that is gone (or never was) is not dropped for.
+        assert!(!readers.best_effort(v ^ r ^ 1));
+    }
+
+    /// The viewer's full queue does not hold up a lossless send; the recorder still gets every
+    /// sample and the viewer keeps what it had.
+    #[test]
+    fn a_full_best_effort_queue_drops_only_for_that_reader() {
+        let id = format!("best-effort-{}", std::process::id());
+        let bus = Bus::open(&id, "test").unwrap();
+        let publisher = bus
+            .publisher::<StatusSample>(false, &Delivery::Lossless(Shutdown::never()))
+            .unwrap();
+        let viewer = bus
+            .subscriber::<StatusSample>(1, false, Reader::BestEffort)
+            .unwrap();
+        let recorder = bus
+            .subscriber::<StatusSample>(8, false, Reader::Every)
+            .unwrap();
+        for seq in 0..4 {
+            publisher
+                .send(&StatusSample {
+                    seq,
+                    ..Default::default()
+                })
+                .unwrap();
+        }
+        let seqs = |s: &Subscriber<StatusSample>| {
+            std::iter::from_fn(|| s.try_recv().unwrap().map(|m| m.seq)).collect::<Vec<_>>()
+        };
+        assert_eq!(seqs(&recorder), [0, 1, 2, 3]);
+        assert_eq!(seqs(&viewer), [0]);
     }
 }
