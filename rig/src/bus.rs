@@ -115,6 +115,10 @@ impl Delivery {
 
 pub const LOSSLESS_PATIENCE: Duration = Duration::from_secs(5);
 
+/// A loop that waits for its peer's answer loans its next samples ([`Publisher::prepare`])
+/// after this long: by then the peer has taken (and released) the last one.
+pub const PREPARE_AFTER_NS: u64 = 500;
+
 /// One process's connection to the rig's bus.
 pub struct Bus {
     node: Node<Ipc>,
@@ -279,6 +283,7 @@ impl Bus {
             None
         };
         Ok(Publisher {
+            ready: Default::default(),
             port,
             notifier,
             service,
@@ -338,10 +343,14 @@ fn layout_value<M: Message>() -> String {
 }
 
 pub struct Publisher<M: Message> {
+    /// A sample loaned ahead by [`Publisher::prepare`] (dropped before the port).
+    ready: std::cell::RefCell<Option<Loan<M>>>,
     port: IoxPublisher<Ipc, M, ()>,
     notifier: Option<IoxNotifier<Ipc>>,
     service: Arc<PubSub<Ipc, M, ()>>,
 }
+
+type Loan<M> = iceoryx2::sample_mut_uninit::SampleMutUninit<Ipc, std::mem::MaybeUninit<M>, ()>;
 
 /// Which subscribers of a topic are [`Reader::BestEffort`], for a lossless publisher's
 /// backpressure handler. Looked up when a queue is first found full, not on every send:
@@ -390,10 +399,31 @@ impl<M: Message> Readers<M> {
 }
 
 impl<M: Message> Publisher<M> {
+    /// Loans the next sample's memory now, for a process that is waiting anyway: a loan first
+    /// takes back the samples that readers released, reading queues that another core wrote,
+    /// which [`Publisher::send`] would otherwise do on the loop's critical path.
+    pub fn prepare(&self) -> Result<(), BusError> {
+        if self.ready.borrow().is_none() {
+            let loan = self.loan()?;
+            self.ready.replace(Some(loan));
+        }
+        Ok(())
+    }
+
+    fn loan(&self) -> Result<Loan<M>, BusError> {
+        self.port
+            .loan_uninit()
+            .map_err(|e| iox(format!("loan on {}", M::TOPIC), e))
+    }
+
     /// Copies `sample` into shared memory and delivers it to every subscriber.
     pub fn send(&self, sample: &M) -> Result<(), BusError> {
-        self.port
-            .send_copy(*sample)
+        let loan = match self.ready.take() {
+            Some(loan) => loan,
+            None => self.loan()?,
+        };
+        loan.write_payload(*sample)
+            .send()
             .map_err(|e| iox(format!("send on {}", M::TOPIC), e))?;
         if let Some(n) = &self.notifier {
             n.notify()
@@ -600,6 +630,36 @@ mod tests {
         assert!(!readers.best_effort(r));
         // A reader that is gone (or never was) is not dropped for.
         assert!(!readers.best_effort(v ^ r ^ 1));
+    }
+
+    /// A sample loaned ahead is the one the next send fills and delivers; preparing twice
+    /// holds one loan; a publisher that goes away with a loan held leaves what it sent
+    /// readable (a station's last ticks, for the recorder).
+    #[test]
+    fn a_prepared_sample_is_sent_by_the_next_send() {
+        let id = format!("prepare-{}", std::process::id());
+        let bus = Bus::open(&id, "test").unwrap();
+        let reader = bus
+            .subscriber::<StatusSample>(8, false, Reader::Every)
+            .unwrap();
+        let status = |seq| StatusSample {
+            seq,
+            ..Default::default()
+        };
+        let publisher = bus
+            .publisher::<StatusSample>(false, &Delivery::Lossy)
+            .unwrap();
+        let seqs = || std::iter::from_fn(|| reader.try_recv().unwrap().map(|m| m.seq));
+        publisher.prepare().unwrap();
+        publisher.send(&status(1)).unwrap();
+        assert_eq!(seqs().collect::<Vec<_>>(), [1]);
+        publisher.prepare().unwrap();
+        publisher.prepare().unwrap();
+        publisher.send(&status(2)).unwrap();
+        publisher.send(&status(3)).unwrap();
+        publisher.prepare().unwrap();
+        drop(publisher);
+        assert_eq!(seqs().collect::<Vec<_>>(), [2, 3]);
     }
 
     /// The viewer's full queue does not hold up a lossless send; the recorder still gets every

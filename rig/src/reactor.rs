@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{Bus, BusError, Delivery, Publisher, Reader, TuneServer, iox_error};
+use crate::bus::{
+    Bus, BusError, Delivery, PREPARE_AFTER_NS, Publisher, Reader, TuneServer, iox_error,
+};
 use crate::clock::now_ns;
 use crate::config::WaitStrategy;
 use crate::msg::{CommandSample, SensorSample, TelemetrySample, TuneReply, TuningSample, tune_ops};
@@ -91,6 +93,8 @@ pub fn run(
     let mut guard = GUARD_START_NS;
     let mut overshoot = Window::new(GUARD_WINDOW);
     let mut sleeps = 0usize;
+    let mut prepared = false;
+    let mut sent_at = 0;
     while !shutdown.requested() {
         if let Some(s) = sensor.try_recv()? {
             let t0 = now_ns();
@@ -99,6 +103,8 @@ pub fn run(
             telem.compute_ns = dt;
             command.send(&cmd)?;
             telemetry.send(&telem)?;
+            sent_at = now_ns();
+            prepared = false;
             compute.record(dt);
             report.samples += 1;
             if let Some(prev) = last_seq
@@ -123,6 +129,12 @@ pub fn run(
         }
         if last_seq.is_none() {
             answer_tuning(&server, &tuning, task, 0)?;
+        }
+        // The station takes the command within a µs; loaning after that takes it back here.
+        if !prepared && now_ns() >= sent_at + PREPARE_AFTER_NS {
+            command.prepare()?;
+            telemetry.prepare()?;
+            prepared = true;
         }
         match wait {
             WaitStrategy::Spin => std::hint::spin_loop(),

@@ -265,6 +265,10 @@ fn run_inner(
                 &mut report.late_commands,
                 command_spin_ns,
                 opts.lockstep,
+                || {
+                    ports.sensor.prepare()?;
+                    ports.truth.as_ref().map_or(Ok(()), |p| p.prepare())
+                },
             )?;
         } else {
             // Tripped, the answers are not used but still taken off the queue: in lockstep a
@@ -360,6 +364,9 @@ fn run_inner(
 /// In real time the busy-poll never calls `sched_yield`: a yield hands the core to any other
 /// runnable process (the viewer or the recorder) for up to a scheduler slice, milliseconds.
 /// In lockstep (`yielding`) it does, after 20 µs, so that a controller sharing the core runs.
+///
+/// Once the controller has had time to take the sample, `prepare` loans the next tick's
+/// samples ([`Publisher::prepare`]), off the critical path.
 fn wait_for_command(
     sub: &Subscriber<CommandSample>,
     seq: u64,
@@ -367,9 +374,11 @@ fn wait_for_command(
     late: &mut u64,
     spin_ns: u64,
     yielding: bool,
+    mut prepare: impl FnMut() -> Result<(), BusError>,
 ) -> Result<Option<(CommandSample, u64)>, BusError> {
     const STEP_NS: u64 = 20_000;
     let start = now_ns();
+    let mut prepared = false;
     loop {
         while let Some(cmd) = sub.try_recv()? {
             if cmd.seq == seq {
@@ -382,6 +391,10 @@ fn wait_for_command(
         let now = now_ns();
         if now >= give_up {
             return Ok(None);
+        }
+        if !prepared && now - start >= crate::bus::PREPARE_AFTER_NS {
+            prepare()?;
+            prepared = true;
         }
         if now - start < spin_ns {
             if yielding {
