@@ -231,15 +231,10 @@ fn prepare_out(out: &Path) -> Result<(), Failure> {
     std::fs::create_dir_all(out).map_err(|e| Failure::Usage(format!("{}: {e}", out.display())))
 }
 
-/// The nodes a running rig's processes open on the bus (`eha-<rig-id>-<stage>`).
-const NODES: [&str; 6] = [
-    "launcher",
-    "plant",
-    "io",
-    "controller",
-    "recorder",
-    "viewer",
-];
+/// The nodes that drive a rig's loop (`eha-<rig-id>-<stage>`): its launcher, station and
+/// controller. A viewer of the id started by hand (`eha viewer`) only reads, and does not hold
+/// the id.
+const NODES: [&str; 4] = ["launcher", "plant", "io", "controller"];
 
 /// A rig whose processes still run (or are still stopping) owns its id: a second one would
 /// publish sensor samples and commands into the same topics, and its controller would drive
