@@ -35,6 +35,7 @@ pub struct Summary {
     pub ticks: u64,
     pub duration_s: f64,
     pub mode: String,
+    /// Ticks of the station with no row in the log.
     pub seq_gaps: u64,
     pub deadline_misses: u64,
     pub trips: u32,
@@ -76,7 +77,11 @@ pub fn build(
         ticks: station.ticks,
         duration_s: station.ticks as f64 * rig.rig.ts,
         mode: if lockstep { "lockstep" } else { "realtime" }.into(),
-        seq_gaps: recorder.as_ref().map_or(0, |r| r.seq_gaps),
+        // Ticks with no row: the recorder's own count sees only the gaps between the rows it
+        // got, not a head or tail it never received.
+        seq_gaps: recorder
+            .as_ref()
+            .map_or(0, |r| r.seq_gaps.max(station.ticks.saturating_sub(r.rows))),
         deadline_misses: station.deadline_misses,
         trips: station.trips,
         fault: station.fault.clone(),
@@ -150,4 +155,61 @@ pub fn print(s: &Summary, out: &Path) {
         println!("  recorder fault: {f}");
     }
     println!("  logs and summary.json in {}", out.display());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn build_from(station: &StationReport, recorder: &RecorderReport) -> Summary {
+        let dir = std::env::temp_dir().join(format!("eha-summary-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("station.json"),
+            serde_json::to_string(station).unwrap(),
+        )
+        .unwrap();
+        std::fs::write(
+            dir.join("recorder.json"),
+            serde_json::to_string(recorder).unwrap(),
+        )
+        .unwrap();
+        let s = build(
+            &dir,
+            &RigFile::default(),
+            Default::default(),
+            true,
+            Duration::ZERO,
+        )
+        .unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        s
+    }
+
+    /// A tail the recorder never received is missing from the log as much as a gap between
+    /// two rows; both count.
+    #[test]
+    fn ticks_without_a_row_are_gaps_wherever_they_are() {
+        let station = StationReport {
+            ticks: 100,
+            ..Default::default()
+        };
+        let all = RecorderReport {
+            rows: 100,
+            ..Default::default()
+        };
+        assert_eq!(build_from(&station, &all).seq_gaps, 0);
+        let tail_lost = RecorderReport {
+            rows: 90,
+            last_seq: Some(89),
+            ..Default::default()
+        };
+        assert_eq!(build_from(&station, &tail_lost).seq_gaps, 10);
+        let gap_inside = RecorderReport {
+            rows: 97,
+            seq_gaps: 3,
+            ..Default::default()
+        };
+        assert_eq!(build_from(&station, &gap_inside).seq_gaps, 3);
+    }
 }
