@@ -255,11 +255,11 @@ impl Bus {
             Delivery::Lossy => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
             Delivery::Lossless(shutdown) => {
                 let shutdown = shutdown.clone();
-                let readers = Readers::new(service.clone());
+                let best_effort = BestEffortReaders::new(service.clone());
                 builder.set_backpressure_handler(move |info: &BackpressureInfo| {
                     let drop = shutdown.requested()
                         || info.elapsed_time > LOSSLESS_PATIENCE
-                        || readers.best_effort(info.receiver_port_id);
+                        || best_effort.contains(info.receiver_port_id);
                     if drop {
                         BackpressureAction::DiscardData
                     } else {
@@ -354,14 +354,14 @@ type Loan<M> = iceoryx2::sample_mut_uninit::SampleMutUninit<Ipc, std::mem::Maybe
 
 /// Which subscribers of a topic are [`Reader::BestEffort`], for a lossless publisher's
 /// backpressure handler. Looked up when a queue is first found full, not on every send:
-/// counting the subscribers was a tenth of a lockstep station's send.
-struct Readers<M: Message> {
+/// counting the subscribers was a third of a lockstep station's sensor send.
+struct BestEffortReaders<M: Message> {
     service: Arc<PubSub<Ipc, M, ()>>,
     /// Receiver port id and whether it is best effort, for every port seen full so far.
     known: Mutex<Vec<(u128, bool)>>,
 }
 
-impl<M: Message> Readers<M> {
+impl<M: Message> BestEffortReaders<M> {
     fn new(service: Arc<PubSub<Ipc, M, ()>>) -> Self {
         Self {
             service,
@@ -371,7 +371,7 @@ impl<M: Message> Readers<M> {
 
     /// Whether the receiver `id` is best effort; a receiver that is no longer listed is
     /// waited for like any other until the patience runs out, and looked up again next time.
-    fn best_effort(&self, id: u128) -> bool {
+    fn contains(&self, id: u128) -> bool {
         let Ok(mut known) = self.known.lock() else {
             return true;
         };
@@ -609,6 +609,18 @@ mod tests {
     use crate::msg::StatusSample;
     use crate::shutdown::Shutdown;
 
+    fn status(seq: u64) -> StatusSample {
+        StatusSample {
+            seq,
+            ..Default::default()
+        }
+    }
+
+    /// The seqs of every queued sample, oldest first.
+    fn seqs(reader: &Subscriber<StatusSample>) -> Vec<u64> {
+        std::iter::from_fn(|| reader.try_recv().unwrap().map(|m| m.seq)).collect()
+    }
+
     /// A lossless publisher's backpressure handler tells the viewer's queue (dropped when full)
     /// from the recorder's (waited for), by the port name each reader subscribed with.
     #[test]
@@ -621,15 +633,15 @@ mod tests {
         let recorder = bus
             .subscriber::<StatusSample>(1, false, Reader::Every)
             .unwrap();
-        let readers = Readers::new(Arc::new(bus.service::<StatusSample>().unwrap()));
+        let best_effort = BestEffortReaders::new(Arc::new(bus.service::<StatusSample>().unwrap()));
         let (v, r) = (viewer.port.id().value(), recorder.port.id().value());
-        assert!(readers.best_effort(v));
-        assert!(!readers.best_effort(r));
+        assert!(best_effort.contains(v));
+        assert!(!best_effort.contains(r));
         // Asked again, from what it learned.
-        assert!(readers.best_effort(v));
-        assert!(!readers.best_effort(r));
+        assert!(best_effort.contains(v));
+        assert!(!best_effort.contains(r));
         // A reader that is gone (or never was) is not dropped for.
-        assert!(!readers.best_effort(v ^ r ^ 1));
+        assert!(!best_effort.contains(v ^ r ^ 1));
     }
 
     /// A sample loaned ahead is the one the next send fills and delivers; preparing twice
@@ -642,24 +654,19 @@ mod tests {
         let reader = bus
             .subscriber::<StatusSample>(8, false, Reader::Every)
             .unwrap();
-        let status = |seq| StatusSample {
-            seq,
-            ..Default::default()
-        };
         let publisher = bus
             .publisher::<StatusSample>(false, &Delivery::Lossy)
             .unwrap();
-        let seqs = || std::iter::from_fn(|| reader.try_recv().unwrap().map(|m| m.seq));
         publisher.prepare().unwrap();
         publisher.send(&status(1)).unwrap();
-        assert_eq!(seqs().collect::<Vec<_>>(), [1]);
+        assert_eq!(seqs(&reader), [1]);
         publisher.prepare().unwrap();
         publisher.prepare().unwrap();
         publisher.send(&status(2)).unwrap();
         publisher.send(&status(3)).unwrap();
         publisher.prepare().unwrap();
         drop(publisher);
-        assert_eq!(seqs().collect::<Vec<_>>(), [2, 3]);
+        assert_eq!(seqs(&reader), [2, 3]);
     }
 
     /// The viewer's full queue does not hold up a lossless send; the recorder still gets every
@@ -678,16 +685,8 @@ mod tests {
             .subscriber::<StatusSample>(8, false, Reader::Every)
             .unwrap();
         for seq in 0..4 {
-            publisher
-                .send(&StatusSample {
-                    seq,
-                    ..Default::default()
-                })
-                .unwrap();
+            publisher.send(&status(seq)).unwrap();
         }
-        let seqs = |s: &Subscriber<StatusSample>| {
-            std::iter::from_fn(|| s.try_recv().unwrap().map(|m| m.seq)).collect::<Vec<_>>()
-        };
         assert_eq!(seqs(&recorder), [0, 1, 2, 3]);
         assert_eq!(seqs(&viewer), [0]);
     }
