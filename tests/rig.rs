@@ -342,6 +342,49 @@ fn sigint_is_a_graceful_stop() {
     assert!(pids_with(&[&dir.display().to_string()]).is_empty());
 }
 
+/// Two `eha up` of one rig id started in the same instant: one runs the rig (every tick
+/// recorded, nothing of the other in its log) and the other is refused before it creates
+/// anything. Both pass a check of live stages at that instant; only the id's lock tells them
+/// apart.
+#[test]
+fn two_rigs_of_one_id_started_at_once_run_one() {
+    let _one = exclusive();
+    let w = World::new("twin");
+    for round in 0..3 {
+        let (a, b) = (format!("a{round}"), format!("b{round}"));
+        let args = ["--lockstep", "--duration", "1", "--set", "viewer.mode=off"];
+        let first = w.spawn_up(&a, &args);
+        let second = w.spawn_up(&b, &args);
+        let outs = [
+            (&a, first.wait_with_output().unwrap()),
+            (&b, second.wait_with_output().unwrap()),
+        ];
+        let codes: Vec<_> = outs.iter().map(|(_, o)| o.status.code()).collect();
+        let Some(ran) = outs.iter().position(|(_, o)| o.status.success()) else {
+            panic!(
+                "round {round}: neither ran: {codes:?}: {}",
+                stderr(&outs[0].1)
+            );
+        };
+        let (refused, o) = &outs[1 - ran];
+        let why = stderr(o);
+        assert_eq!(o.status.code(), Some(1), "round {round}: {codes:?}: {why}");
+        assert!(
+            why.contains(&format!("rig `{}` is already running", w.rig_id())),
+            "{why}"
+        );
+        assert!(
+            !w.out(refused).exists(),
+            "round {round}: the refused run made its folder"
+        );
+        let s = summary(&w.out(outs[ran].0));
+        assert_eq!(s["ticks"], 5000, "{s}");
+        assert_eq!(s["recorded_rows"], 5000, "{s}");
+        assert_eq!(s["seq_gaps"], 0, "{s}");
+    }
+    assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
+}
+
 /// Rotation by size and CSV export: the same rows, the log's column names, exact numbers.
 #[test]
 fn logs_rotate_and_export_to_csv() {

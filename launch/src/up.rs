@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use eha_rig::RigFile;
+use eha_rig::bus::{Claim, RigLock, claim_rig_id};
 use eha_rig::config::{RestartPolicy, StationKind, ViewerMode};
 use eha_rig::shutdown::Shutdown;
 
@@ -239,14 +240,33 @@ const NODES: [&str; 4] = ["launcher", "plant", "io", "controller"];
 /// A rig whose processes still run (or are still stopping) owns its id: a second one would
 /// publish sensor samples and commands into the same topics, and its controller would drive
 /// the first rig's valve.
-fn refuse_if_running(rig_id: &str) -> Result<(), Failure> {
-    let live = eha_rig::bus::live_stages(rig_id, &NODES).map_err(|e| Failure::Runtime(e.into()))?;
-    let Some((stage, pid)) = live.iter().find(|(s, _)| s == "launcher").or(live.first()) else {
-        return Ok(());
+///
+/// The id is claimed by a lock that only a live launcher holds (so two `eha up` started in the
+/// same instant cannot both pass), and then checked against live stages, which a killed
+/// launcher can leave behind.
+fn claim(rig_id: &str) -> Result<RigLock, Failure> {
+    let running = |stage: &str, pid: Option<i32>| {
+        let (who, how) = match pid {
+            Some(p) => (
+                format!("its {stage} is pid {p}"),
+                format!(", or kill -INT {p}"),
+            ),
+            None => (format!("its {stage} is starting"), String::new()),
+        };
+        Failure::Failed(format!(
+            "rig `{rig_id}` is already running ({who}): stop it first (Ctrl-C on its eha up{how}), or give this one another --rig-id"
+        ))
     };
-    Err(Failure::Failed(format!(
-        "rig `{rig_id}` is already running (its {stage} is pid {pid}): stop it first (Ctrl-C on its eha up, or kill -INT {pid}), or give this one another --rig-id"
-    )))
+    let runtime = |e: eha_rig::bus::BusError| Failure::Runtime(e.into());
+    let lock = match claim_rig_id(rig_id).map_err(runtime)? {
+        Claim::Ours(lock) => lock,
+        Claim::Theirs(pid) => return Err(running("launcher", pid)),
+    };
+    let live = eha_rig::bus::live_stages(rig_id, &NODES).map_err(runtime)?;
+    match live.iter().find(|(s, _)| s == "launcher").or(live.first()) {
+        Some((stage, pid)) => Err(running(stage, Some(*pid))),
+        None => Ok(lock),
+    }
 }
 
 pub fn up(args: &UpArgs) -> Result<(), Failure> {
@@ -257,7 +277,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
             "--duration {duration}: must be > 0 s"
         )));
     }
-    refuse_if_running(&rig.rig.id)?;
+    let _id = claim(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;
     let rig_path = out.join("rig.toml");

@@ -529,6 +529,52 @@ pub fn live_stages(rig_id: &str, stages: &[&str]) -> Result<Vec<(String, i32)>, 
     Ok(found)
 }
 
+/// A rig id held by one launcher for as long as its process lives: an exclusive `flock` on
+/// `<iceoryx2 root>/<prefix>eha-<rig-id>.lock`. The kernel drops it when the process ends, however
+/// it ends, so a killed launcher leaves nothing to clean; the file (never removed, so that two
+/// launchers always lock the same inode) keeps the holder's pid for the one refused.
+pub struct RigLock {
+    _file: std::fs::File,
+}
+
+/// Who holds a rig id.
+pub enum Claim {
+    Ours(RigLock),
+    /// Another process; its pid, once it has written it.
+    Theirs(Option<i32>),
+}
+
+pub fn claim_rig_id(rig_id: &str) -> Result<Claim, BusError> {
+    use std::io::{Read, Seek, Write};
+    use std::os::fd::AsRawFd;
+    let config = iox_config()?;
+    let dir = std::path::PathBuf::from(config.global.root_path().to_string());
+    let path = dir.join(format!("{}eha-{rig_id}.lock", config.global.prefix));
+    let io = |e: std::io::Error| iox(format!("lock {}", path.display()), e);
+    std::fs::create_dir_all(&dir).map_err(io)?;
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io)?;
+    // SAFETY: flock on a descriptor this function owns.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::WouldBlock {
+            return Err(io(e));
+        }
+        let mut text = String::new();
+        let _ = file.read_to_string(&mut text);
+        return Ok(Claim::Theirs(text.trim().parse().ok()));
+    }
+    file.set_len(0).map_err(io)?;
+    file.rewind().map_err(io)?;
+    write!(file, "{}", std::process::id()).map_err(io)?;
+    Ok(Claim::Ours(RigLock { _file: file }))
+}
+
 /// Names of the services that exist under this process's prefix.
 pub fn list_services() -> Result<Vec<String>, BusError> {
     let config = iox_config()?;
@@ -619,6 +665,28 @@ mod tests {
     /// The seqs of every queued sample, oldest first.
     fn seqs(reader: &Subscriber<StatusSample>) -> Vec<u64> {
         std::iter::from_fn(|| reader.try_recv().unwrap().map(|m| m.seq)).collect()
+    }
+
+    /// A rig id has one holder at a time, who is named to the others, and it is free again
+    /// when the holder lets go.
+    #[test]
+    fn a_rig_id_is_claimed_once_until_its_holder_lets_go() {
+        let id = format!("claim-{}", std::process::id());
+        let Claim::Ours(first) = claim_rig_id(&id).unwrap() else {
+            panic!("a fresh id is free");
+        };
+        let Claim::Theirs(holder) = claim_rig_id(&id).unwrap() else {
+            panic!("a held id is refused");
+        };
+        assert_eq!(holder, Some(std::process::id() as i32));
+        drop(first);
+        assert!(matches!(claim_rig_id(&id).unwrap(), Claim::Ours(_)));
+        let config = iox_config().unwrap();
+        let _ = std::fs::remove_file(format!(
+            "{}{}eha-{id}.lock",
+            config.global.root_path(),
+            config.global.prefix
+        ));
     }
 
     /// A lossless publisher's backpressure handler tells the viewer's queue (dropped when full)

@@ -30,7 +30,7 @@ pub fn repo() -> PathBuf {
 pub const SLACK: [&str; 2] = ["--set", "station.watchdog_misses=250"];
 
 /// A test's private world: run folder, rig id and iceoryx2 prefix. Dropping it removes the
-/// shared-memory files of its prefix.
+/// shared-memory and lock files of its prefix.
 pub struct World {
     pub name: String,
     pub dir: PathBuf,
@@ -151,10 +151,13 @@ impl World {
 
 impl Drop for World {
     fn drop(&mut self) {
-        if let Ok(d) = std::fs::read_dir("/dev/shm") {
-            for e in d.filter_map(|e| e.ok()) {
-                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
-                    let _ = std::fs::remove_file(e.path());
+        // Shared memory, and the rig-id locks beside iceoryx2's own files.
+        for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+            if let Ok(d) = std::fs::read_dir(dir) {
+                for e in d.filter_map(|e| e.ok()) {
+                    if e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                        let _ = std::fs::remove_file(e.path());
+                    }
                 }
             }
         }
