@@ -2,6 +2,7 @@
 //! back (for export, friction identification, summaries and tests).
 
 use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use arrow::array::{Array, ArrowPrimitiveType, Float64Array, PrimitiveArray};
@@ -73,6 +74,9 @@ fn index_of(path: &Path) -> Option<u32> {
         .ok()
 }
 
+/// Bytes gathered before a write call.
+const WRITE_BUFFER: usize = 1 << 20;
+
 /// Writes batches into `log-NNNNN.parquet`, starting a new file past `max_bytes`.
 pub struct RotatingWriter {
     dir: PathBuf,
@@ -81,7 +85,7 @@ pub struct RotatingWriter {
     max_rows: u64,
     rows_in_current: u64,
     next_index: u32,
-    current: Option<(PathBuf, ArrowWriter<File>)>,
+    current: Option<(PathBuf, ArrowWriter<BufWriter<File>>)>,
     pub files: Vec<PathBuf>,
     pub bytes: u64,
 }
@@ -138,6 +142,9 @@ impl RotatingWriter {
             .set_dictionary_enabled(false)
             .set_statistics_enabled(EnabledStatistics::Chunk)
             .build();
+        // Parquet hands its chunks to the file 8 KiB at a time; on ext4 the page cache's cost
+        // per write call was a quarter of the writer's CPU, so they are gathered here first.
+        let file = BufWriter::with_capacity(WRITE_BUFFER, file);
         let writer =
             ArrowWriter::try_new(file, self.schema.clone(), Some(props)).map_err(pq(&path))?;
         self.files.push(path.clone());
@@ -151,8 +158,10 @@ impl RotatingWriter {
         }
         let (path, writer) = self.current.as_mut().expect("opened above");
         writer.write(batch).map_err(pq(path))?;
-        // A row group per batch keeps what a crash can lose to one batch's worth.
+        // A row group per batch, handed to the kernel, keeps what a crash can lose to one
+        // batch's worth.
         writer.flush().map_err(pq(path))?;
+        writer.inner_mut().flush().map_err(io(path))?;
         self.rows_in_current += batch.num_rows() as u64;
         if writer.bytes_written() as u64 >= self.max_bytes || self.rows_in_current >= self.max_rows
         {
