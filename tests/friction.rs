@@ -40,9 +40,13 @@ fn experiments() -> &'static Experiments {
             assert!(o.status.success(), "{rig}: {}", stderr(&o));
             w.out(run)
         };
+        let steps = record("launch/friction-steps.toml", "steps");
+        let sine = record("launch/friction-sine.toml", "sine");
+        // A static is never dropped: what the rigs left of the world goes now.
+        w.clean();
         Experiments {
-            steps: record("launch/friction-steps.toml", "steps"),
-            sine: record("launch/friction-sine.toml", "sine"),
+            steps,
+            sine,
             dir: w.dir.clone(),
             world: w,
         }

@@ -29,8 +29,8 @@ pub fn repo() -> PathBuf {
 /// the run's rig.toml. A test's own `--set` comes later and wins.
 pub const SLACK: [&str; 2] = ["--set", "station.watchdog_misses=250"];
 
-/// A test's private world: run folder, rig id and iceoryx2 prefix. Dropping it removes the
-/// shared-memory and lock files of its prefix.
+/// A test's private world: run folder, rig id and iceoryx2 prefix. Dropping it cleans it up
+/// ([`World::clean`]).
 pub struct World {
     pub name: String,
     pub dir: PathBuf,
@@ -149,9 +149,10 @@ impl World {
     }
 }
 
-impl Drop for World {
-    fn drop(&mut self) {
-        // Shared memory, and the rig-id locks beside iceoryx2's own files.
+impl World {
+    /// Removes the shared-memory files of this world's prefix, and the rig-id locks beside
+    /// iceoryx2's own files.
+    pub fn clean(&self) {
         for dir in ["/dev/shm", "/tmp/iceoryx2"] {
             if let Ok(d) = std::fs::read_dir(dir) {
                 for e in d.filter_map(|e| e.ok()) {
@@ -161,6 +162,12 @@ impl Drop for World {
                 }
             }
         }
+    }
+}
+
+impl Drop for World {
+    fn drop(&mut self) {
+        self.clean();
     }
 }
 
