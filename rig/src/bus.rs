@@ -544,14 +544,20 @@ pub enum Claim {
     Theirs(Option<i32>),
 }
 
+fn lock_path(rig_id: &str) -> Result<std::path::PathBuf, BusError> {
+    let config = iox_config()?;
+    let dir = std::path::PathBuf::from(config.global.root_path().to_string());
+    Ok(dir.join(format!("{}eha-{rig_id}.lock", config.global.prefix)))
+}
+
 pub fn claim_rig_id(rig_id: &str) -> Result<Claim, BusError> {
     use std::io::{Read, Seek, Write};
     use std::os::fd::AsRawFd;
-    let config = iox_config()?;
-    let dir = std::path::PathBuf::from(config.global.root_path().to_string());
-    let path = dir.join(format!("{}eha-{rig_id}.lock", config.global.prefix));
+    let path = lock_path(rig_id)?;
     let io = |e: std::io::Error| iox(format!("lock {}", path.display()), e);
-    std::fs::create_dir_all(&dir).map_err(io)?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
     let mut file = std::fs::OpenOptions::new()
         .read(true)
         .write(true)
@@ -681,12 +687,7 @@ mod tests {
         assert_eq!(holder, Some(std::process::id() as i32));
         drop(first);
         assert!(matches!(claim_rig_id(&id).unwrap(), Claim::Ours(_)));
-        let config = iox_config().unwrap();
-        let _ = std::fs::remove_file(format!(
-            "{}{}eha-{id}.lock",
-            config.global.root_path(),
-            config.global.prefix
-        ));
+        let _ = std::fs::remove_file(lock_path(&id).unwrap());
     }
 
     /// A lossless publisher's backpressure handler tells the viewer's queue (dropped when full)
