@@ -553,10 +553,16 @@ fn lock_path(rig_id: &str) -> Result<std::path::PathBuf, BusError> {
 pub fn claim_rig_id(rig_id: &str) -> Result<Claim, BusError> {
     use std::io::{Read, Seek, Write};
     use std::os::fd::AsRawFd;
+    use std::os::unix::fs::DirBuilderExt;
     let path = lock_path(rig_id)?;
     let io = |e: std::io::Error| iox(format!("lock {}", path.display()), e);
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(io)?;
+        // The mode iceoryx2 gives the folders it makes there.
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o750)
+            .create(dir)
+            .map_err(io)?;
     }
     let mut file = std::fs::OpenOptions::new()
         .read(true)
