@@ -555,7 +555,10 @@ pub fn claim_rig_id(rig_id: &str) -> Result<Claim, BusError> {
     use std::os::fd::AsRawFd;
     use std::os::unix::fs::DirBuilderExt;
     let path = lock_path(rig_id)?;
-    let io = |e: std::io::Error| iox(format!("lock {}", path.display()), e);
+    let io = |e: std::io::Error| BusError::Iox {
+        what: format!("rig-id lock {}", path.display()),
+        detail: e.to_string(),
+    };
     if let Some(dir) = path.parent() {
         // The mode iceoryx2 gives the folders it makes there.
         std::fs::DirBuilder::new()
