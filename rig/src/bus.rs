@@ -49,6 +49,9 @@ pub enum BusError {
         ours: String,
         theirs: String,
     },
+    // Not `source`: the message already says it, and the launcher prints a cause chain.
+    #[error("rig-id lock {path}: {cause}")]
+    Lock { path: String, cause: std::io::Error },
 }
 
 /// An iceoryx2 error as a [`BusError`], for ports built outside this module.
@@ -555,9 +558,9 @@ pub fn claim_rig_id(rig_id: &str) -> Result<Claim, BusError> {
     use std::os::fd::AsRawFd;
     use std::os::unix::fs::DirBuilderExt;
     let path = lock_path(rig_id)?;
-    let io = |e: std::io::Error| BusError::Iox {
-        what: format!("rig-id lock {}", path.display()),
-        detail: e.to_string(),
+    let io = |cause| BusError::Lock {
+        path: path.display().to_string(),
+        cause,
     };
     if let Some(dir) = path.parent() {
         // The mode iceoryx2 gives the folders it makes there.
@@ -677,6 +680,11 @@ mod tests {
         }
     }
 
+    /// A bus of its own for one test.
+    fn test_bus(name: &str) -> Bus {
+        Bus::open(&format!("{name}-{}", std::process::id()), "test").unwrap()
+    }
+
     /// The seqs of every queued sample, oldest first.
     fn seqs(reader: &Subscriber<StatusSample>) -> Vec<u64> {
         std::iter::from_fn(|| reader.try_recv().unwrap().map(|m| m.seq)).collect()
@@ -703,8 +711,7 @@ mod tests {
     /// from the recorder's (waited for), by the port name each reader subscribed with.
     #[test]
     fn lossless_readers_are_told_apart_by_their_port_name() {
-        let id = format!("readers-{}", std::process::id());
-        let bus = Bus::open(&id, "test").unwrap();
+        let bus = test_bus("readers");
         let viewer = bus
             .subscriber::<StatusSample>(1, false, Reader::BestEffort)
             .unwrap();
@@ -727,8 +734,7 @@ mod tests {
     /// readable (a station's last ticks, for the recorder).
     #[test]
     fn a_prepared_sample_is_sent_by_the_next_send() {
-        let id = format!("prepare-{}", std::process::id());
-        let bus = Bus::open(&id, "test").unwrap();
+        let bus = test_bus("prepare");
         let reader = bus
             .subscriber::<StatusSample>(8, false, Reader::Every)
             .unwrap();
@@ -751,8 +757,7 @@ mod tests {
     /// sample and the viewer keeps what it had.
     #[test]
     fn a_full_best_effort_queue_drops_only_for_that_reader() {
-        let id = format!("best-effort-{}", std::process::id());
-        let bus = Bus::open(&id, "test").unwrap();
+        let bus = test_bus("best-effort");
         let publisher = bus
             .publisher::<StatusSample>(false, &Delivery::Lossless(Shutdown::never()))
             .unwrap();
