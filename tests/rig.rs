@@ -304,8 +304,9 @@ fn bad_input_exits_2_with_one_line() {
 
 /// Ctrl-C on `eha up`: the station goes to its safe state first, the recorder drains and
 /// closes its files last, every tick is in a readable log, and nothing failed. While it runs,
-/// a second `eha up` of the same rig id is refused before it starts anything: its stages
-/// would have joined the running rig's topics.
+/// a second `eha up` of the same rig id is refused before it starts anything (its stages
+/// would have joined the running rig's topics), and so are a station and a controller of the
+/// id started by hand (a second clock master, a second law answering the same ticks).
 #[test]
 fn sigint_is_a_graceful_stop() {
     let _one = exclusive();
@@ -322,6 +323,22 @@ fn sigint_is_a_graceful_stop() {
         "{why}"
     );
     assert!(!w.out("second").exists());
+    for (stage, role) in [("plant", "station"), ("controller", "controller")] {
+        let out = w.out(stage);
+        let o = w
+            .command()
+            .args([stage, "--rig-id", &w.rig_id(), "--duration", "1", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let why = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{stage}: {why}");
+        assert!(
+            why.contains(&format!("rig `{}` already has a {role} (pid ", w.rig_id())),
+            "{stage}: {why}"
+        );
+        assert!(!out.exists(), "{stage} wrote its report");
+    }
     std::thread::sleep(Duration::from_millis(1000));
     kill(child.id() as i32, libc::SIGINT);
     let o = child.wait_with_output().unwrap();

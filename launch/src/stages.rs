@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use eha_controller::Controller;
 use eha_plant::Emulator;
-use eha_rig::bus::Bus;
+use eha_rig::bus::{Bus, Role, hold};
 use eha_rig::shutdown::Shutdown;
 use eha_rig::station::{self, StationOptions};
 use eha_rig::{RigFile, reactor};
@@ -60,6 +60,7 @@ pub fn plant(args: &StageArgs) -> Result<(), Failure> {
     if let Some(url) = &args.daq {
         return daq_board(args, &rig, &initial, url, &shutdown);
     }
+    let _station = hold(&rig.rig.id, Role::Station).map_err(|e| Failure::Failed(e.to_string()))?;
     let mut emulator = Emulator::new(&rig, &initial).map_err(|e| Failure::Usage(e.to_string()))?;
     let bus = Bus::open(&rig.rig.id, "plant").map_err(|e| Failure::Runtime(e.into()))?;
     let ticks = rig.rig.ticks(args.duration.unwrap_or(rig.rig.duration));
@@ -83,6 +84,8 @@ pub fn controller(args: &StageArgs) -> Result<(), Failure> {
     let rig = start_stage(&args.rig, "controller")?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let law = Controller::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
+    let _controller =
+        hold(&rig.rig.id, Role::Controller).map_err(|e| Failure::Failed(e.to_string()))?;
     let mut task = ControlTask { law, rig };
     let rig = task.rig.clone();
     let bus = Bus::open(&rig.rig.id, "controller").map_err(|e| Failure::Runtime(e.into()))?;
@@ -273,6 +276,8 @@ pub fn io(args: &StageArgs) -> Result<(), Failure> {
     use eha_rig::config::IoBackend;
     let rig = start_stage(&args.rig, "io")?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
+    // Before the DAQ is opened: a second station must not touch the actuator.
+    let _station = hold(&rig.rig.id, Role::Station).map_err(|e| Failure::Failed(e.to_string()))?;
     let mut ticks = rig.rig.ticks(args.duration.unwrap_or(rig.rig.duration));
     let dir = out_dir(args);
     let run = |backend: &mut dyn eha_rig::station::Backend, ticks: u64| {

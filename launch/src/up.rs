@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use eha_rig::RigFile;
-use eha_rig::bus::{Claim, RigLock, claim_rig_id};
+use eha_rig::bus::{Claim, Role, RoleLock, claim};
 use eha_rig::config::{RestartPolicy, StationKind, ViewerMode};
 use eha_rig::shutdown::Shutdown;
 
@@ -232,20 +232,17 @@ fn prepare_out(out: &Path) -> Result<(), Failure> {
     std::fs::create_dir_all(out).map_err(|e| Failure::Usage(format!("{}: {e}", out.display())))
 }
 
-/// The nodes that drive a rig's loop (`eha-<rig-id>-<stage>`): its launcher, station and
-/// controller. A viewer of the id started by hand (`eha viewer`) only reads, and does not hold
-/// the id.
-const NODES: [&str; 4] = ["launcher", "plant", "io", "controller"];
-
 /// A rig whose processes still run (or are still stopping) owns its id: a second one would
 /// publish sensor samples and commands into the same topics, and its controller would drive
 /// the first rig's valve.
 ///
 /// The id is claimed by a lock that only a live launcher holds (so two `eha up` started in the
-/// same instant cannot both pass), and then checked against live stages, which a killed
-/// launcher can leave behind.
-fn claim(rig_id: &str) -> Result<RigLock, Failure> {
-    let running = |stage: &str, pid: Option<i32>| {
+/// same instant cannot both pass); then the station's and controller's locks are tried, which
+/// the stages of a killed launcher, or stages started by hand, hold. A viewer or recorder
+/// started by hand only reads, and holds nothing.
+fn claim_rig(rig_id: &str) -> Result<RoleLock, Failure> {
+    let running = |role: Role, pid: Option<i32>| {
+        let stage = role.name();
         let (who, how) = match pid {
             Some(p) => (
                 format!("its {stage} is pid {p}"),
@@ -258,15 +255,17 @@ fn claim(rig_id: &str) -> Result<RigLock, Failure> {
         ))
     };
     let runtime = |e: eha_rig::bus::BusError| Failure::Runtime(e.into());
-    let lock = match claim_rig_id(rig_id).map_err(runtime)? {
+    let lock = match claim(rig_id, Role::Launcher).map_err(runtime)? {
         Claim::Ours(lock) => lock,
-        Claim::Theirs(pid) => return Err(running("launcher", pid)),
+        Claim::Theirs(pid) => return Err(running(Role::Launcher, pid)),
     };
-    let live = eha_rig::bus::live_stages(rig_id, &NODES).map_err(runtime)?;
-    match live.iter().find(|(s, _)| s == "launcher").or(live.first()) {
-        Some((stage, pid)) => Err(running(stage, Some(*pid))),
-        None => Ok(lock),
+    for role in [Role::Station, Role::Controller] {
+        // A free role is let go at once, for this rig's own stage to take.
+        if let Claim::Theirs(pid) = claim(rig_id, role).map_err(runtime)? {
+            return Err(running(role, pid));
+        }
     }
+    Ok(lock)
 }
 
 pub fn up(args: &UpArgs) -> Result<(), Failure> {
@@ -277,7 +276,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
             "--duration {duration}: must be > 0 s"
         )));
     }
-    let _id = claim(&rig.rig.id)?;
+    let _id = claim_rig(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;
     let rig_path = out.join("rig.toml");

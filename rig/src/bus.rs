@@ -10,7 +10,6 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use iceoryx2::config::Config;
-use iceoryx2::node::NodeView;
 use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::port::listener::{Listener as IoxListener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier as IoxNotifier;
@@ -52,6 +51,14 @@ pub enum BusError {
     // Not `source`: the message already says it, and the launcher prints a cause chain.
     #[error("rig-id lock {path}: {cause}")]
     Lock { path: String, cause: std::io::Error },
+    #[error(
+        "rig `{rig_id}` already has a {role} ({holder}): stop that one first, or give this one another --rig-id"
+    )]
+    Taken {
+        rig_id: String,
+        role: &'static str,
+        holder: String,
+    },
 }
 
 /// An iceoryx2 error as a [`BusError`], for ports built outside this module.
@@ -511,53 +518,58 @@ pub fn clean_dead_nodes() -> Result<(usize, usize), BusError> {
     Ok((cleaned, failed))
 }
 
-/// The live processes of rig `rig_id` among `stages`, as (stage, pid): the nodes named
-/// `eha-<rig-id>-<stage>` whose processes are alive. A second rig with the same id would
-/// publish into this one's topics.
-pub fn live_stages(rig_id: &str, stages: &[&str]) -> Result<Vec<(String, i32)>, BusError> {
-    let config = iox_config()?;
-    let mut found = Vec::new();
-    Node::<Ipc>::list(&config, |state| {
-        if let NodeState::Alive(view) = state
-            && let Some(details) = view.details()
-        {
-            let name = details.name().as_str();
-            if let Some(stage) = stages.iter().find(|s| name == format!("eha-{rig_id}-{s}")) {
-                found.push((stage.to_string(), details.process_id().value()));
-            }
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| iox("node list", e))?;
-    Ok(found)
+/// A part of a rig that one process at a time may play for a rig id: two launchers, two
+/// stations (two clock masters, each driving the actuator) or two controllers of one id would
+/// publish into each other's topics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Launcher,
+    Station,
+    Controller,
 }
 
-/// A rig id held by one launcher for as long as its process lives: an exclusive `flock` on
-/// `<iceoryx2 root>/<prefix>eha-<rig-id>.lock`. The kernel drops it when the process ends, however
-/// it ends, so a killed launcher leaves nothing to clean; the file (never removed, so that two
-/// launchers always lock the same inode) keeps the holder's pid for the one refused.
-pub struct RigLock {
+impl Role {
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Launcher => "launcher",
+            Role::Station => "station",
+            Role::Controller => "controller",
+        }
+    }
+}
+
+/// A role of a rig id held for as long as this process lives: an exclusive `flock` on
+/// `<iceoryx2 root>/<prefix>eha-<rig-id>.<role>.lock`. The kernel drops it when the process
+/// ends, however it ends, so a killed stage leaves nothing to clean; the file (never removed,
+/// so that two claimants always lock the same inode) keeps the holder's pid for the one
+/// refused.
+pub struct RoleLock {
     _file: std::fs::File,
 }
 
-/// Who holds a rig id.
+/// Who holds a role.
 pub enum Claim {
-    Ours(RigLock),
+    Ours(RoleLock),
     /// Another process; its pid, once it has written it.
     Theirs(Option<i32>),
 }
 
-fn lock_path(rig_id: &str) -> Result<std::path::PathBuf, BusError> {
+fn lock_path(rig_id: &str, role: Role) -> Result<std::path::PathBuf, BusError> {
     let config = iox_config()?;
     let dir = std::path::PathBuf::from(config.global.root_path().to_string());
-    Ok(dir.join(format!("{}eha-{rig_id}.lock", config.global.prefix)))
+    // A rig id has no '.', so no id's lock can be another id's.
+    Ok(dir.join(format!(
+        "{}eha-{rig_id}.{}.lock",
+        config.global.prefix,
+        role.name()
+    )))
 }
 
-pub fn claim_rig_id(rig_id: &str) -> Result<Claim, BusError> {
+pub fn claim(rig_id: &str, role: Role) -> Result<Claim, BusError> {
     use std::io::{Read, Seek, Write};
     use std::os::fd::AsRawFd;
     use std::os::unix::fs::DirBuilderExt;
-    let path = lock_path(rig_id)?;
+    let path = lock_path(rig_id, role)?;
     let io = |cause| BusError::Lock {
         path: path.display().to_string(),
         cause,
@@ -590,7 +602,19 @@ pub fn claim_rig_id(rig_id: &str) -> Result<Claim, BusError> {
     file.set_len(0).map_err(io)?;
     file.rewind().map_err(io)?;
     write!(file, "{}", std::process::id()).map_err(io)?;
-    Ok(Claim::Ours(RigLock { _file: file }))
+    Ok(Claim::Ours(RoleLock { _file: file }))
+}
+
+/// [`claim`] for a stage: another holder is an error that names it.
+pub fn hold(rig_id: &str, role: Role) -> Result<RoleLock, BusError> {
+    match claim(rig_id, role)? {
+        Claim::Ours(lock) => Ok(lock),
+        Claim::Theirs(pid) => Err(BusError::Taken {
+            rig_id: rig_id.into(),
+            role: role.name(),
+            holder: pid.map_or("it is starting".into(), |p| format!("pid {p}")),
+        }),
+    }
 }
 
 /// Names of the services that exist under this process's prefix.
@@ -690,21 +714,33 @@ mod tests {
         std::iter::from_fn(|| reader.try_recv().unwrap().map(|m| m.seq)).collect()
     }
 
-    /// A rig id has one holder at a time, who is named to the others, and it is free again
-    /// when the holder lets go.
+    /// A role of a rig id has one holder at a time, who is named to the others, and it is
+    /// free again when the holder lets go; the roles of one id are held apart.
     #[test]
-    fn a_rig_id_is_claimed_once_until_its_holder_lets_go() {
+    fn a_role_is_claimed_once_until_its_holder_lets_go() {
         let id = format!("claim-{}", std::process::id());
-        let Claim::Ours(first) = claim_rig_id(&id).unwrap() else {
-            panic!("a fresh id is free");
+        let Claim::Ours(first) = claim(&id, Role::Station).unwrap() else {
+            panic!("a fresh role is free");
         };
-        let Claim::Theirs(holder) = claim_rig_id(&id).unwrap() else {
-            panic!("a held id is refused");
+        let Claim::Theirs(holder) = claim(&id, Role::Station).unwrap() else {
+            panic!("a held role is refused");
         };
         assert_eq!(holder, Some(std::process::id() as i32));
+        let taken = hold(&id, Role::Station).err().unwrap().to_string();
+        assert!(
+            taken.starts_with(&format!(
+                "rig `{id}` already has a station (pid {})",
+                std::process::id()
+            )),
+            "{taken}"
+        );
+        let launcher = hold(&id, Role::Launcher).unwrap();
         drop(first);
-        assert!(matches!(claim_rig_id(&id).unwrap(), Claim::Ours(_)));
-        let _ = std::fs::remove_file(lock_path(&id).unwrap());
+        assert!(matches!(claim(&id, Role::Station).unwrap(), Claim::Ours(_)));
+        drop(launcher);
+        for role in [Role::Station, Role::Launcher] {
+            let _ = std::fs::remove_file(lock_path(&id, role).unwrap());
+        }
     }
 
     /// A lossless publisher's backpressure handler tells the viewer's queue (dropped when full)
