@@ -105,7 +105,9 @@ struct Ports {
 }
 
 /// Runs the station until `opts.ticks` ticks are done or `shutdown` is requested. The backend
-/// is in its safe state when this returns, whatever the outcome.
+/// is in its safe state when this returns, whatever the outcome. The caller holds the rig's
+/// station part ([`crate::bus::hold`]) from before it opens its hardware, so that a second
+/// station of the id never touches the actuator.
 pub fn run(
     bus: &Bus,
     backend: &mut dyn Backend,
