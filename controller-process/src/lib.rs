@@ -3,7 +3,7 @@
 //!
 //! - [`law`]: the near input-output linearizing law (Eq 15 with physics.md §2-3) and a P law;
 //! - [`gains`]: pole placement for Eq 14;
-//! - [`reference`]: x_d(t) with analytic derivatives up to the jerk;
+//! - [`reference`](mod@reference): x_d(t) with analytic derivatives up to the jerk;
 //! - [`estimator`]: velocity from LVDT and accelerometer;
 //! - [`closed_loop`]: plant and law stepped together, tick by tick.
 

@@ -1,6 +1,6 @@
 //! The fixed-layout samples that stages exchange (DESIGN §3).
 //!
-//! Every message is declared once through [`message!`], which also yields its field list: the
+//! Every message is declared once through the `message!` macro, which also yields its field list: the
 //! layout fingerprint, the recorder's columns (`topic.field`) and the CSV header all come from
 //! that one list, so a field added here shows up everywhere with the same name.
 
