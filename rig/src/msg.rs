@@ -1,8 +1,8 @@
 //! The fixed-layout samples that stages exchange (DESIGN §3).
 //!
-//! Every message is declared once through the `message!` macro, which also yields its field list: the
-//! layout fingerprint, the recorder's columns (`topic.field`) and the CSV header all come from
-//! that one list, so a field added here shows up everywhere with the same name.
+//! Every message is declared once through the `message!` macro, which also yields its field
+//! list: the layout fingerprint, the recorder's columns (`topic.field`) and the CSV header all
+//! come from that one list, so a field added here shows up everywhere with the same name.
 
 use iceoryx2::prelude::ZeroCopySend;
 
