@@ -223,6 +223,15 @@ fn from_bytes<T: Copy + Default>(b: &[u8]) -> T {
     v
 }
 
+/// A duration flag: a finite number above 0.
+fn positive(flag: &str, value: f64) -> Result<(), Failure> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(Failure::Usage(format!("{flag} {value}: must be > 0")))
+    }
+}
+
 pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     if !(args.rate.is_finite() && args.rate >= 10.0 && args.rate <= 50_000.0) {
         return Err(Failure::Usage(format!(
@@ -230,12 +239,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             args.rate
         )));
     }
-    if !(args.seconds.is_finite() && args.seconds > 0.0) {
-        return Err(Failure::Usage(format!(
-            "--seconds {}: must be > 0",
-            args.seconds
-        )));
-    }
+    positive("--seconds", args.seconds)?;
     let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
     let run = || -> anyhow::Result<Report> {
         let tmp = std::env::temp_dir().join(format!("eha-bench-{}", std::process::id()));
@@ -496,12 +500,7 @@ struct UdpReport {
 
 /// `eha bench udp`: one real-time run of the hardware path, without recorder or viewer.
 pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
-    if !(args.seconds.is_finite() && args.seconds > 0.0) {
-        return Err(Failure::Usage(format!(
-            "--seconds {}: must be > 0",
-            args.seconds
-        )));
-    }
+    positive("--seconds", args.seconds)?;
     let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
     if !rig.station.io.emulated_daq {
         return Err(Failure::Usage(format!(
@@ -591,12 +590,7 @@ struct SoakBench {
 const SOAK_WARM_UP: Duration = Duration::from_secs(10);
 
 pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
-    if !(args.minutes.is_finite() && args.minutes > 0.0) {
-        return Err(Failure::Usage(format!(
-            "--minutes {}: must be > 0",
-            args.minutes
-        )));
-    }
+    positive("--minutes", args.minutes)?;
     let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
     let run = || -> anyhow::Result<SoakBench> {
         let dir = std::env::temp_dir().join(format!("eha-bench-soak-{}", std::process::id()));

@@ -5,9 +5,9 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use arrow::array::{Array, ArrowPrimitiveType, Float64Array, PrimitiveArray};
+use arrow::array::{Array, ArrowPrimitiveType, PrimitiveArray};
 use arrow::datatypes::SchemaRef;
-use arrow::datatypes::{UInt32Type, UInt64Type};
+use arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
 use arrow::record_batch::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -235,32 +235,8 @@ pub fn read_log(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
 
 /// One Float64 column over all batches; nulls become NaN.
 pub fn column_f64(batches: &[RecordBatch], name: &str, origin: &str) -> Result<Vec<f64>, LogError> {
-    let mut out = Vec::new();
-    for b in batches {
-        let col = b
-            .column_by_name(name)
-            .ok_or_else(|| LogError::MissingColumn {
-                path: origin.into(),
-                column: name.into(),
-            })?;
-        let arr =
-            col.as_any()
-                .downcast_ref::<Float64Array>()
-                .ok_or_else(|| LogError::ColumnType {
-                    path: origin.into(),
-                    column: name.into(),
-                    found: col.data_type().to_string(),
-                    expected: "Float64".into(),
-                })?;
-        out.extend((0..arr.len()).map(|i| {
-            if arr.is_null(i) {
-                f64::NAN
-            } else {
-                arr.value(i)
-            }
-        }));
-    }
-    Ok(out)
+    let values = primitive_column::<Float64Type>(batches, name, origin)?;
+    Ok(values.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
 }
 
 /// One UInt64 column over all batches; nulls become `None`.
