@@ -189,6 +189,43 @@ fn killed_controller_trips_the_station_and_stops_the_rig() {
     assert!(pids_with(&[&dir.display().to_string()]).is_empty());
 }
 
+/// kill -9 of the station: the rig stops and says why; the summary takes the run's length
+/// from the log, and leaves what only the station knew (round trip, misses, trips) unknown
+/// instead of reading its missing report as zeros.
+#[test]
+fn killed_station_stops_the_rig_and_its_numbers_are_unknown() {
+    let _one = exclusive();
+    let w = World::new("killst");
+    let o = w.up_killing(
+        "run",
+        &[
+            "--lockstep",
+            "--duration",
+            "600",
+            "--set",
+            "viewer.mode=off",
+        ],
+        "plant",
+        after(Duration::from_millis(300)),
+    );
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the station stopped (killed by signal 9)"),
+        "{err}"
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("the station left no report"), "{out}");
+    let s = summary(&w.out("run"));
+    let ticks = s["ticks"].as_u64().unwrap();
+    assert!(ticks > 0 && ticks < 3_000_000, "{s}");
+    assert_eq!(s["recorded_rows"], ticks, "{s}");
+    assert_eq!(s["seq_gaps"], 0, "{s}");
+    for unknown in ["rtt_ns", "deadline_misses", "trips", "fault"] {
+        assert!(s[unknown].is_null(), "{unknown}: {s}");
+    }
+}
+
 /// With `on-failure`, the launcher restarts the controller and the run goes on to its end;
 /// the station stays in its safe state (a trip latches).
 #[test]
@@ -285,6 +322,14 @@ fn bad_input_exits_2_with_one_line() {
         ),
         (vec!["up".into(), "--duration=-1".into()], "duration"),
         (vec!["plant".into(), negative], "actuator.a_p"),
+        (
+            vec![
+                "up".into(),
+                "--set".into(),
+                "process.plant.restart=on-failure".into(),
+            ],
+            "process.plant.restart",
+        ),
     ];
     for (args, needle) in cases {
         let mut cmd = w.command();

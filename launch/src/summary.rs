@@ -37,10 +37,12 @@ pub struct Summary {
     pub mode: String,
     /// Ticks of the station with no row in the log.
     pub seq_gaps: u64,
-    pub deadline_misses: u64,
-    pub trips: u32,
-    pub fault: String,
-    pub rtt_ns: Rtt,
+    /// These four come from the station's report; `null` when the station left none (it was
+    /// killed), and `ticks` is then the last logged tick + 1.
+    pub deadline_misses: Option<u64>,
+    pub trips: Option<u32>,
+    pub fault: Option<String>,
+    pub rtt_ns: Option<Rtt>,
     pub tracking_error_m: Option<PeakRms>,
     pub current_a: Option<Peak>,
     pub recorded_rows: u64,
@@ -69,28 +71,32 @@ pub fn build(
     lockstep: bool,
     wall: Duration,
 ) -> anyhow::Result<Summary> {
-    let station: StationReport = read(&out.join("station.json"))?.unwrap_or_default();
+    let station: Option<StationReport> = read(&out.join("station.json"))?;
     let recorder: Option<RecorderReport> = read(&out.join("recorder.json"))?;
-    let q = station.rtt_ns;
+    let ticks = match (&station, &recorder) {
+        (Some(st), _) => st.ticks,
+        (None, Some(r)) => r.last_seq.map_or(0, |l| l + 1),
+        (None, None) => 0,
+    };
     let summary = Summary {
         rig_id: rig.rig.id.clone(),
-        ticks: station.ticks,
-        duration_s: station.ticks as f64 * rig.rig.ts,
+        ticks,
+        duration_s: ticks as f64 * rig.rig.ts,
         mode: if lockstep { "lockstep" } else { "realtime" }.into(),
         // Ticks with no row: the recorder's own count sees only the gaps between the rows it
         // got, not a head or tail it never received.
         seq_gaps: recorder
             .as_ref()
-            .map_or(0, |r| r.seq_gaps.max(station.ticks.saturating_sub(r.rows))),
-        deadline_misses: station.deadline_misses,
-        trips: station.trips,
-        fault: station.fault.clone(),
-        rtt_ns: Rtt {
-            p50: q.p50,
-            p99: q.p99,
-            p999: q.p999,
-            max: q.max,
-        },
+            .map_or(0, |r| r.seq_gaps.max(ticks.saturating_sub(r.rows))),
+        deadline_misses: station.as_ref().map(|st| st.deadline_misses),
+        trips: station.as_ref().map(|st| st.trips),
+        fault: station.as_ref().map(|st| st.fault.clone()),
+        rtt_ns: station.as_ref().map(|st| Rtt {
+            p50: st.rtt_ns.p50,
+            p99: st.rtt_ns.p99,
+            p999: st.rtt_ns.p999,
+            max: st.rtt_ns.max,
+        }),
         tracking_error_m: recorder.as_ref().map(|r| PeakRms {
             peak: r.peak_error_m,
             rms: r.rms_error_m,
@@ -132,25 +138,29 @@ pub fn print(s: &Summary, out: &Path) {
             i.peak * 1e3
         );
     }
-    println!(
-        "  round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
-        s.rtt_ns.p50 as f64 / 1e3,
-        s.rtt_ns.p99 as f64 / 1e3,
-        s.rtt_ns.p999 as f64 / 1e3,
-        s.rtt_ns.max as f64 / 1e3
-    );
-    println!(
-        "  deadline misses {}, trips {}{}, recorded rows {}, seq gaps {}",
-        s.deadline_misses,
-        s.trips,
-        if s.trips > 0 {
-            format!(" ({})", s.fault)
-        } else {
-            String::new()
-        },
-        s.recorded_rows,
-        s.seq_gaps
-    );
+    match (&s.rtt_ns, s.deadline_misses, s.trips) {
+        (Some(q), Some(misses), Some(trips)) => {
+            println!(
+                "  round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+                q.p50 as f64 / 1e3,
+                q.p99 as f64 / 1e3,
+                q.p999 as f64 / 1e3,
+                q.max as f64 / 1e3
+            );
+            let fault = match (&s.fault, trips) {
+                (Some(f), 1..) => format!(" ({f})"),
+                _ => String::new(),
+            };
+            println!(
+                "  deadline misses {misses}, trips {trips}{fault}, recorded rows {}, seq gaps {}",
+                s.recorded_rows, s.seq_gaps
+            );
+        }
+        _ => println!(
+            "  the station left no report: ticks up to the last logged one; round trip, deadline misses and trips not known; recorded rows {}, seq gaps {}",
+            s.recorded_rows, s.seq_gaps
+        ),
+    }
     if let Some(f) = &s.recorder_fault {
         println!("  recorder fault: {f}");
     }
@@ -161,14 +171,19 @@ pub fn print(s: &Summary, out: &Path) {
 mod tests {
     use super::*;
 
-    fn build_from(station: &StationReport, recorder: &RecorderReport) -> Summary {
-        let dir = std::env::temp_dir().join(format!("eha-summary-{}", std::process::id()));
+    fn build_from(station: Option<&StationReport>, recorder: &RecorderReport) -> Summary {
+        // One folder per call: the tests run in parallel.
+        static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("eha-summary-{}-{n}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(
-            dir.join("station.json"),
-            serde_json::to_string(station).unwrap(),
-        )
-        .unwrap();
+        if let Some(station) = station {
+            std::fs::write(
+                dir.join("station.json"),
+                serde_json::to_string(station).unwrap(),
+            )
+            .unwrap();
+        }
         std::fs::write(
             dir.join("recorder.json"),
             serde_json::to_string(recorder).unwrap(),
@@ -198,18 +213,40 @@ mod tests {
             rows: 100,
             ..Default::default()
         };
-        assert_eq!(build_from(&station, &all).seq_gaps, 0);
+        assert_eq!(build_from(Some(&station), &all).seq_gaps, 0);
         let tail_lost = RecorderReport {
             rows: 90,
             last_seq: Some(89),
             ..Default::default()
         };
-        assert_eq!(build_from(&station, &tail_lost).seq_gaps, 10);
+        assert_eq!(build_from(Some(&station), &tail_lost).seq_gaps, 10);
         let gap_inside = RecorderReport {
             rows: 97,
             seq_gaps: 3,
             ..Default::default()
         };
-        assert_eq!(build_from(&station, &gap_inside).seq_gaps, 3);
+        assert_eq!(build_from(Some(&station), &gap_inside).seq_gaps, 3);
+    }
+
+    /// A killed station writes no report: its numbers are unknown, not zero, and the log
+    /// still says how far the run got.
+    #[test]
+    fn a_station_without_a_report_is_not_read_as_zeros() {
+        let log = RecorderReport {
+            rows: 7110,
+            first_seq: Some(0),
+            last_seq: Some(7112),
+            seq_gaps: 3,
+            ..Default::default()
+        };
+        let s = build_from(None, &log);
+        assert_eq!((s.ticks, s.seq_gaps, s.recorded_rows), (7113, 3, 7110));
+        assert_eq!((s.deadline_misses, s.trips), (None, None));
+        assert!(s.rtt_ns.is_none() && s.fault.is_none());
+        let json = serde_json::to_value(&s).unwrap();
+        assert!(
+            json["trips"].is_null() && json["rtt_ns"].is_null(),
+            "{json}"
+        );
     }
 }

@@ -304,8 +304,8 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
         println!("  {hint}");
     }
     let mut problems = failures;
-    if summary.trips > 0 {
-        problems.push(format!("the station tripped ({})", summary.fault));
+    if let (Some(1..), Some(fault)) = (summary.trips, &summary.fault) {
+        problems.push(format!("the station tripped ({fault})"));
     }
     if let Some(f) = &summary.recorder_fault {
         problems.push(format!("the log is incomplete: {f}"));

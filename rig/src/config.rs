@@ -1144,6 +1144,15 @@ impl ProcessConfig {
         if !(self.backoff.is_finite() && self.backoff >= 0.0) {
             return Err(err("backoff", self.backoff, ">= 0 s"));
         }
+        // A restarted station would start a new plant, or a new DAQ session, at tick 0 in the
+        // middle of a run's log.
+        if ["plant", "io"].contains(&stage) && self.restart == RestartPolicy::OnFailure {
+            return Err(err(
+                "restart",
+                f64::NAN,
+                "\"never\": the station is the run's clock, and the run ends with it",
+            ));
+        }
         Ok(())
     }
 }
