@@ -226,6 +226,48 @@ fn killed_station_stops_the_rig_and_its_numbers_are_unknown() {
     }
 }
 
+/// kill -9 of the recorder: the rig stops and says why; the summary's recorded rows are those
+/// of the log files the recorder closed, and the ticks after them are gaps.
+#[test]
+fn killed_recorder_leaves_its_closed_files_counted() {
+    let _one = exclusive();
+    let w = World::new("killrec");
+    let args = [
+        "--lockstep",
+        "--duration",
+        "600",
+        "--set",
+        "viewer.mode=off",
+        "--set",
+        "recorder.max_file_seconds=0.2",
+        "--set",
+        "recorder.batch_rows=1000",
+    ];
+    let o = w.up_killing("run", &args, "recorder", after(Duration::from_millis(300)));
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("stage recorder died (killed by signal 9)"),
+        "{err}"
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("the recorder left no report"), "{out}");
+    let dir = w.out("run");
+    let readable: u64 = eha_recorder::log::log_files(&dir)
+        .unwrap()
+        .iter()
+        .filter_map(|f| read_log(f).ok())
+        .flatten()
+        .map(|b| b.num_rows() as u64)
+        .sum();
+    let s = summary(&dir);
+    let ticks = s["ticks"].as_u64().unwrap();
+    assert!(readable > 0, "{s}");
+    assert_eq!(s["recorded_rows"], readable, "{s}");
+    assert_eq!(s["seq_gaps"], ticks - readable, "{s}");
+    assert!(s["tracking_error_m"].is_null(), "{s}");
+}
+
 /// With `on-failure`, the launcher restarts the controller and the run goes on to its end;
 /// the station stays in its safe state (a trip latches).
 #[test]

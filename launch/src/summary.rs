@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use eha_recorder::RecorderReport;
+use eha_recorder::log::LogExtent;
 use eha_rig::RigFile;
 use eha_rig::station::StationReport;
 use serde::Serialize;
@@ -46,6 +47,10 @@ pub struct Summary {
     pub tracking_error_m: Option<PeakRms>,
     pub current_a: Option<Peak>,
     pub recorded_rows: u64,
+    /// The recorder left no report (it was killed): `recorded_rows` counts the rows of the
+    /// log files it closed, and the tracking error is not known.
+    #[serde(skip)]
+    pub recorder_died: bool,
     /// Why the recorder stopped writing (a full disk), if it did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recorder_fault: Option<String>,
@@ -73,9 +78,18 @@ pub fn build(
 ) -> anyhow::Result<Summary> {
     let station: Option<StationReport> = read(&out.join("station.json"))?;
     let recorder: Option<RecorderReport> = read(&out.join("recorder.json"))?;
-    let ticks = match (&station, &recorder) {
+    // A recorder that died left no report: what its closed files hold is what was recorded.
+    let logged = match (&recorder, rig.recorder.enabled) {
+        (Some(r), _) => Some(LogExtent {
+            rows: r.rows,
+            last_seq: r.last_seq,
+        }),
+        (None, true) => Some(eha_recorder::log::extent(out)?),
+        (None, false) => None,
+    };
+    let ticks = match (&station, &logged) {
         (Some(st), _) => st.ticks,
-        (None, Some(r)) => r.last_seq.map_or(0, |l| l + 1),
+        (None, Some(l)) => l.last_seq.map_or(0, |l| l + 1),
         (None, None) => 0,
     };
     let summary = Summary {
@@ -85,9 +99,10 @@ pub fn build(
         mode: if lockstep { "lockstep" } else { "realtime" }.into(),
         // Ticks with no row: the recorder's own count sees only the gaps between the rows it
         // got, not a head or tail it never received.
-        seq_gaps: recorder
-            .as_ref()
-            .map_or(0, |r| r.seq_gaps.max(ticks.saturating_sub(r.rows))),
+        seq_gaps: logged.as_ref().map_or(0, |l| {
+            let between = recorder.as_ref().map_or(0, |r| r.seq_gaps);
+            between.max(ticks.saturating_sub(l.rows))
+        }),
         deadline_misses: station.as_ref().map(|st| st.deadline_misses),
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
@@ -104,7 +119,8 @@ pub fn build(
         current_a: recorder.as_ref().map(|r| Peak {
             peak: r.peak_current_a,
         }),
-        recorded_rows: recorder.as_ref().map_or(0, |r| r.rows),
+        recorded_rows: logged.as_ref().map_or(0, |l| l.rows),
+        recorder_died: rig.recorder.enabled && recorder.is_none(),
         recorder_fault: recorder.as_ref().and_then(|r| {
             r.fault.as_ref().map(|f| {
                 format!(
@@ -160,6 +176,11 @@ pub fn print(s: &Summary, out: &Path) {
             "  the station left no report: ticks up to the last logged one; round trip, deadline misses and trips not known; recorded rows {}, seq gaps {}",
             s.recorded_rows, s.seq_gaps
         ),
+    }
+    if s.recorder_died {
+        println!(
+            "  the recorder left no report: recorded rows are those of the log files it closed"
+        );
     }
     if let Some(f) = &s.recorder_fault {
         println!("  recorder fault: {f}");

@@ -216,6 +216,45 @@ pub fn read_file(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
         })
 }
 
+/// What the readable log files of a run folder hold, from their footers alone: for a run whose
+/// recorder died before it wrote its report. A file without a footer (the one its recorder
+/// was writing) holds nothing readable and counts for nothing.
+#[derive(Debug, Default, PartialEq)]
+pub struct LogExtent {
+    pub rows: u64,
+    /// The largest `sensor.seq` (from the row groups' statistics).
+    pub last_seq: Option<u64>,
+}
+
+pub fn extent(dir: &Path) -> Result<LogExtent, LogError> {
+    use parquet::file::statistics::Statistics;
+    let mut out = LogExtent::default();
+    for path in log_files(dir)? {
+        let file = File::open(&path).map_err(io(&path))?;
+        let Ok(builder) = ParquetRecordBatchReaderBuilder::try_new(file) else {
+            continue;
+        };
+        let meta = builder.metadata();
+        out.rows += meta.file_metadata().num_rows().max(0) as u64;
+        let seq = meta
+            .file_metadata()
+            .schema_descr()
+            .columns()
+            .iter()
+            .position(|c| c.name() == "sensor.seq");
+        for rg in meta.row_groups() {
+            if let Some(Statistics::Int64(st)) = seq.and_then(|i| rg.column(i).statistics())
+                && let Some(&max) = st.max_opt()
+            {
+                // A UInt64 column is stored as INT64 bits.
+                let max = max as u64;
+                out.last_seq = Some(out.last_seq.map_or(max, |l| l.max(max)));
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// All batches of a run folder (or a single log file), in order.
 pub fn read_log(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
     let files = if path.is_dir() {
@@ -329,6 +368,43 @@ mod tests {
             vec![dir.join("log-00001.parquet")]
         );
         assert_eq!(read_log(&dir).unwrap()[0].num_rows(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// The extent of a folder whose recorder died: the closed files' rows and last tick, from
+    /// their footers; the file it was writing counts for nothing.
+    #[test]
+    fn the_extent_counts_the_closed_files_only() {
+        let dir = std::env::temp_dir().join(format!("eha-log-extent-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let rows = |seqs: std::ops::Range<u64>| {
+            let mut batch = crate::table::Batch::new(64);
+            for seq in seqs {
+                batch.push(&crate::table::Row {
+                    seq,
+                    sensor: Some(eha_rig::SensorSample {
+                        seq,
+                        ..Default::default()
+                    }),
+                    ..Default::default()
+                });
+            }
+            batch.take().unwrap()
+        };
+        // A file closes at 64 rows.
+        let mut writer = RotatingWriter::new(&dir, crate::table::schema(), 1 << 30, 64).unwrap();
+        writer.write(&rows(0..40)).unwrap();
+        writer.write(&rows(40..64)).unwrap();
+        writer.write(&rows(64..100)).unwrap();
+        drop(writer); // killed while the second file was open
+        assert_eq!(log_files(&dir).unwrap().len(), 2);
+        assert_eq!(
+            extent(&dir).unwrap(),
+            LogExtent {
+                rows: 64,
+                last_seq: Some(63)
+            }
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
