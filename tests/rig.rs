@@ -326,6 +326,39 @@ fn a_new_run_starts_after_every_stage_was_killed() {
     assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
 }
 
+/// kill -9 of the launcher: its stages are told by the kernel and stop gracefully, each with
+/// its report, and the log closes readable. (The kernel may signal a stage more than once
+/// while the launcher's threads die; a second SIGTERM would have ended the station and the
+/// recorder on the spot.)
+#[test]
+fn a_killed_launchers_stages_stop_gracefully() {
+    let _one = exclusive();
+    let w = World::new("killlaunch");
+    let child = w.spawn_up("run", &["--duration", "30"]);
+    let dir = w.out("run");
+    w.wait_running(&w.rig_id());
+    std::thread::sleep(Duration::from_millis(500));
+    kill(child.id() as i32, libc::SIGKILL);
+    let _ = child.wait_with_output();
+    let t0 = std::time::Instant::now();
+    while !pids_with(&[&dir.display().to_string()]).is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "stages still run");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    for report in ["station.json", "controller.json", "recorder.json"] {
+        assert!(dir.join(report).exists(), "no {report}");
+    }
+    let recorder: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("recorder.json")).unwrap()).unwrap();
+    let rows: u64 = read_log(&dir)
+        .unwrap()
+        .iter()
+        .map(|b| b.num_rows() as u64)
+        .sum();
+    assert!(rows > 0);
+    assert_eq!(recorder["rows"], rows);
+}
+
 /// Bad rig files and flags: exit code 2, one line naming the key or flag, nothing started.
 #[test]
 fn bad_input_exits_2_with_one_line() {

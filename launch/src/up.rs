@@ -90,13 +90,15 @@ impl Launcher {
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
         // Own process group: a Ctrl-C in the terminal reaches only the launcher, which stops
-        // the stages in order. If the launcher itself dies, the kernel sends SIGTERM to its
-        // stages (PR_SET_PDEATHSIG), so none is left running.
+        // the stages in order. If the launcher itself dies, the kernel signals its stages
+        // (PR_SET_PDEATHSIG), so none is left running and each stops gracefully. Not SIGTERM:
+        // the kernel may send it more than once, and a second SIGTERM ends a stage at once.
         cmd.process_group(0);
         // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
         unsafe {
             cmd.pre_exec(|| {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                let signal = eha_rig::shutdown::PARENT_GONE as libc::c_ulong;
+                if libc::prctl(libc::PR_SET_PDEATHSIG, signal) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
                 Ok(())
