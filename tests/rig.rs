@@ -481,8 +481,8 @@ fn sigint_is_a_graceful_stop() {
 
 /// Two `eha up` of one rig id started in the same instant: one runs the rig (every tick
 /// recorded, nothing of the other in its log) and the other is refused before it creates
-/// anything. Both pass a check of live stages at that instant; only the id's lock tells them
-/// apart.
+/// anything. Both find the id's station and controller free at that instant; only the
+/// launcher's lock tells them apart.
 #[test]
 fn two_rigs_of_one_id_started_at_once_run_one() {
     let _one = exclusive();
