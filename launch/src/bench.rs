@@ -675,14 +675,7 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
         "  {:.1} min, {} ticks: seq gaps {}, deadline misses {}, trips {}",
         report.minutes, report.ticks, report.seq_gaps, report.deadline_misses, report.trips
     );
-    let q = &report.rtt_ns;
-    println!(
-        "  round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
-        q.p50 as f64 / 1e3,
-        q.p99 as f64 / 1e3,
-        q.p999 as f64 / 1e3,
-        q.max as f64 / 1e3
-    );
+    println!("  {}", crate::summary::Rtt::from(report.rtt_ns).line());
     for (bound, count) in &report.rtt_histogram {
         println!("    < {:>9.1} µs: {count}", *bound as f64 / 1e3);
     }

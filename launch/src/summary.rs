@@ -9,6 +9,7 @@ use eha_recorder::RecorderReport;
 use eha_recorder::log::LogExtent;
 use eha_rig::RigFile;
 use eha_rig::station::StationReport;
+use eha_rig::stats::Quantiles;
 use serde::Serialize;
 
 #[derive(Debug, Serialize)]
@@ -17,6 +18,30 @@ pub struct Rtt {
     pub p99: u64,
     pub p999: u64,
     pub max: u64,
+}
+
+impl From<Quantiles> for Rtt {
+    fn from(q: Quantiles) -> Self {
+        Self {
+            p50: q.p50,
+            p99: q.p99,
+            p999: q.p999,
+            max: q.max,
+        }
+    }
+}
+
+impl Rtt {
+    /// The printed line, in µs.
+    pub fn line(&self) -> String {
+        format!(
+            "round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+            self.p50 as f64 / 1e3,
+            self.p99 as f64 / 1e3,
+            self.p999 as f64 / 1e3,
+            self.max as f64 / 1e3
+        )
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -106,12 +131,7 @@ pub fn build(
         deadline_misses: station.as_ref().map(|st| st.deadline_misses),
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
-        rtt_ns: station.as_ref().map(|st| Rtt {
-            p50: st.rtt_ns.p50,
-            p99: st.rtt_ns.p99,
-            p999: st.rtt_ns.p999,
-            max: st.rtt_ns.max,
-        }),
+        rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
         tracking_error_m: recorder.as_ref().map(|r| PeakRms {
             peak: r.peak_error_m,
             rms: r.rms_error_m,
@@ -156,13 +176,7 @@ pub fn print(s: &Summary, out: &Path) {
     }
     match (&s.rtt_ns, s.deadline_misses, s.trips) {
         (Some(q), Some(misses), Some(trips)) => {
-            println!(
-                "  round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
-                q.p50 as f64 / 1e3,
-                q.p99 as f64 / 1e3,
-                q.p999 as f64 / 1e3,
-                q.max as f64 / 1e3
-            );
+            println!("  {}", q.line());
             let fault = match (&s.fault, trips) {
                 (Some(f), 1..) => format!(" ({f})"),
                 _ => String::new(),

@@ -49,7 +49,7 @@ pub enum BusError {
         theirs: String,
     },
     // Not `source`: the message already says it, and the launcher prints a cause chain.
-    #[error("rig-id lock {path}: {cause}")]
+    #[error("rig lock {path}: {cause}")]
     Lock { path: String, cause: std::io::Error },
     #[error(
         "rig `{rig_id}` already has a {role} ({holder}): stop that one first, or give this one another --rig-id"

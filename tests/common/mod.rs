@@ -150,7 +150,7 @@ impl World {
 }
 
 impl World {
-    /// Removes the shared-memory files of this world's prefix, and the rig-id locks beside
+    /// Removes the shared-memory files of this world's prefix, and the rig's lock files beside
     /// iceoryx2's own files.
     pub fn clean(&self) {
         for dir in ["/dev/shm", "/tmp/iceoryx2"] {
