@@ -302,7 +302,8 @@ fn killed_controller_is_restarted_by_policy() {
     assert!(trip > 0);
 }
 
-/// After a kill -9 of every stage, the next `eha up` starts cleanly.
+/// After a kill -9 of every stage, `eha clean` removes what they left (and the rig's lock
+/// files, which no one holds any more), and the next `eha up` starts cleanly.
 #[test]
 fn a_new_run_starts_after_every_stage_was_killed() {
     let _one = exclusive();
@@ -319,6 +320,12 @@ fn a_new_run_starts_after_every_stage_was_killed() {
     }
     let o = child.wait_with_output().unwrap();
     assert_ne!(o.status.code(), Some(0));
+    assert_eq!(w.locks().len(), 3, "{:?}", w.locks());
+    let o = w.command().arg("clean").output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("removed 3 rig lock file(s)"), "{out}");
+    assert!(w.locks().is_empty(), "{:?}", w.locks());
     let o = w.up("second", &["--lockstep", "--duration", "1"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let s = summary(&w.out("second"));

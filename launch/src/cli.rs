@@ -24,7 +24,7 @@ pub enum Cmd {
     Up(UpArgs),
     /// Validate a rig file and print what it describes.
     Check(RigArgs),
-    /// Remove iceoryx2 resources left behind by processes that died.
+    /// Remove iceoryx2 resources left behind by processes that died, and unheld rig lock files.
     Clean,
     /// The paper's robustness study: every case, a table, the claims, the figures.
     Study(StudyArgs),

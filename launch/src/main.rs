@@ -113,6 +113,8 @@ fn clean() -> Result<(), Failure> {
     let (cleaned, failed) =
         eha_rig::bus::clean_dead_nodes().map_err(|e| Failure::Runtime(e.into()))?;
     println!("removed the resources of {cleaned} dead node(s); {failed} could not be removed");
+    let locks = eha_rig::bus::remove_free_locks().map_err(|e| Failure::Runtime(e.into()))?;
+    println!("removed {locks} rig lock file(s) that no process holds");
     if failed > 0 {
         return Err(Failure::Failed(format!(
             "{failed} dead node(s) could not be cleaned (permissions?)"

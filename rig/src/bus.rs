@@ -540,9 +540,9 @@ impl Role {
 
 /// A role of a rig id held for as long as this process lives: an exclusive `flock` on
 /// `<iceoryx2 root>/<prefix>eha-<rig-id>.<role>.lock`. The kernel drops it when the process
-/// ends, however it ends, so a killed stage leaves nothing to clean; the file (never removed,
-/// so that two claimants always lock the same inode) keeps the holder's pid for the one
-/// refused.
+/// ends, however it ends, so a killed stage leaves nothing held; the file keeps the holder's
+/// pid for the one refused. `eha clean` removes the files nobody holds
+/// ([`remove_free_locks`]); a claim counts only once its lock is on the file the path names.
 pub struct RoleLock {
     _file: std::fs::File,
 }
@@ -565,9 +565,12 @@ fn lock_path(rig_id: &str, role: Role) -> Result<std::path::PathBuf, BusError> {
     )))
 }
 
+/// Brief holds by others (a cleaner, a launcher's probe) are waited out this many times, 1 ms
+/// apart, before a held role is reported as taken.
+const CLAIM_TRIES: u32 = 5;
+
 pub fn claim(rig_id: &str, role: Role) -> Result<Claim, BusError> {
     use std::io::{Read, Seek, Write};
-    use std::os::fd::AsRawFd;
     use std::os::unix::fs::DirBuilderExt;
     let path = lock_path(rig_id, role)?;
     let io = |cause| BusError::Lock {
@@ -582,27 +585,100 @@ pub fn claim(rig_id: &str, role: Role) -> Result<Claim, BusError> {
             .create(dir)
             .map_err(io)?;
     }
-    let mut file = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .map_err(io)?;
-    // SAFETY: flock on a descriptor this function owns.
-    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-        let e = std::io::Error::last_os_error();
-        if e.kind() != std::io::ErrorKind::WouldBlock {
-            return Err(io(e));
+    let mut tries = 0;
+    loop {
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io)?;
+        let locked = try_lock(&file).map_err(io)?;
+        // A cleaner may have removed the file between our open and our lock: then what we
+        // hold (or were refused) is an orphan inode, and the path names another file or none.
+        if !names(&path, &file) {
+            continue;
         }
-        let mut text = String::new();
-        let _ = file.read_to_string(&mut text);
-        return Ok(Claim::Theirs(text.trim().parse().ok()));
+        if locked {
+            file.set_len(0).map_err(io)?;
+            file.rewind().map_err(io)?;
+            write!(file, "{}", std::process::id()).map_err(io)?;
+            return Ok(Claim::Ours(RoleLock { _file: file }));
+        }
+        tries += 1;
+        if tries == CLAIM_TRIES {
+            let mut text = String::new();
+            let _ = file.read_to_string(&mut text);
+            return Ok(Claim::Theirs(text.trim().parse().ok()));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
     }
-    file.set_len(0).map_err(io)?;
-    file.rewind().map_err(io)?;
-    write!(file, "{}", std::process::id()).map_err(io)?;
-    Ok(Claim::Ours(RoleLock { _file: file }))
+}
+
+/// An exclusive `flock` without waiting: `Ok(false)` if another holds it.
+fn try_lock(file: &std::fs::File) -> std::io::Result<bool> {
+    use std::os::fd::AsRawFd;
+    // SAFETY: flock on a descriptor the caller owns.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
+        return Ok(true);
+    }
+    let e = std::io::Error::last_os_error();
+    if e.kind() == std::io::ErrorKind::WouldBlock {
+        Ok(false)
+    } else {
+        Err(e)
+    }
+}
+
+/// Whether `path` still names the open `file`.
+fn names(path: &std::path::Path, file: &std::fs::File) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(path), file.metadata()) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+/// Removes the lock files of this prefix that no process holds (each under its own lock, so
+/// that a holder is never unseated). Returns how many were removed.
+pub fn remove_free_locks() -> Result<usize, BusError> {
+    let config = iox_config()?;
+    let dir = std::path::PathBuf::from(config.global.root_path().to_string());
+    remove_free_locks_in(&dir, &format!("{}eha-", config.global.prefix))
+}
+
+/// [`remove_free_locks`] for the files in `dir` whose names start with `start`.
+fn remove_free_locks_in(dir: &std::path::Path, start: &str) -> Result<usize, BusError> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(cause) => {
+            return Err(BusError::Lock {
+                path: dir.display().to_string(),
+                cause,
+            });
+        }
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(start) && name.ends_with(".lock")) {
+            continue;
+        }
+        let path = entry.path();
+        let Ok(file) = std::fs::File::open(&path) else {
+            continue;
+        };
+        if try_lock(&file).unwrap_or(false)
+            && names(&path, &file)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 /// [`claim`] for a stage: another holder is an error that names it.
@@ -739,6 +815,44 @@ mod tests {
         assert!(matches!(claim(&id, Role::Station).unwrap(), Claim::Ours(_)));
         drop(launcher);
         for role in [Role::Station, Role::Launcher] {
+            let _ = std::fs::remove_file(lock_path(&id, role).unwrap());
+        }
+    }
+
+    /// The cleaner removes the lock files nobody holds and leaves a holder's; a role whose
+    /// file was removed under a claimant's open descriptor is claimed on a new file, so that
+    /// two holders never hold two inodes of one path.
+    #[test]
+    fn free_locks_are_removed_and_held_ones_kept() {
+        let id = format!("clean-{}", std::process::id());
+        let held = hold(&id, Role::Station).unwrap();
+        let free = hold(&id, Role::Controller).unwrap();
+        drop(free);
+        let (station, controller) = (
+            lock_path(&id, Role::Station).unwrap(),
+            lock_path(&id, Role::Controller).unwrap(),
+        );
+        // A claimant that opened the free file before the cleaner removed it.
+        let stale = std::fs::File::open(&controller).unwrap();
+        let dir = station.parent().unwrap();
+        let this_id = format!("{}eha-{id}.", iox_config().unwrap().global.prefix);
+        assert_eq!(remove_free_locks_in(dir, &this_id).unwrap(), 1);
+        assert!(station.exists(), "a held lock's file stays");
+        assert!(!controller.exists(), "a free lock's file goes");
+        assert!(matches!(
+            claim(&id, Role::Station).unwrap(),
+            Claim::Theirs(_)
+        ));
+        // The stale descriptor can lock its orphan inode, but that is not the role.
+        assert!(try_lock(&stale).unwrap());
+        assert!(!names(&controller, &stale));
+        let now = hold(&id, Role::Controller).unwrap();
+        assert!(matches!(
+            claim(&id, Role::Controller).unwrap(),
+            Claim::Theirs(Some(_))
+        ));
+        drop((held, now, stale));
+        for role in [Role::Station, Role::Controller] {
             let _ = std::fs::remove_file(lock_path(&id, role).unwrap());
         }
     }

@@ -150,6 +150,18 @@ impl World {
 }
 
 impl World {
+    /// The rig lock files of this world's prefix in iceoryx2's root folder.
+    pub fn locks(&self) -> Vec<String> {
+        std::fs::read_dir("/tmp/iceoryx2")
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&self.prefix) && n.ends_with(".lock"))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
     /// Removes the shared-memory files of this world's prefix, and the rig's lock files beside
     /// iceoryx2's own files.
     pub fn clean(&self) {
