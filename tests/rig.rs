@@ -486,6 +486,52 @@ fn sigint_is_a_graceful_stop() {
     assert!(pids_with(&[&dir.display().to_string()]).is_empty());
 }
 
+/// A recorder stopped by SIGSTOP in lockstep: the loop waits for it (no row is dropped).
+/// Ctrl-C then still stops the rig in order: the station and the controller give up waiting
+/// and write their reports, and the launcher wakes the recorder to drain and close its log.
+/// Left stopped past the lossless patience, the run stops by itself and names the stall.
+/// (A signal on a loop that waited ended iceoryx2's wait with an error, killing the stage; a
+/// stopped recorder never saw the launcher's SIGTERM; and each send waited 5 s again.)
+#[test]
+fn a_stopped_recorder_pauses_lockstep_and_loses_no_row() {
+    let _one = exclusive();
+    let w = World::new("sigstop");
+    let args = [
+        "--lockstep",
+        "--duration",
+        "600",
+        "--set",
+        "viewer.mode=off",
+    ];
+    for (run, stop_with_sigint) in [("sigint", true), ("stall", false)] {
+        let child = w.spawn_up(run, &args);
+        let dir = w.out(run);
+        let recorder = stage_pid(&dir, "recorder");
+        w.wait_running(&w.rig_id());
+        kill(recorder, libc::SIGSTOP);
+        if stop_with_sigint {
+            // Long enough for iceoryx2's wait for room to reach its sleeping phase.
+            std::thread::sleep(Duration::from_millis(1500));
+            kill(child.id() as i32, libc::SIGINT);
+        }
+        let o = child.wait_with_output().unwrap();
+        let err = stderr(&o);
+        if stop_with_sigint {
+            assert!(o.status.success(), "{err}");
+        } else {
+            assert_eq!(o.status.code(), Some(1), "{err}");
+            assert!(err.contains("made no room in its queue for 5s"), "{err}");
+        }
+        for report in ["station.json", "controller.json", "recorder.json"] {
+            assert!(dir.join(report).exists(), "{run}: no {report}: {err}");
+        }
+        let s = summary(&dir);
+        assert!(s["ticks"].as_u64().unwrap() > 0, "{s}");
+        assert_eq!(s["recorded_rows"], s["ticks"], "{run}: {s}");
+        assert_eq!(s["seq_gaps"], 0, "{run}: {s}");
+    }
+}
+
 /// Two `eha up` of one rig id started in the same instant: one runs the rig (every tick
 /// recorded, nothing of the other in its log) and the other is refused before it creates
 /// anything. Both find the id's station and controller free at that instant; only the

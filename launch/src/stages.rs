@@ -70,6 +70,7 @@ pub fn plant(args: &StageArgs) -> Result<(), Failure> {
     })
     .map_err(|e| Failure::Runtime(e.into()))?;
     write_json(&out_dir(args), "station.json", &report).map_err(Failure::Runtime)?;
+    stopped_itself(&shutdown)?;
     tracing::info!(
         ticks = report.ticks,
         misses = report.deadline_misses,
@@ -102,7 +103,16 @@ pub fn controller(args: &StageArgs) -> Result<(), Failure> {
     if let Some(dir) = &args.out {
         write_json(dir, "controller.json", &report).map_err(Failure::Runtime)?;
     }
-    Ok(())
+    stopped_itself(&shutdown)
+}
+
+/// A stage that stopped in order because it could not go on (its report is written) still
+/// failed.
+fn stopped_itself(shutdown: &Shutdown) -> Result<(), Failure> {
+    match shutdown.failure() {
+        Some(why) => Err(Failure::Failed(why.into())),
+        None => Ok(()),
+    }
 }
 
 /// The controller stage's task: the law, and the rig file its settings come from (a change by
@@ -285,7 +295,8 @@ pub fn io(args: &StageArgs) -> Result<(), Failure> {
         let opts = StationOptions::new(&rig, Some(ticks), args.lockstep);
         let report = station::run(&bus, backend, &opts, &shutdown, || announce_ready("io"))
             .map_err(|e| Failure::Runtime(e.into()))?;
-        write_json(&dir, "station.json", &report).map_err(Failure::Runtime)
+        write_json(&dir, "station.json", &report).map_err(Failure::Runtime)?;
+        stopped_itself(&shutdown)
     };
     match rig.station.io.backend {
         IoBackend::Udp => {

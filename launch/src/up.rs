@@ -159,13 +159,17 @@ fn describe(status: ExitStatus) -> String {
     }
 }
 
-/// SIGTERM, then SIGKILL after `grace`; always reaps.
+/// SIGTERM (and SIGCONT, so that a stage stopped by SIGSTOP or job control can act on it),
+/// then SIGKILL after `grace`; always reaps.
 fn terminate(stage: &mut Stage, grace: Duration) -> Option<ExitStatus> {
     if let Ok(Some(status)) = stage.child.try_wait() {
         return Some(status);
     }
     // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(stage.child.id() as i32, libc::SIGTERM) };
+    unsafe {
+        libc::kill(stage.child.id() as i32, libc::SIGTERM);
+        libc::kill(stage.child.id() as i32, libc::SIGCONT);
+    }
     let t0 = Instant::now();
     while t0.elapsed() < grace {
         if let Ok(Some(status)) = stage.child.try_wait() {

@@ -89,8 +89,11 @@ pub enum Delivery {
     /// Drop the sample for that subscriber (real time: the loop never waits for a logger).
     Lossy,
     /// Wait until a [`Reader::Every`] subscriber makes room (lockstep: the recorder loses no
-    /// sample), but never longer than [`LOSSLESS_PATIENCE`] or past a shutdown request (a dead
-    /// subscriber). [`Reader::BestEffort`] subscribers (the viewer) are never waited for.
+    /// sample). Past a shutdown request (a dead subscriber, a stop) the sample is dropped for
+    /// it. After [`LOSSLESS_PATIENCE`] without room the stage stops itself
+    /// ([`Shutdown::fail`](crate::shutdown::Shutdown::fail)): a run that went on would either
+    /// crawl (each send waiting that long) or lose rows. [`Reader::BestEffort`] subscribers
+    /// (the viewer) are never waited for.
     Lossless(crate::shutdown::Shutdown),
 }
 
@@ -267,10 +270,13 @@ impl Bus {
                 let shutdown = shutdown.clone();
                 let best_effort = BestEffortReaders::new(service.clone());
                 builder.set_backpressure_handler(move |info: &BackpressureInfo| {
-                    let drop = shutdown.requested()
-                        || info.elapsed_time > LOSSLESS_PATIENCE
-                        || best_effort.contains(info.receiver_port_id);
-                    if drop {
+                    if shutdown.requested() || best_effort.contains(info.receiver_port_id) {
+                        BackpressureAction::DiscardData
+                    } else if info.elapsed_time > LOSSLESS_PATIENCE {
+                        shutdown.fail(format!(
+                            "a reader of `{}` made no room in its queue for {LOSSLESS_PATIENCE:?} (a stopped or hung recorder?): lockstep loses no row, so the run stops",
+                            M::TOPIC
+                        ));
                         BackpressureAction::DiscardData
                     } else {
                         std::thread::yield_now();

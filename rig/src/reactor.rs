@@ -70,6 +70,7 @@ pub fn run(
     on_ready: impl FnOnce(),
     task: &mut impl Task,
 ) -> Result<ReactorReport, BusError> {
+    let _shield = crate::shutdown::shield().ok();
     let sensor = bus.subscriber::<SensorSample>(4, true, Reader::Every)?;
     let command = bus.publisher::<CommandSample>(false, delivery)?;
     let telemetry = bus.publisher::<TelemetrySample>(false, delivery)?;

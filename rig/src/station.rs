@@ -127,6 +127,7 @@ fn run_inner(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<StationReport, BusError> {
+    let _shield = crate::shutdown::shield().ok();
     let delivery = Delivery::for_mode(opts.lockstep, shutdown);
     let ports = Ports {
         sensor: bus.publisher::<SensorSample>(true, &delivery)?,
@@ -206,7 +207,7 @@ fn run_inner(
             break;
         }
         if shutdown.requested() {
-            report.stopped_by_signal = true;
+            report.stopped_by_signal = shutdown.failure().is_none();
             break;
         }
         let t_tick = t0 + seq * ts;
