@@ -510,6 +510,30 @@ fn a_stopped_recorder_pauses_lockstep_and_loses_no_row() {
         w.wait_running(&w.rig_id());
         kill(recorder, libc::SIGSTOP);
         if stop_with_sigint {
+            // `eha status` tells a suspended stage from a running one.
+            let row = format!("recorder {recorder} stopped");
+            let t0 = std::time::Instant::now();
+            loop {
+                let o = w
+                    .command()
+                    .args(["status", "--rig-id", &w.rig_id()])
+                    .output()
+                    .unwrap();
+                let text = String::from_utf8_lossy(&o.stdout).into_owned();
+                let rows: Vec<String> = text
+                    .lines()
+                    .map(|l| l.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+                    .collect();
+                if rows.contains(&row) {
+                    break;
+                }
+                assert!(
+                    t0.elapsed() < Duration::from_secs(10),
+                    "{text}{}",
+                    stderr(&o)
+                );
+                std::thread::sleep(Duration::from_millis(20));
+            }
             // Long enough for iceoryx2's wait for room to reach its sleeping phase.
             std::thread::sleep(Duration::from_millis(1500));
             kill(child.id() as i32, libc::SIGINT);

@@ -476,6 +476,12 @@ impl StageReport {
         self.seq.set(seq);
         for s in stages.iter_mut() {
             let state = match s.child.try_wait() {
+                Ok(None)
+                    if crate::live::proc_stat(s.child.id())
+                        .is_some_and(|p| matches!(p.state, 'T' | 't')) =>
+                {
+                    stage_states::STOPPED
+                }
                 Ok(None) => stage_states::RUNNING,
                 Ok(Some(status)) if status.success() => stage_states::EXITED,
                 _ => stage_states::FAILED,
