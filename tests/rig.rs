@@ -544,7 +544,8 @@ fn a_stopped_recorder_pauses_lockstep_and_loses_no_row() {
             assert!(o.status.success(), "{err}");
         } else {
             assert_eq!(o.status.code(), Some(1), "{err}");
-            assert!(err.contains("made no room in its queue for 5s"), "{err}");
+            let stall = format!("node eha-{}-recorder made no room in its queue", w.rig_id());
+            assert!(err.contains(&stall), "{err}");
         }
         for report in ["station.json", "controller.json", "recorder.json"] {
             assert!(dir.join(report).exists(), "{run}: no {report}: {err}");

@@ -273,8 +273,11 @@ impl Bus {
                     if shutdown.requested() || best_effort.contains(info.receiver_port_id) {
                         BackpressureAction::DiscardData
                     } else if info.elapsed_time > LOSSLESS_PATIENCE {
+                        let reader = best_effort
+                            .node_of(info.receiver_port_id)
+                            .map_or("a reader".into(), |n| format!("node {n}"));
                         shutdown.fail(format!(
-                            "a reader of `{}` made no room in its queue for {LOSSLESS_PATIENCE:?} (a stopped or hung recorder?): lockstep loses no row, so the run stops",
+                            "{reader} made no room in its queue on `{}` for {LOSSLESS_PATIENCE:?} (stopped or hung?): lockstep loses no row, so the run stops",
                             M::TOPIC
                         ));
                         BackpressureAction::DiscardData
@@ -411,6 +414,32 @@ impl<M: Message> BestEffortReaders<M> {
             }
             None => false,
         }
+    }
+
+    /// The name of the node (`eha-<rig-id>-<stage>`) whose subscriber is receiver `id`.
+    fn node_of(&self, id: u128) -> Option<String> {
+        let mut node = None;
+        self.service.dynamic_config().list_subscribers(|details| {
+            if details.subscriber_id.value() == id {
+                node = Some(details.node_id);
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        let node = node?;
+        let mut name = None;
+        use iceoryx2::node::NodeView;
+        let _ = Node::<Ipc>::list(&iox_config().ok()?, |state| {
+            if let NodeState::Alive(view) = &state
+                && *view.id() == node
+            {
+                name = view.details().as_ref().map(|d| d.name().to_string());
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        name
     }
 }
 
