@@ -66,6 +66,10 @@ pub struct Summary {
     /// These four come from the station's report; `null` when the station left none (it was
     /// killed), and `ticks` is then the last logged tick + 1.
     pub deadline_misses: Option<u64>,
+    /// Real time: ticks that started a whole tick or more behind the schedule, and the
+    /// latest start (the station was held up); `null` without the station's report.
+    pub late_ticks: Option<u64>,
+    pub max_lateness_ns: Option<u64>,
     pub trips: Option<u32>,
     pub fault: Option<String>,
     pub rtt_ns: Option<Rtt>,
@@ -129,6 +133,8 @@ pub fn build(
             between.max(ticks.saturating_sub(l.rows))
         }),
         deadline_misses: station.as_ref().map(|st| st.deadline_misses),
+        late_ticks: station.as_ref().map(|st| st.late_ticks),
+        max_lateness_ns: station.as_ref().map(|st| st.max_lateness_ns),
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
         rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
@@ -185,6 +191,12 @@ pub fn print(s: &Summary, out: &Path) {
                 "  deadline misses {misses}, trips {trips}{fault}, recorded rows {}, seq gaps {}",
                 s.recorded_rows, s.seq_gaps
             );
+            if let (Some(n @ 1..), Some(worst)) = (s.late_ticks, s.max_lateness_ns) {
+                println!(
+                    "  {n} ticks started a tick or more late (the latest {:.1} ms): the station was held up",
+                    worst as f64 / 1e6
+                );
+            }
         }
         _ => println!(
             "  the station left no report: ticks up to the last logged one; round trip, deadline misses and trips not known; recorded rows {}, seq gaps {}",

@@ -85,6 +85,15 @@ pub struct StationReport {
     pub fault: String,
     /// Tick at which the station tripped, if it did.
     pub trip_seq: Option<u64>,
+    /// Real time on the station's own clock: ticks that started a whole tick or more behind
+    /// their schedule. A station that was held up (a stall, a suspension) then runs the ticks
+    /// it owes back to back; their deadlines count from each sample, so they are rarely
+    /// misses.
+    #[serde(default)]
+    pub late_ticks: u64,
+    /// The latest start of a tick behind its schedule, ns.
+    #[serde(default)]
+    pub max_lateness_ns: u64,
     pub rtt_ns: Quantiles,
     /// The round trips per power-of-two bucket: (upper bound ns, count).
     #[serde(default)]
@@ -213,6 +222,11 @@ fn run_inner(
         let t_tick = t0 + seq * ts;
         if !opts.lockstep && !backend.external_clock() {
             wait_until_ns(t_tick, spin_ns);
+            let late = now_ns().saturating_sub(t_tick);
+            if late >= ts {
+                report.late_ticks += 1;
+            }
+            report.max_lateness_ns = report.max_lateness_ns.max(late);
         }
         while let Some(c) = ports.control.try_recv()? {
             if c.op == control_ops::RESET && tripped != 0 {
@@ -469,6 +483,63 @@ mod tests {
         fn has_truth(&self) -> bool {
             false
         }
+    }
+
+    /// A backend on the station's clock whose read at `stall_at` takes `stall` (a held-up
+    /// station).
+    struct StallAt {
+        stall_at: u64,
+        stall: std::time::Duration,
+    }
+
+    impl Backend for StallAt {
+        fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
+            if seq == self.stall_at {
+                std::thread::sleep(self.stall);
+            }
+            Reading {
+                sensor: SensorSample {
+                    seq,
+                    ..Default::default()
+                },
+                ..Default::default()
+            }
+        }
+        fn write(&mut self, _i_v: f64) {}
+        fn safe(&mut self) {}
+        fn has_truth(&self) -> bool {
+            false
+        }
+    }
+
+    /// A station held up for 5 ms in real time reports the ticks it then started late and how
+    /// late the latest was.
+    #[test]
+    fn a_held_up_station_counts_its_late_ticks() {
+        let id = format!("late-{}", std::process::id());
+        let bus = Bus::open(&id, "station").unwrap();
+        let done = Arc::new(AtomicBool::new(false));
+        let controller = controller(id.clone(), Delivery::Lossy, usize::MAX, done.clone());
+        let opts = StationOptions {
+            ts_ns: 200_000,
+            ticks: Some(500),
+            lockstep: false,
+            cfg: StationConfig {
+                watchdog_misses: 1_000,
+                ..Default::default()
+            },
+        };
+        let mut backend = StallAt {
+            stall_at: 100,
+            stall: std::time::Duration::from_millis(5),
+        };
+        let report = run(&bus, &mut backend, &opts, &Shutdown::never(), || {}).unwrap();
+        done.store(true, Ordering::Relaxed);
+        controller.join().unwrap();
+        assert_eq!(report.ticks, 500);
+        // Tick 101 starts at least 4.8 ms behind; the ticks after it catch up.
+        assert!(report.late_ticks >= 1, "{report:?}");
+        assert!(report.max_lateness_ns >= 4_800_000, "{report:?}");
     }
 
     /// A controller thread that answers the first `answers` sensor samples until `done` (the
