@@ -11,6 +11,15 @@ use eha_recorder::{column_f64, column_u64, read_log};
 use eha_rig::RigFile;
 use eha_rig::msg::StationState;
 
+/// A lockstep run far longer than any test: it ends when the test stops or kills a stage.
+const UNTIL_STOPPED: &[&str] = &[
+    "--lockstep",
+    "--duration",
+    "600",
+    "--set",
+    "viewer.mode=off",
+];
+
 /// `eha up` for 2 s in lockstep: every tick recorded, and the tracking error bit for bit the
 /// in-process closed loop's.
 #[test]
@@ -198,13 +207,7 @@ fn killed_station_stops_the_rig_and_its_numbers_are_unknown() {
     let w = World::new("killst");
     let o = w.up_killing(
         "run",
-        &[
-            "--lockstep",
-            "--duration",
-            "600",
-            "--set",
-            "viewer.mode=off",
-        ],
+        UNTIL_STOPPED,
         "plant",
         after(Duration::from_millis(300)),
     );
@@ -232,17 +235,13 @@ fn killed_station_stops_the_rig_and_its_numbers_are_unknown() {
 fn killed_recorder_leaves_its_closed_files_counted() {
     let _one = exclusive();
     let w = World::new("killrec");
-    let args = [
-        "--lockstep",
-        "--duration",
-        "600",
-        "--set",
-        "viewer.mode=off",
+    let more = [
         "--set",
         "recorder.max_file_seconds=0.2",
         "--set",
         "recorder.batch_rows=1000",
     ];
+    let args = [UNTIL_STOPPED, &more[..]].concat();
     let o = w.up_killing("run", &args, "recorder", after(Duration::from_millis(300)));
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
@@ -496,15 +495,8 @@ fn sigint_is_a_graceful_stop() {
 fn a_stopped_recorder_pauses_lockstep_and_loses_no_row() {
     let _one = exclusive();
     let w = World::new("sigstop");
-    let args = [
-        "--lockstep",
-        "--duration",
-        "600",
-        "--set",
-        "viewer.mode=off",
-    ];
     for (run, stop_with_sigint) in [("sigint", true), ("stall", false)] {
-        let child = w.spawn_up(run, &args);
+        let child = w.spawn_up(run, UNTIL_STOPPED);
         let dir = w.out(run);
         let recorder = stage_pid(&dir, "recorder");
         w.wait_running(&w.rig_id());

@@ -268,12 +268,12 @@ impl Bus {
             Delivery::Lossy => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
             Delivery::Lossless(shutdown) => {
                 let shutdown = shutdown.clone();
-                let best_effort = BestEffortReaders::new(service.clone());
+                let readers = Readers::new(service.clone());
                 builder.set_backpressure_handler(move |info: &BackpressureInfo| {
-                    if shutdown.requested() || best_effort.contains(info.receiver_port_id) {
+                    if shutdown.requested() || readers.best_effort(info.receiver_port_id) {
                         BackpressureAction::DiscardData
                     } else if info.elapsed_time > LOSSLESS_PATIENCE {
-                        let reader = best_effort
+                        let reader = readers
                             .node_of(info.receiver_port_id)
                             .map_or("a reader".into(), |n| format!("node {n}"));
                         shutdown.fail(format!(
@@ -371,16 +371,17 @@ pub struct Publisher<M: Message> {
 
 type Loan<M> = iceoryx2::sample_mut_uninit::SampleMutUninit<Ipc, std::mem::MaybeUninit<M>, ()>;
 
-/// Which subscribers of a topic are [`Reader::BestEffort`], for a lossless publisher's
-/// backpressure handler. Looked up when a queue is first found full, not on every send:
-/// counting the subscribers was a third of a lockstep station's sensor send.
-struct BestEffortReaders<M: Message> {
+/// What a lossless publisher's backpressure handler asks of a topic's readers: which are
+/// [`Reader::BestEffort`], and whose node a stalled one is. Looked up when a queue is first
+/// found full, not on every send: counting the subscribers was a third of a lockstep
+/// station's sensor send.
+struct Readers<M: Message> {
     service: Arc<PubSub<Ipc, M, ()>>,
     /// Receiver port id and whether it is best effort, for every port seen full so far.
     known: Mutex<Vec<(u128, bool)>>,
 }
 
-impl<M: Message> BestEffortReaders<M> {
+impl<M: Message> Readers<M> {
     fn new(service: Arc<PubSub<Ipc, M, ()>>) -> Self {
         Self {
             service,
@@ -388,27 +389,32 @@ impl<M: Message> BestEffortReaders<M> {
         }
     }
 
+    /// The subscriber that is receiver `id`: whether it is best effort, and its node.
+    fn find(&self, id: u128) -> Option<(bool, iceoryx2::identifiers::UniqueNodeId)> {
+        let wanted = Reader::BestEffort.port_name();
+        let mut found = None;
+        self.service.dynamic_config().list_subscribers(|details| {
+            if details.subscriber_id.value() == id {
+                found = Some((details.subscriber_name.as_str() == wanted, details.node_id));
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        found
+    }
+
     /// Whether the receiver `id` is best effort; a receiver that is no longer listed is
     /// waited for like any other until the patience runs out, and looked up again next time.
-    fn contains(&self, id: u128) -> bool {
+    fn best_effort(&self, id: u128) -> bool {
         let Ok(mut known) = self.known.lock() else {
             return true;
         };
         if let Some(&(_, best)) = known.iter().find(|(k, _)| *k == id) {
             return best;
         }
-        let wanted = Reader::BestEffort.port_name();
-        let mut found = None;
-        self.service.dynamic_config().list_subscribers(|details| {
-            if details.subscriber_id.value() == id {
-                found = Some(details.subscriber_name.as_str() == wanted);
-                CallbackProgression::Stop
-            } else {
-                CallbackProgression::Continue
-            }
-        });
-        match found {
-            Some(best) => {
+        match self.find(id) {
+            Some((best, _)) => {
                 known.push((id, best));
                 best
             }
@@ -418,18 +424,9 @@ impl<M: Message> BestEffortReaders<M> {
 
     /// The name of the node (`eha-<rig-id>-<stage>`) whose subscriber is receiver `id`.
     fn node_of(&self, id: u128) -> Option<String> {
-        let mut node = None;
-        self.service.dynamic_config().list_subscribers(|details| {
-            if details.subscriber_id.value() == id {
-                node = Some(details.node_id);
-                CallbackProgression::Stop
-            } else {
-                CallbackProgression::Continue
-            }
-        });
-        let node = node?;
-        let mut name = None;
         use iceoryx2::node::NodeView;
+        let (_, node) = self.find(id)?;
+        let mut name = None;
         let _ = Node::<Ipc>::list(&iox_config().ok()?, |state| {
             if let NodeState::Alive(view) = &state
                 && *view.id() == node
@@ -893,7 +890,8 @@ mod tests {
     }
 
     /// A lossless publisher's backpressure handler tells the viewer's queue (dropped when full)
-    /// from the recorder's (waited for), by the port name each reader subscribed with.
+    /// from the recorder's (waited for), by the port name each reader subscribed with, and
+    /// names a reader by its node.
     #[test]
     fn lossless_readers_are_told_apart_by_their_port_name() {
         let bus = test_bus("readers");
@@ -903,15 +901,19 @@ mod tests {
         let recorder = bus
             .subscriber::<StatusSample>(1, false, Reader::Every)
             .unwrap();
-        let best_effort = BestEffortReaders::new(Arc::new(bus.service::<StatusSample>().unwrap()));
+        let readers = Readers::new(Arc::new(bus.service::<StatusSample>().unwrap()));
         let (v, r) = (viewer.port.id().value(), recorder.port.id().value());
-        assert!(best_effort.contains(v));
-        assert!(!best_effort.contains(r));
+        assert!(readers.best_effort(v));
+        assert!(!readers.best_effort(r));
         // Asked again, from what it learned.
-        assert!(best_effort.contains(v));
-        assert!(!best_effort.contains(r));
+        assert!(readers.best_effort(v));
+        assert!(!readers.best_effort(r));
         // A reader that is gone (or never was) is not dropped for.
-        assert!(!best_effort.contains(v ^ r ^ 1));
+        assert!(!readers.best_effort(v ^ r ^ 1));
+        // A stalled reader is named by its node.
+        let node = format!("eha-{}-test", bus.rig_id());
+        assert_eq!(readers.node_of(r), Some(node));
+        assert_eq!(readers.node_of(v ^ r ^ 1), None);
     }
 
     /// A sample loaned ahead is the one the next send fills and delivers; preparing twice

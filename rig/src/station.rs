@@ -458,43 +458,18 @@ mod tests {
         }
     }
 
-    /// An emulator-like backend on the station's clock that reports a fault at `fault_at`.
-    struct FaultAt {
-        fault_at: u64,
-    }
-
-    impl Backend for FaultAt {
-        fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
-            Reading {
-                sensor: SensorSample {
-                    seq,
-                    ..Default::default()
-                },
-                fault: if seq == self.fault_at {
-                    fault::DAQ_SILENCE
-                } else {
-                    0
-                },
-                ..Default::default()
-            }
-        }
-        fn write(&mut self, _i_v: f64) {}
-        fn safe(&mut self) {}
-        fn has_truth(&self) -> bool {
-            false
-        }
-    }
-
-    /// A backend on the station's clock whose read at `stall_at` takes `stall` (a held-up
-    /// station).
-    struct StallAt {
-        stall_at: u64,
+    /// An emulator-like backend on the station's clock that does one thing at tick `at`:
+    /// reports `fault` (a DAQ fault), or takes `stall` to read (a held-up station).
+    struct AtTick {
+        at: u64,
+        fault: u32,
         stall: std::time::Duration,
     }
 
-    impl Backend for StallAt {
+    impl Backend for AtTick {
         fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
-            if seq == self.stall_at {
+            let now = seq == self.at;
+            if now {
                 std::thread::sleep(self.stall);
             }
             Reading {
@@ -502,6 +477,7 @@ mod tests {
                     seq,
                     ..Default::default()
                 },
+                fault: if now { self.fault } else { 0 },
                 ..Default::default()
             }
         }
@@ -529,8 +505,9 @@ mod tests {
                 ..Default::default()
             },
         };
-        let mut backend = StallAt {
-            stall_at: 100,
+        let mut backend = AtTick {
+            at: 100,
+            fault: 0,
             stall: std::time::Duration::from_millis(5),
         };
         let report = run(&bus, &mut backend, &opts, &Shutdown::never(), || {}).unwrap();
@@ -607,7 +584,12 @@ mod tests {
             lockstep: true,
             cfg: StationConfig::default(),
         };
-        let report = run(&bus, &mut FaultAt { fault_at: 10 }, &opts, &stop, || {}).unwrap();
+        let mut backend = AtTick {
+            at: 10,
+            fault: fault::DAQ_SILENCE,
+            stall: std::time::Duration::ZERO,
+        };
+        let report = run(&bus, &mut backend, &opts, &stop, || {}).unwrap();
         done.store(true, Ordering::Relaxed);
         controller.join().unwrap();
         drop(guard);
