@@ -230,19 +230,23 @@ fn killed_station_stops_the_rig_and_its_numbers_are_unknown() {
 }
 
 /// kill -9 of the recorder: the rig stops and says why; the summary's recorded rows are those
-/// of the log files the recorder closed, and the ticks after them are gaps.
+/// of the log files the recorder closed, and the ticks after them are gaps; the file it was
+/// writing is set aside, and the folder reads back and exports.
 #[test]
 fn killed_recorder_leaves_its_closed_files_counted() {
     let _one = exclusive();
     let w = World::new("killrec");
     let more = [
         "--set",
-        "recorder.max_file_seconds=0.2",
+        "recorder.max_file_seconds=1",
         "--set",
-        "recorder.batch_rows=1000",
+        "recorder.batch_rows=100",
     ];
     let args = [UNTIL_STOPPED, &more[..]].concat();
-    let o = w.up_killing("run", &args, "recorder", after(Duration::from_millis(300)));
+    // Killed once it closed its first file and is writing the second (5000 rows each).
+    let o = w.up_killing("run", &args, "recorder", |dir| {
+        wait_for_file(&dir.join("log-00001.parquet"))
+    });
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(
@@ -252,19 +256,28 @@ fn killed_recorder_leaves_its_closed_files_counted() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("the recorder left no report"), "{out}");
     let dir = w.out("run");
-    let readable: u64 = eha_recorder::log::log_files(&dir)
+    // The file it was writing has no footer: set aside, so that the folder reads back whole.
+    let s = summary(&dir);
+    let aside = s["logs_set_aside"].as_array().cloned().unwrap_or_default();
+    assert!(!aside.is_empty(), "{s}");
+    for name in &aside {
+        let name = name.as_str().unwrap();
+        assert!(name.ends_with(".parquet.partial"), "{s}");
+        assert!(dir.join(name).exists(), "{s}");
+        assert!(out.contains(name), "{out}");
+    }
+    let readable: u64 = read_log(&dir)
         .unwrap()
         .iter()
-        .filter_map(|f| read_log(f).ok())
-        .flatten()
         .map(|b| b.num_rows() as u64)
         .sum();
-    let s = summary(&dir);
     let ticks = s["ticks"].as_u64().unwrap();
     assert!(readable > 0, "{s}");
     assert_eq!(s["recorded_rows"], readable, "{s}");
     assert_eq!(s["seq_gaps"], ticks - readable, "{s}");
     assert!(s["tracking_error_m"].is_null(), "{s}");
+    let csv = w.export_csv(&dir, &dir.join("rows.csv"));
+    assert_eq!(csv.lines().count() as u64, readable + 1);
 }
 
 /// With `on-failure`, the launcher restarts the controller and the run goes on to its end;
@@ -402,6 +415,14 @@ fn bad_input_exits_2_with_one_line() {
             "wobble",
         ),
         (vec!["up".into(), "--duration=-1".into()], "duration"),
+        (
+            vec!["up".into(), "--duration".into(), "-1".into()],
+            "--duration -1: must be > 0 s",
+        ),
+        (
+            vec!["plant".into(), "--duration".into(), "-1".into()],
+            "--duration -1: must be > 0 s",
+        ),
         (vec!["plant".into(), negative], "actuator.a_p"),
         (
             vec![
@@ -616,17 +637,7 @@ fn logs_rotate_and_export_to_csv() {
     let log = read_log(&dir).unwrap();
     let x = column_f64(&log, "sensor.x", "log").unwrap();
     assert_eq!(x.len(), 10_000);
-    let csv = w.dir.join("run.csv");
-    let o = w
-        .command()
-        .args(["log", "export"])
-        .arg(&dir)
-        .arg("--csv")
-        .arg(&csv)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&csv).unwrap();
+    let text = w.export_csv(&dir, &w.dir.join("run.csv"));
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     assert_eq!(header[0], "sensor.seq");

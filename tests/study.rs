@@ -136,3 +136,41 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
     let md = std::fs::read_to_string(dir.join("study.md")).unwrap();
     assert!(md.matches("**Supported.**").count() >= 5, "{md}");
 }
+
+#[test]
+fn a_stopped_study_stops_its_case_in_order_and_writes_no_table() {
+    let _one = exclusive();
+    let w = World::new("study-stop");
+    let out = w.out("stopped");
+    let study = w
+        .command()
+        .arg("study")
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Mid-run of the second case: its station runs.
+    let case = out.join("cases").join("friction-x2");
+    stage_pid(&case, "plant");
+    // The study alone, as `kill` would (a terminal's Ctrl-C reaches only it too: each case's
+    // `eha up` has a process group of its own).
+    kill(study.id() as i32, libc::SIGINT);
+    let o = study.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the study was stopped by a signal after 1 of 14 cases")
+            || err.contains("the study was stopped by a signal after 2 of 14 cases"),
+        "{err}"
+    );
+    assert!(!out.join("study.csv").exists());
+    assert!(pids_with(&[&out.display().to_string()]).is_empty());
+    // The case cut short stopped in order: its launcher wrote the summary, every tick a row.
+    let s = summary(&case);
+    assert_eq!(s["recorded_rows"], s["ticks"], "{s}");
+    assert_eq!(s["seq_gaps"], 0, "{s}");
+    assert!(!out.join("cases").join("friction-x0.5").exists());
+    assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
+}

@@ -108,7 +108,7 @@ pub struct UpArgs {
     #[command(flatten)]
     pub rig: RigArgs,
     /// Run length, s (default: rig.duration).
-    #[arg(long, value_name = "S")]
+    #[arg(allow_negative_numbers = true, long, value_name = "S")]
     pub duration: Option<f64>,
     /// Advance the emulator as soon as each command arrives instead of in real time.
     #[arg(long)]
@@ -129,7 +129,12 @@ pub struct StudyArgs {
     #[arg(long)]
     pub in_process: bool,
     /// Length of each case, s (the first cycle is not measured).
-    #[arg(long, value_name = "S", default_value_t = 2.5)]
+    #[arg(
+        allow_negative_numbers = true,
+        long,
+        value_name = "S",
+        default_value_t = 2.5
+    )]
     pub duration: f64,
 }
 
@@ -138,7 +143,7 @@ pub struct StageArgs {
     #[command(flatten)]
     pub rig: RigArgs,
     /// Station: run length, s (default: rig.duration).
-    #[arg(long, value_name = "S")]
+    #[arg(allow_negative_numbers = true, long, value_name = "S")]
     pub duration: Option<f64>,
     /// Station: lockstep instead of real time.
     #[arg(long)]
@@ -167,7 +172,7 @@ pub struct ViewerArgs {
     #[arg(long, value_name = "FILE.rrd")]
     pub save: Option<PathBuf>,
     /// Display rate of every series, Hz (default: the rig's viewer.rate).
-    #[arg(long, value_name = "HZ")]
+    #[arg(allow_negative_numbers = true, long, value_name = "HZ")]
     pub rate: Option<f64>,
     /// Folder for viewer.json (and run.rrd when saving without --save).
     #[arg(long, value_name = "DIR")]
@@ -203,13 +208,13 @@ pub struct FrictionFitArgs {
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
     /// Leave out the first S seconds of each log (default: the rig's reference ramp-in).
-    #[arg(long, value_name = "S")]
+    #[arg(allow_negative_numbers = true, long, value_name = "S")]
     pub skip: Option<f64>,
     /// Leave out samples slower than this, m/s.
-    #[arg(long, value_name = "M/S", default_value_t = eha_friction_id::V_MIN)]
+    #[arg(allow_negative_numbers = true, long, value_name = "M/S", default_value_t = eha_friction_id::V_MIN)]
     pub v_min: f64,
     /// Leave out this much travel after each start or reversal (pre-sliding), m.
-    #[arg(long, value_name = "M", default_value_t = eha_friction_id::SETTLE_M)]
+    #[arg(allow_negative_numbers = true, long, value_name = "M", default_value_t = eha_friction_id::SETTLE_M)]
     pub settle: f64,
     /// Savitzky-Golay window for the velocity, samples (odd).
     #[arg(long, default_value_t = eha_friction_id::sg::WINDOW)]
@@ -218,7 +223,7 @@ pub struct FrictionFitArgs {
     #[arg(long, default_value_t = eha_friction_id::sg::ORDER)]
     pub sg_order: usize,
     /// Stribeck exponent δ (held fixed).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = 1.0)]
     pub delta: f64,
 }
 
@@ -260,7 +265,7 @@ pub enum BenchCmd {
 #[derive(Args, Debug, Clone)]
 pub struct BenchViewerArgs {
     /// Seconds per run.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = 20.0)]
     pub seconds: f64,
     /// Pairs of runs (without, then with the viewer), interleaved.
     #[arg(long, default_value_t = 3)]
@@ -276,7 +281,7 @@ pub struct BenchViewerArgs {
 #[derive(Args, Debug, Clone)]
 pub struct BenchUdpArgs {
     /// Seconds of the run.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = 10.0)]
     pub seconds: f64,
     /// Also write the results as JSON.
     #[arg(long, value_name = "FILE")]
@@ -302,10 +307,10 @@ pub struct BenchSoakArgs {
 #[derive(Args, Debug, Clone)]
 pub struct BenchLoopArgs {
     /// Seconds per measurement.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = 5.0)]
     pub seconds: f64,
     /// Tick rate, Hz.
-    #[arg(long, default_value_t = 5000.0)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = 5000.0)]
     pub rate: f64,
     /// Also write the results as JSON.
     #[arg(long, value_name = "FILE")]

@@ -1,6 +1,7 @@
 //! `eha`: one binary for the launcher, the stages and the tools.
 
 mod bench;
+mod child;
 mod cli;
 mod exit;
 mod friction;

@@ -34,6 +34,18 @@ pub fn load_rig(args: &RigArgs) -> Result<RigFile, Failure> {
     RigFile::load(&args.rig, &overrides).map_err(|e| Failure::Usage(e.to_string()))
 }
 
+/// The run length: `--duration` or the rig's, s; refused unless > 0.
+pub fn run_duration(flag: Option<f64>, rig: &RigFile) -> Result<f64, Failure> {
+    let duration = flag.unwrap_or(rig.rig.duration);
+    if duration.is_finite() && duration > 0.0 {
+        Ok(duration)
+    } else {
+        Err(Failure::Usage(format!(
+            "--duration {duration}: must be > 0 s"
+        )))
+    }
+}
+
 /// The rig file of stage `stage`, with the stage's real-time settings applied to this process.
 fn start_stage(args: &RigArgs, stage: &str) -> Result<RigFile, Failure> {
     let rig = load_rig(args)?;
@@ -55,6 +67,7 @@ fn out_dir(args: &StageArgs) -> PathBuf {
 /// `eha plant`: the emulator station (or, with `--daq`, the emulator as a DAQ board).
 pub fn plant(args: &StageArgs) -> Result<(), Failure> {
     let rig = start_stage(&args.rig, if args.daq.is_some() { "daq" } else { "plant" })?;
+    let duration = run_duration(args.duration, &rig)?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let initial = eha_controller::closed_loop::initial_state(&rig);
     if let Some(url) = &args.daq {
@@ -63,7 +76,7 @@ pub fn plant(args: &StageArgs) -> Result<(), Failure> {
     let _station = hold(&rig.rig.id, Role::Station).map_err(|e| Failure::Failed(e.to_string()))?;
     let mut emulator = Emulator::new(&rig, &initial).map_err(|e| Failure::Usage(e.to_string()))?;
     let bus = Bus::open(&rig.rig.id, "plant").map_err(|e| Failure::Runtime(e.into()))?;
-    let ticks = rig.rig.ticks(args.duration.unwrap_or(rig.rig.duration));
+    let ticks = rig.rig.ticks(duration);
     let opts = StationOptions::new(&rig, Some(ticks), args.lockstep);
     let report = station::run(&bus, &mut emulator, &opts, &shutdown, || {
         announce_ready("plant")
@@ -285,10 +298,11 @@ fn daq_board(
 pub fn io(args: &StageArgs) -> Result<(), Failure> {
     use eha_rig::config::IoBackend;
     let rig = start_stage(&args.rig, "io")?;
+    let duration = run_duration(args.duration, &rig)?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     // Before the DAQ is opened: a second station must not touch the actuator.
     let _station = hold(&rig.rig.id, Role::Station).map_err(|e| Failure::Failed(e.to_string()))?;
-    let mut ticks = rig.rig.ticks(args.duration.unwrap_or(rig.rig.duration));
+    let mut ticks = rig.rig.ticks(duration);
     let dir = out_dir(args);
     let run = |backend: &mut dyn eha_rig::station::Backend, ticks: u64| {
         let bus = Bus::open(&rig.rig.id, "io").map_err(|e| Failure::Runtime(e.into()))?;

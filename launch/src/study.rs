@@ -1,23 +1,30 @@
 //! `eha study`: the paper's robustness study, every case through the real processes in
 //! lockstep (or in process), with a progress bar, the table at the end and the wall time.
 
+use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use eha_rig::RigFile;
+use eha_rig::shutdown::Shutdown;
 use eha_study::{InProcess, Runner, Trace, Window, report};
 
 use crate::cli::StudyArgs;
 use crate::exit::Failure;
 use crate::stages::load_rig;
 
-/// Runs a case as `eha up --lockstep` and reads its log back.
+/// What a runner returns for a case that a stop request cut short.
+const STOPPED: &str = "stopped by a signal";
+
+/// Runs a case as `eha up --lockstep` and reads its log back. On a stop request the case's
+/// `eha up` is stopped (SIGTERM: in order, station safe first, its log closed readable).
 struct Lockstep {
     exe: PathBuf,
     dir: PathBuf,
     rig_id: String,
     duration: f64,
+    shutdown: Shutdown,
 }
 
 impl Runner for Lockstep {
@@ -28,8 +35,8 @@ impl Runner for Lockstep {
         let rig_path = out.join("case.toml");
         std::fs::write(&rig_path, rig.to_toml())
             .map_err(|e| format!("{}: {e}", rig_path.display()))?;
-        let o = Command::new(&self.exe)
-            .arg("up")
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("up")
             .arg(&rig_path)
             .arg("--lockstep")
             .arg("--duration")
@@ -40,12 +47,38 @@ impl Runner for Lockstep {
             .arg(&out)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .output()
+            .stderr(Stdio::piped());
+        let mut child = crate::child::tied_to_this_process(&mut cmd)
+            .spawn()
             .map_err(|e| format!("case {case}: starting eha up: {e}"))?;
-        if !o.status.success() {
-            let err = String::from_utf8_lossy(&o.stderr);
-            return Err(format!("case {case}: eha up failed: {}", err.trim()));
+        let mut stderr = child.stderr.take();
+        let said = std::thread::spawn(move || {
+            let mut text = String::new();
+            if let Some(e) = &mut stderr {
+                let _ = e.read_to_string(&mut text);
+            }
+            text
+        });
+        let mut stopping = false;
+        let status = loop {
+            match child.try_wait() {
+                Ok(Some(status)) => break status,
+                Ok(None) => {}
+                Err(e) => return Err(format!("case {case}: waiting for eha up: {e}")),
+            }
+            if self.shutdown.requested() && !stopping {
+                // SAFETY: kill(2) on our own child, which is not reaped yet.
+                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+                stopping = true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let said = said.join().unwrap_or_default();
+        if stopping {
+            return Err(STOPPED.into());
+        }
+        if !status.success() {
+            return Err(format!("case {case}: eha up failed: {}", said.trim()));
         }
         let trace = Trace::from_log(&out).map_err(|e| format!("case {case}: {e}"))?;
         if trace.len() as u64 != ticks {
@@ -53,6 +86,28 @@ impl Runner for Lockstep {
                 "case {case}: {} rows recorded, {ticks} ticks run",
                 trace.len()
             ));
+        }
+        Ok(trace)
+    }
+}
+
+/// Runs no further case once a stop is requested, and ends the one it cut short.
+struct UntilStopped<'a> {
+    runner: &'a mut dyn Runner,
+    shutdown: &'a Shutdown,
+    /// Cases run to their end.
+    done: usize,
+}
+
+impl Runner for UntilStopped<'_> {
+    fn run(&mut self, case: &str, rig: &RigFile, ticks: u64) -> Result<Trace, String> {
+        if self.shutdown.requested() {
+            return Err(STOPPED.into());
+        }
+        let trace = self.runner.run(case, rig, ticks)?;
+        self.done += 1;
+        if self.shutdown.requested() {
+            return Err(STOPPED.into());
         }
         Ok(trace)
     }
@@ -81,23 +136,44 @@ pub fn study(args: &StudyArgs) -> Result<(), Failure> {
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let mut in_process = InProcess;
     let mut lockstep = Lockstep {
         exe: std::env::current_exe().map_err(|e| Failure::Runtime(e.into()))?,
         dir: out.clone(),
         rig_id: format!("study-{}", std::process::id()),
         duration,
+        shutdown: shutdown.clone(),
     };
-    let runner: &mut dyn Runner = if args.in_process {
-        &mut in_process
-    } else {
-        &mut lockstep
+    let mut runner = UntilStopped {
+        runner: if args.in_process {
+            &mut in_process
+        } else {
+            &mut lockstep
+        },
+        shutdown: &shutdown,
+        done: 0,
     };
-    let results = eha_study::run(&rig, duration, runner, |id| {
+    let results = eha_study::run(&rig, duration, &mut runner, |id| {
         bar.set_message(id.to_string());
         bar.inc(1);
-    })
-    .map_err(Failure::Failed)?;
+    });
+    let results = match results {
+        Ok(results) => results,
+        Err(_) if shutdown.requested() => {
+            bar.abandon();
+            let logs = if args.in_process {
+                String::new()
+            } else {
+                format!(" (their logs are in {})", out.join("cases").display())
+            };
+            return Err(Failure::Failed(format!(
+                "the study was stopped by a signal after {} of {n} cases{logs}: no table or figures written",
+                runner.done
+            )));
+        }
+        Err(e) => return Err(Failure::Failed(e)),
+    };
     bar.finish_and_clear();
     let ctx = report::Context {
         rig_path: &args.rig.rig,

@@ -80,6 +80,10 @@ pub struct Summary {
     /// log files it closed, and the tracking error is not known.
     #[serde(skip)]
     pub recorder_died: bool,
+    /// The log file it was writing, unreadable without its footer, renamed
+    /// `*.parquet.partial` so that the run folder reads back.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub logs_set_aside: Vec<String>,
     /// Why the recorder stopped writing (a full disk), if it did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recorder_fault: Option<String>,
@@ -108,12 +112,19 @@ pub fn build(
     let station: Option<StationReport> = read(&out.join("station.json"))?;
     let recorder: Option<RecorderReport> = read(&out.join("recorder.json"))?;
     // A recorder that died left no report: what its closed files hold is what was recorded.
+    let mut set_aside = Vec::new();
     let logged = match (&recorder, rig.recorder.enabled) {
         (Some(r), _) => Some(LogExtent {
             rows: r.rows,
             last_seq: r.last_seq,
         }),
-        (None, true) => Some(eha_recorder::log::extent(out)?),
+        (None, true) => {
+            set_aside = eha_recorder::log::set_aside_footerless(out)?
+                .iter()
+                .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                .collect();
+            Some(eha_recorder::log::extent(out)?)
+        }
         (None, false) => None,
     };
     let ticks = match (&station, &logged) {
@@ -147,6 +158,7 @@ pub fn build(
         }),
         recorded_rows: logged.as_ref().map_or(0, |l| l.rows),
         recorder_died: rig.recorder.enabled && recorder.is_none(),
+        logs_set_aside: set_aside,
         recorder_fault: recorder.as_ref().and_then(|r| {
             r.fault.as_ref().map(|f| {
                 format!(
@@ -204,8 +216,16 @@ pub fn print(s: &Summary, out: &Path) {
         ),
     }
     if s.recorder_died {
+        let aside = if s.logs_set_aside.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " (the one it was writing has no footer and is set aside: {})",
+                s.logs_set_aside.join(", ")
+            )
+        };
         println!(
-            "  the recorder left no report: recorded rows are those of the log files it closed"
+            "  the recorder left no report: recorded rows are those of the log files it closed{aside}"
         );
     }
     if let Some(f) = &s.recorder_fault {

@@ -6,7 +6,6 @@
 //! and closes its files). Every child is reaped.
 
 use std::io::{BufRead, BufReader};
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
@@ -20,7 +19,7 @@ use eha_rig::shutdown::Shutdown;
 
 use crate::cli::UpArgs;
 use crate::exit::Failure;
-use crate::stages::{READY, load_rig};
+use crate::stages::{READY, load_rig, run_duration};
 use crate::summary;
 
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
@@ -89,21 +88,7 @@ impl Launcher {
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
-        // Own process group: a Ctrl-C in the terminal reaches only the launcher, which stops
-        // the stages in order. If the launcher itself dies, the kernel signals its stages
-        // (PR_SET_PDEATHSIG), so none is left running and each stops gracefully. Not SIGTERM:
-        // the kernel may send it more than once, and a second SIGTERM ends a stage at once.
-        cmd.process_group(0);
-        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
-        unsafe {
-            cmd.pre_exec(|| {
-                let signal = eha_rig::shutdown::PARENT_GONE as libc::c_ulong;
-                if libc::prctl(libc::PR_SET_PDEATHSIG, signal) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
+        crate::child::tied_to_this_process(&mut cmd);
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting stage {name}"))?;
@@ -276,12 +261,7 @@ fn claim_rig(rig_id: &str) -> Result<RoleLock, Failure> {
 
 pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let rig = load_rig(&args.rig)?;
-    let duration = args.duration.unwrap_or(rig.rig.duration);
-    if !(duration.is_finite() && duration > 0.0) {
-        return Err(Failure::Usage(format!(
-            "--duration {duration}: must be > 0 s"
-        )));
-    }
+    let duration = run_duration(args.duration, &rig)?;
     let _id = claim_rig(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;

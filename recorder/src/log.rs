@@ -65,6 +65,22 @@ pub fn log_files(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
     Ok(files)
 }
 
+/// Renames each log file of `dir` that has no footer (its recorder was killed while writing
+/// it; no Parquet reader opens it) to `*.parquet.partial`, so that the folder reads back;
+/// returns the new names.
+pub fn set_aside_footerless(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
+    let mut out = Vec::new();
+    for path in log_files(dir)? {
+        let open = File::open(&path).map_err(io(&path))?;
+        if ParquetRecordBatchReaderBuilder::try_new(open).is_err() {
+            let partial = path.with_extension("parquet.partial");
+            std::fs::rename(&path, &partial).map_err(io(&path))?;
+            out.push(partial);
+        }
+    }
+    Ok(out)
+}
+
 fn index_of(path: &Path) -> Option<u32> {
     path.file_name()?
         .to_str()?
@@ -107,17 +123,11 @@ impl RotatingWriter {
             .filter_map(|p| index_of(p))
             .max()
             .map_or(0, |i| i + 1);
-        for path in &existing {
-            let open = File::open(path).map_err(io(path))?;
-            if ParquetRecordBatchReaderBuilder::try_new(open).is_err() {
-                let partial = path.with_extension("parquet.partial");
-                tracing::warn!(
-                    "{} has no footer (its recorder was killed); set aside as {}",
-                    path.display(),
-                    partial.display()
-                );
-                std::fs::rename(path, &partial).map_err(io(path))?;
-            }
+        for partial in set_aside_footerless(dir)? {
+            tracing::warn!(
+                "a log file has no footer (its recorder was killed); set aside as {}",
+                partial.display()
+            );
         }
         Ok(Self {
             dir: dir.to_path_buf(),
@@ -204,7 +214,14 @@ impl RotatingWriter {
 pub fn read_file(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
     let file = File::open(path).map_err(io(path))?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file)
-        .map_err(pq(path))?
+        .map_err(|e| LogError::Parquet {
+            path: path.display().to_string(),
+            // What a recorder killed while writing leaves (its launcher, unless killed too,
+            // sets such a file aside).
+            detail: format!(
+                "{e}; a file whose recorder died has no footer: renamed *.parquet.partial, the others read"
+            ),
+        })?
         .with_batch_size(65_536)
         .build()
         .map_err(pq(path))?;

@@ -150,6 +150,20 @@ impl World {
 }
 
 impl World {
+    /// `eha log export DIR --csv FILE`, which must succeed; the file's text.
+    pub fn export_csv(&self, dir: &Path, csv: &Path) -> String {
+        let o = self
+            .command()
+            .args(["log", "export"])
+            .arg(dir)
+            .arg("--csv")
+            .arg(csv)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        std::fs::read_to_string(csv).unwrap()
+    }
+
     /// The rig lock files of this world's prefix in iceoryx2's root folder.
     pub fn locks(&self) -> Vec<String> {
         std::fs::read_dir("/tmp/iceoryx2")
