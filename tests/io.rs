@@ -81,13 +81,22 @@ fn daq_silence_trips_the_station() {
     let _one = exclusive();
     let w = World::new("silence");
     // Only the board's death may trip here: a scheduler stall of the controller on two shared
-    // cores must not win the race, so the command watchdog is widened to 100 ms.
+    // cores must not win the race, so the command watchdog is widened to 100 ms, and the
+    // stroke is 2 mm: after a stall of tens of ms the full stroke's catch-up saturates the
+    // valve and rails the ±50 g accelerometer (a bad-reading trip, seen in a loaded suite).
     let child = hil(
         &w,
         "run",
         1,
         // Long enough for any start-up: the trip stops the run.
-        &["--duration", "30", "--set", "station.watchdog_misses=500"],
+        &[
+            "--duration",
+            "30",
+            "--set",
+            "station.watchdog_misses=500",
+            "--set",
+            "reference.amplitude=0.002",
+        ],
     );
     let dir = w.out("run");
     let daq = {
@@ -101,7 +110,7 @@ fn daq_silence_trips_the_station() {
         }
     };
     w.wait_running(&format!("{}-run", w.rig_id()));
-    std::thread::sleep(Duration::from_millis(1000));
+    std::thread::sleep(Duration::from_millis(300));
     kill(daq, libc::SIGKILL);
     let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));

@@ -97,16 +97,27 @@ fn exe() -> anyhow::Result<PathBuf> {
     std::env::current_exe().context("locating the eha binary")
 }
 
-/// Runs `eha up` with `args` into a fresh folder and returns its station report.
-fn run_rig(rig: &Path, dir: &Path, args: &[&str]) -> anyhow::Result<serde_json::Value> {
+/// `eha up RIG --out DIR ARGS` for a measurement: a rig id of this bench's own (a rig of
+/// the same file may be running), and tied to this process (an interrupted bench leaves no
+/// rig running).
+fn up_command(rig: &Path, dir: &Path, args: &[&str]) -> anyhow::Result<Command> {
     let _ = std::fs::remove_dir_all(dir);
-    let status = Command::new(exe()?)
-        .arg("up")
+    let mut cmd = Command::new(exe()?);
+    cmd.arg("up")
         .arg(rig)
         .arg("--out")
         .arg(dir)
+        .arg("--rig-id")
+        .arg(format!("bench-{}", std::process::id()))
         .args(args)
-        .stdout(Stdio::null())
+        .stdout(Stdio::null());
+    crate::child::tied_to_this_process(&mut cmd);
+    Ok(cmd)
+}
+
+/// Runs `eha up` with `args` into a fresh folder and returns its station report.
+fn run_rig(rig: &Path, dir: &Path, args: &[&str]) -> anyhow::Result<serde_json::Value> {
+    let status = up_command(rig, dir, args)?
         .status()
         .context("running eha up")?;
     let station = dir.join("station.json");
@@ -130,12 +141,13 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Qu
     let ours = dir.join("station.sock");
     let theirs = dir.join("controller.sock");
     let sock = UnixDatagram::bind(&ours)?;
-    let mut peer = Command::new(exe()?)
-        .args(["bench", "uds-peer"])
+    let mut peer = Command::new(exe()?);
+    peer.args(["bench", "uds-peer"])
         .arg(&theirs)
         .arg(&ours)
         .arg(rig_path)
-        .stdout(Stdio::piped())
+        .stdout(Stdio::piped());
+    let mut peer = crate::child::tied_to_this_process(&mut peer)
         .spawn()
         .context("starting the socket peer")?;
     // The peer prints a line once its socket is bound.
@@ -406,15 +418,12 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
             )?;
             bench.without_viewer.push(quantiles_of(&bare).into());
             let dir = tmp.join("viewer");
-            let _ = std::fs::remove_dir_all(&dir);
-            let mut child = Command::new(exe()?)
-                .arg("up")
-                .arg(&args.rig)
-                .arg("--out")
-                .arg(&dir)
-                .args(["--duration", &secs, "--set", "viewer.mode=save"])
-                .stdout(Stdio::null())
-                .spawn()?;
+            let mut child = up_command(
+                &args.rig,
+                &dir,
+                &["--duration", &secs, "--set", "viewer.mode=save"],
+            )?
+            .spawn()?;
             let t0 = std::time::Instant::now();
             let mut rss = Vec::new();
             let mut pid = None;
@@ -601,12 +610,10 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
             args.minutes,
             1.0 / rig.rig.ts
         );
-        let mut child = Command::new(exe()?)
-            .arg("up")
-            .arg(&args.rig)
-            .arg("--out")
-            .arg(&dir)
-            .args([
+        let mut child = up_command(
+            &args.rig,
+            &dir,
+            &[
                 "--duration",
                 &seconds.to_string(),
                 "--set",
@@ -615,9 +622,9 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
                 // first 10 ms VM stall, so the watchdog is 50 ms; misses and trips are counted.
                 "--set",
                 "station.watchdog_misses=250",
-            ])
-            .stdout(Stdio::null())
-            .spawn()?;
+            ],
+        )?
+        .spawn()?;
         let t0 = std::time::Instant::now();
         let stages = ["recorder", "controller", "plant"];
         let mut pids: std::collections::BTreeMap<&str, i32> = Default::default();

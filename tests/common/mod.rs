@@ -30,7 +30,7 @@ pub fn repo() -> PathBuf {
 pub const SLACK: [&str; 2] = ["--set", "station.watchdog_misses=250"];
 
 /// A test's private world: run folder, rig id and iceoryx2 prefix. Dropping it cleans it up
-/// ([`World::clean`]).
+/// ([`World::clean`]) and, after a passed test, removes its folder.
 pub struct World {
     pub name: String,
     pub dir: PathBuf,
@@ -39,6 +39,7 @@ pub struct World {
 
 impl World {
     pub fn new(name: &str) -> Self {
+        remove_dead_worlds();
         let dir = std::env::temp_dir().join(format!("eha-test-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -191,9 +192,35 @@ impl World {
     }
 }
 
+/// Removes the folders of earlier test runs whose process is gone: a failed test's (kept to
+/// look at until the next run) and those of worlds held in a static, which is never dropped.
+fn remove_dead_worlds() {
+    let Ok(d) = std::fs::read_dir(std::env::temp_dir()) else {
+        return;
+    };
+    for e in d.filter_map(|e| e.ok()) {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix("eha-test-")
+            .and_then(|rest| rest.split('-').next())
+            .and_then(|pid| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 impl Drop for World {
+    /// A passed test leaves nothing; a failed one keeps its run folders to look at (until the
+    /// next test run).
     fn drop(&mut self) {
         self.clean();
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
 
