@@ -341,7 +341,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
 
 /// Resident memory of a process, bytes.
 fn rss_bytes(pid: i32) -> Option<u64> {
-    crate::live::proc_stat(u32::try_from(pid).ok()?).map(|p| p.rss_bytes)
+    crate::child::proc_stat(u32::try_from(pid).ok()?).map(|p| p.rss_bytes)
 }
 
 /// The pid of the stage `stage` of the run in `dir`.

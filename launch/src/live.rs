@@ -77,35 +77,6 @@ pub fn get(args: &LiveArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-/// What /proc says of a process.
-pub(crate) struct ProcStat {
-    /// The state letter: `R`, `S`, `D`, `T` (stopped), `t` (stopped by a tracer), `Z`, ...
-    pub state: char,
-    /// CPU time, s.
-    pub cpu_s: f64,
-    /// Resident memory, bytes.
-    pub rss_bytes: u64,
-}
-
-pub(crate) fn proc_stat(pid: u32) -> Option<ProcStat> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // Fields after the command name, which may hold spaces: state is field 3.
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let state = f.first()?.chars().next()?;
-    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
-    let rss_pages: u64 = f.get(21)?.parse().ok()?;
-    // SAFETY: as above.
-    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as u64;
-    Some(ProcStat {
-        state,
-        cpu_s: ticks / hz,
-        rss_bytes: rss_pages * page,
-    })
-}
-
 /// One look at the rig over `window`: the stages the launcher reports and the station's
 /// status at the start and the end of the window.
 struct Snapshot {
@@ -139,7 +110,7 @@ fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
             snap.last = Some((now, s));
         }
         while let Some(s) = stages.try_recv().map_err(runtime)? {
-            if let Some(p) = proc_stat(s.pid) {
+            if let Some(p) = crate::child::proc_stat(s.pid) {
                 cpu0.entry(s.pid).or_insert(p.cpu_s);
             }
             snap.stages.insert(s.stage, s);
@@ -147,7 +118,7 @@ fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
         std::thread::sleep(Duration::from_millis(10));
     }
     for s in snap.stages.values() {
-        if let (Some(start), Some(p)) = (cpu0.get(&s.pid), proc_stat(s.pid)) {
+        if let (Some(start), Some(p)) = (cpu0.get(&s.pid), crate::child::proc_stat(s.pid)) {
             let share = (p.cpu_s - start) / window.as_secs_f64();
             snap.cpu.insert(
                 s.pid,

@@ -457,7 +457,7 @@ impl StageReport {
         for s in stages.iter_mut() {
             let state = match s.child.try_wait() {
                 Ok(None)
-                    if crate::live::proc_stat(s.child.id())
+                    if crate::child::proc_stat(s.child.id())
                         .is_some_and(|p| matches!(p.state, 'T' | 't')) =>
                 {
                     stage_states::STOPPED
