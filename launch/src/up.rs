@@ -178,13 +178,26 @@ fn station_stage(rig: &RigFile) -> &'static str {
     }
 }
 
+/// `text` as one word of a POSIX shell command line, to be pasted.
+fn shell_word(text: &str) -> String {
+    let plain = |c: char| c.is_ascii_alphanumeric() || "/._-+:@%,=".contains(c);
+    if !text.is_empty() && text.chars().all(plain) {
+        text.to_string()
+    } else {
+        format!("'{}'", text.replace('\'', "'\\''"))
+    }
+}
+
 /// The viewer stage's sink for the rig's `[viewer]` mode, and what to tell the user at the end.
 fn viewer_sink(rig: &RigFile, out: &Path) -> (Vec<String>, Option<String>) {
     let save = |why: &str| {
         let file = out.join("run.rrd");
         (
             vec!["--save".to_string(), file.display().to_string()],
-            Some(format!("{why}open the run with: rerun {}", file.display())),
+            Some(format!(
+                "{why}open the run with: rerun {}",
+                shell_word(&file.display().to_string())
+            )),
         )
     };
     match rig.viewer.mode {
@@ -501,5 +514,22 @@ fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
                 ));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::shell_word;
+
+    #[test]
+    fn a_path_to_paste_is_one_shell_word() {
+        assert_eq!(
+            shell_word("runs/2026-default/run.rrd"),
+            "runs/2026-default/run.rrd"
+        );
+        assert_eq!(shell_word("/tmp/my run/run.rrd"), "'/tmp/my run/run.rrd'");
+        assert_eq!(shell_word("/tmp/it's/x"), r"'/tmp/it'\''s/x'");
+        assert_eq!(shell_word("/tmp/ä"), "'/tmp/ä'");
+        assert_eq!(shell_word(""), "''");
     }
 }
