@@ -154,6 +154,58 @@ fn daq_silence_trips_the_station() {
     );
 }
 
+/// A DAQ that never sends a frame the station takes (here: one that sends from another port
+/// than `station.io.device`, and in another protocol version) ends the run at once after
+/// `station.connect_timeout`, with one line that says what arrived instead; no tick ran.
+#[test]
+fn a_daq_never_heard_ends_the_run_and_says_what_came_instead() {
+    let _one = exclusive();
+    let w = World::new("unheard");
+    let (bind, _) = ports(3);
+    let child = hil(
+        &w,
+        "run",
+        3,
+        &[
+            "--set",
+            "station.io.emulated_daq=false",
+            "--set",
+            "station.connect_timeout=1",
+        ],
+    );
+    let board = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let good = InputFrame::default().encode();
+    let mut version = good;
+    version[4] = 9;
+    let dir = w.out("run");
+    while !dir.join("summary.json").exists() {
+        let _ = board.send_to(&good, &bind);
+        let _ = board.send_to(&version, &bind);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let o = child.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("no input frame from the DAQ in 1 s (datagrams rejected: "),
+        "{err}"
+    );
+    assert!(
+        err.contains("from an address other than station.io.device")
+            && err.contains("of another protocol version"),
+        "{err}"
+    );
+    assert!(err.contains(&format!("listens on {bind}")), "{err}");
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("no tick ran"), "{out}");
+    assert_eq!(summary(&dir)["ticks"], 0);
+    let io: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("io.json")).unwrap()).unwrap();
+    assert_eq!(io["frames"], 0, "{io}");
+    // The one output frame is the safe state the station leaves the valve in at its end.
+    assert_eq!(io["outputs"], 1, "{io}");
+}
+
 /// Garbage, corrupted frames and frames from a stranger, sent while the rig runs in real time,
 /// are counted and dropped; the rig runs to its end.
 #[test]

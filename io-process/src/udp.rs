@@ -36,6 +36,34 @@ pub struct LinkStats {
 }
 
 impl LinkStats {
+    /// Why a station that never got a frame got none, for the one line it ends with.
+    pub fn never_heard(&self, cfg: &eha_rig::config::IoConfig, waited_s: f64) -> String {
+        let rejected: Vec<String> = [
+            (
+                self.rejected_sender,
+                "from an address other than station.io.device",
+            ),
+            (self.rejected_version, "of another protocol version"),
+            (self.rejected_magic, "without the protocol's magic"),
+            (self.rejected_crc, "with a bad CRC"),
+            (self.rejected_short, "too short"),
+            (self.rejected_long, "too long"),
+        ]
+        .iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|(n, why)| format!("{n} {why}"))
+        .collect();
+        let rejected = if rejected.is_empty() {
+            String::new()
+        } else {
+            format!(" (datagrams rejected: {})", rejected.join(", "))
+        };
+        format!(
+            "no input frame from the DAQ in {waited_s} s{rejected}: the station listens on {} for frames from {}; is the board powered, running and sending there?",
+            cfg.bind, cfg.device
+        )
+    }
+
     pub fn rejected(&self) -> u64 {
         self.rejected_short
             + self.rejected_long
@@ -46,15 +74,14 @@ impl LinkStats {
     }
 }
 
-/// How long the station waits for the DAQ's first frame.
-const STARTUP: Duration = Duration::from_secs(10);
-
 pub struct UdpDaq {
     socket: UdpSocket,
     device: SocketAddr,
     cfg: IoConfig,
     i_max: f64,
     silence: Duration,
+    /// How long the station waits for the DAQ's first frame (`station.connect_timeout`).
+    startup: Duration,
     last_input: Option<u32>,
     t0_ns: Option<u64>,
     last_sample: SensorSample,
@@ -86,6 +113,7 @@ impl UdpDaq {
             device,
             i_max: rig.i_max(),
             silence,
+            startup: Duration::from_secs_f64(rig.station.connect_timeout),
             cfg,
             last_input: None,
             t0_ns: None,
@@ -159,7 +187,7 @@ impl Backend for UdpDaq {
         // The first frame may take as long as the DAQ takes to start; after it, a gap of
         // `silence_ticks` is a dead or disconnected DAQ.
         let patience = if self.last_input.is_none() {
-            STARTUP
+            self.startup
         } else {
             self.silence
         };
@@ -169,6 +197,9 @@ impl Backend for UdpDaq {
         }
         let Some(mut frame) = self.next_frame(patience) else {
             self.stats.silences += 1;
+            // No DAQ at the other end (or one that sends elsewhere or speaks another protocol:
+            // see `never_heard`): nothing was ever driven, and the run ends.
+            let end = self.last_input.is_none();
             // Keep the last values so the log shows where the actuator was.
             let mut sensor = self.last_sample;
             sensor.seq = seq;
@@ -177,7 +208,7 @@ impl Backend for UdpDaq {
                 sensor,
                 truth: None,
                 fault: fault::DAQ_SILENCE,
-                end: false,
+                end,
             };
         };
         let mut overtaken = 0;

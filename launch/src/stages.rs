@@ -319,6 +319,12 @@ pub fn io(args: &StageArgs) -> Result<(), Failure> {
             })?;
             let result = run(&mut daq, ticks);
             write_json(&dir, "io.json", &daq.stats).map_err(Failure::Runtime)?;
+            if daq.stats.frames == 0 && !shutdown.requested() {
+                return Err(Failure::Failed(
+                    daq.stats
+                        .never_heard(&rig.station.io, rig.station.connect_timeout),
+                ));
+            }
             result
         }
         IoBackend::Replay => {

@@ -184,6 +184,11 @@ pub fn print(s: &Summary, out: &Path) {
         "rig {}: {} ticks, {:.3} s {} in {:.2} s wall",
         s.rig_id, s.ticks, s.duration_s, s.mode, s.wall_s
     );
+    if s.ticks == 0 && s.rtt_ns.is_some() {
+        println!("  no tick ran: the station ended before its first (its reason is above)");
+        println!("  logs and summary.json in {}", out.display());
+        return;
+    }
     if let (Some(e), Some(i)) = (&s.tracking_error_m, &s.current_a) {
         println!(
             "  tracking error: peak {:.1} µm, rms {:.1} µm; valve current peak {:.2} mA",

@@ -28,7 +28,8 @@ pub struct Reading {
     pub truth: Option<TruthSample>,
     /// Fault bits the backend detected in this reading (limits, invalid channels, silence).
     pub fault: u32,
-    /// The backend has no more samples (a replayed log ended): the run stops.
+    /// The backend has no more samples (a replayed log ended) or never had any (a DAQ that
+    /// sent no frame): the run stops.
     pub end: bool,
 }
 
@@ -368,7 +369,10 @@ fn run_inner(
     }
     status.deadline_misses = report.deadline_misses;
     status.trips = report.trips;
-    ports.status.send(&status)?;
+    // The last tick's final state; a run without a tick has no tick to describe.
+    if seq > 0 {
+        ports.status.send(&status)?;
+    }
     Ok(report)
 }
 
