@@ -204,6 +204,35 @@ fn a_daq_never_heard_ends_the_run_and_says_what_came_instead() {
     assert_eq!(io["frames"], 0, "{io}");
     // The one output frame is the safe state the station leaves the valve in at its end.
     assert_eq!(io["outputs"], 1, "{io}");
+
+    // A stop while the station still waits for the first frame ends the wait: the station
+    // stops in order with its reports, not killed at the end of its grace.
+    let child = hil(
+        &w,
+        "stopped",
+        3,
+        &[
+            "--set",
+            "station.io.emulated_daq=false",
+            "--set",
+            "station.connect_timeout=600",
+        ],
+    );
+    let dir = w.out("stopped");
+    stage_pid(&dir, "io");
+    // The launcher lists its stages once every one is up: the station then waits for the DAQ.
+    w.wait_status(
+        &format!("{}-stopped", w.rig_id()),
+        "\n  io ",
+        Duration::from_secs(30),
+    );
+    kill(child.id() as i32, libc::SIGINT);
+    let o = child.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert!(!err.contains("did not stop"), "{err}");
+    assert!(dir.join("io.json").exists() && dir.join("station.json").exists());
+    assert_eq!(summary(&dir)["ticks"], 0);
 }
 
 /// Garbage, corrupted frames and frames from a stranger, sent while the rig runs in real time,

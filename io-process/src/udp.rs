@@ -2,6 +2,7 @@
 //! the io station answers each with an output frame. Silence, malformed frames and unsafe
 //! readings are counted and, where they matter, trip the station.
 
+use eha_rig::shutdown::Shutdown;
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
@@ -80,8 +81,10 @@ pub struct UdpDaq {
     cfg: IoConfig,
     i_max: f64,
     silence: Duration,
-    /// How long the station waits for the DAQ's first frame (`station.connect_timeout`).
+    /// How long the station waits for the DAQ's first frame (`station.connect_timeout`), and
+    /// the stop request that ends that wait.
     startup: Duration,
+    shutdown: Shutdown,
     last_input: Option<u32>,
     t0_ns: Option<u64>,
     last_sample: SensorSample,
@@ -93,7 +96,7 @@ impl UdpDaq {
     /// The link of `rig`'s io station. In `lockstep` the board sends its next sample only when
     /// it has the answer, so silence is measured against `station.lockstep_timeout`, as the
     /// station's own wait for a command is: a stalled process is not a dead board there.
-    pub fn open(rig: &RigFile, lockstep: bool) -> std::io::Result<Self> {
+    pub fn open(rig: &RigFile, lockstep: bool, shutdown: &Shutdown) -> std::io::Result<Self> {
         let cfg = rig.station.io.clone();
         let socket = UdpSocket::bind(&cfg.bind)?;
         let device: SocketAddr = cfg
@@ -114,6 +117,7 @@ impl UdpDaq {
             i_max: rig.i_max(),
             silence,
             startup: Duration::from_secs_f64(rig.station.connect_timeout),
+            shutdown: shutdown.clone(),
             cfg,
             last_input: None,
             t0_ns: None,
@@ -130,6 +134,22 @@ impl UdpDaq {
     }
 
     /// The next valid input frame, or `None` after `patience` without one (at once for zero).
+    /// The DAQ's first frame: it may take as long as the board takes to start, and a stop
+    /// request ends the wait (the run then ends without a tick).
+    fn first_frame(&mut self) -> Option<InputFrame> {
+        const STOP_POLL: Duration = Duration::from_millis(50);
+        let deadline = std::time::Instant::now() + self.startup;
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() || self.shutdown.requested() {
+                return None;
+            }
+            if let Some(f) = self.next_frame(left.min(STOP_POLL)) {
+                return Some(f);
+            }
+        }
+    }
+
     fn next_frame(&mut self, patience: Duration) -> Option<InputFrame> {
         let mut buf = [0u8; 2048];
         let deadline = std::time::Instant::now() + patience;
@@ -186,20 +206,23 @@ impl Backend for UdpDaq {
     fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
         // The first frame may take as long as the DAQ takes to start; after it, a gap of
         // `silence_ticks` is a dead or disconnected DAQ.
-        let patience = if self.last_input.is_none() {
-            self.startup
-        } else {
-            self.silence
-        };
         if seq == 0 {
             // Frames that queued while the rig was starting are stale.
             self.drain();
         }
-        let Some(mut frame) = self.next_frame(patience) else {
-            self.stats.silences += 1;
-            // No DAQ at the other end (or one that sends elsewhere or speaks another protocol:
-            // see `never_heard`): nothing was ever driven, and the run ends.
+        let frame = if self.last_input.is_none() {
+            self.first_frame()
+        } else {
+            self.next_frame(self.silence)
+        };
+        let Some(mut frame) = frame else {
+            // Before the first frame: no DAQ at the other end (or one that sends elsewhere or
+            // speaks another protocol: see `never_heard`), or a stop request. Nothing was ever
+            // driven, and the run ends.
             let end = self.last_input.is_none();
+            if !(end && self.shutdown.requested()) {
+                self.stats.silences += 1;
+            }
             // Keep the last values so the log shows where the actuator was.
             let mut sensor = self.last_sample;
             sensor.seq = seq;

@@ -314,9 +314,10 @@ pub fn io(args: &StageArgs) -> Result<(), Failure> {
     };
     match rig.station.io.backend {
         IoBackend::Udp => {
-            let mut daq = eha_io::udp::UdpDaq::open(&rig, args.lockstep).map_err(|e| {
-                Failure::Usage(format!("station.io.bind = {}: {e}", rig.station.io.bind))
-            })?;
+            let mut daq =
+                eha_io::udp::UdpDaq::open(&rig, args.lockstep, &shutdown).map_err(|e| {
+                    Failure::Usage(format!("station.io.bind = {}: {e}", rig.station.io.bind))
+                })?;
             let result = run(&mut daq, ticks);
             write_json(&dir, "io.json", &daq.stats).map_err(Failure::Runtime)?;
             if daq.stats.frames == 0 && !shutdown.requested() {

@@ -185,7 +185,7 @@ pub fn print(s: &Summary, out: &Path) {
         s.rig_id, s.ticks, s.duration_s, s.mode, s.wall_s
     );
     if s.ticks == 0 && s.rtt_ns.is_some() {
-        println!("  no tick ran: the station ended before its first (its reason is above)");
+        println!("  no tick ran: the station ended or was stopped before its first");
         println!("  logs and summary.json in {}", out.display());
         return;
     }
