@@ -428,6 +428,22 @@ fn bad_input_exits_2_with_one_line() {
             vec![
                 "up".into(),
                 "--set".into(),
+                "controller.poles=[-300, -300]".into(),
+            ],
+            "expected three real poles [p1, p2, p3] or { real = p, pair_re = a, pair_im = b } (1/s) in `controller.poles`",
+        ),
+        (
+            vec![
+                "up".into(),
+                "--set".into(),
+                "controller.estimate.file=no-such-friction.toml".into(),
+            ],
+            "controller.estimate.file: ",
+        ),
+        (
+            vec![
+                "up".into(),
+                "--set".into(),
                 "process.plant.restart=on-failure".into(),
             ],
             "process.plant.restart",

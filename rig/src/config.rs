@@ -94,7 +94,10 @@ pub enum LawKind {
 
 /// Closed-loop poles of the error dynamics (Eq 14), 1/s: three real, or one real and a pair.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "expected three real poles [p1, p2, p3] or { real = p, pair_re = a, pair_im = b } (1/s)"
+)]
 pub enum Poles {
     Real([f64; 3]),
     RealAndPair {
@@ -1241,7 +1244,10 @@ impl RigFile {
             } else {
                 dir.join(file)
             };
-            let friction = FrictionFile::read(&path)?;
+            let friction = FrictionFile::read(&path).map_err(|e| ConfigError::Parse {
+                path: origin.into(),
+                message: format!("controller.estimate.file: {e}"),
+            })?;
             rig.controller.estimate.up = friction.up.set();
             rig.controller.estimate.down = friction.down.set();
             rig.notes
