@@ -327,14 +327,33 @@ fn coeffs(theta: &[f64], cov: &DMatrix<f64>, off: usize, tau: Option<usize>) -> 
     let var_fs = f_c * f_c * var(off + 1, off + 1)
         + span * span * var(off + 2, off + 2)
         + 2.0 * f_c * span * var(off + 1, off + 2);
+    // An unknown variance stays unknown (f64::max would turn NaN into 0: "± 0").
+    let sd = |v: f64| {
+        if v.is_nan() {
+            f64::NAN
+        } else {
+            v.max(0.0).sqrt()
+        }
+    };
     let se = Coeffs {
-        f_v: f_v * var(off, off).max(0.0).sqrt(),
-        f_c: f_c * var(off + 1, off + 1).max(0.0).sqrt(),
-        f_s: var_fs.max(0.0).sqrt(),
-        c_s: c_s * var(off + 3, off + 3).max(0.0).sqrt(),
-        tau_s: tau.map(|k| e(k) * var(k, k).max(0.0).sqrt()),
+        f_v: f_v * sd(var(off, off)),
+        f_c: f_c * sd(var(off + 1, off + 1)),
+        f_s: sd(var_fs),
+        c_s: c_s * sd(var(off + 3, off + 3)),
+        tau_s: tau.map(|k| e(k) * sd(var(k, k))),
     };
     (c, se)
+}
+
+/// The `p`×`p` matrix with `m`'s rows and columns at `at` and NaN elsewhere.
+fn embed(m: &DMatrix<f64>, at: &[usize], p: usize) -> DMatrix<f64> {
+    let mut out = DMatrix::from_element(p, p, f64::NAN);
+    for (a, &i) in at.iter().enumerate() {
+        for (b, &k) in at.iter().enumerate() {
+            out[(i, k)] = m[(a, b)];
+        }
+    }
+    out
 }
 
 /// cov(θ) = σ² (JᵀJ)⁻¹ with σ² = RSS/(n − p).
@@ -486,7 +505,20 @@ pub fn fit_memory(data: &FitData, delta: f64) -> FitResult {
     let th: Vec<f64> = problem.theta.iter().copied().collect();
     let residuals = problem.residuals_with(&th);
     let j = problem.jacobian().unwrap_or_else(|| DMatrix::zeros(0, 10));
-    let cov = covariance(&j, residuals.norm_squared());
+    // A lag shorter than the sample time leaves no trace in the data (v_L = v at every
+    // sample): its column of J is zero, JᵀJ singular, and every standard error would be
+    // unknown. Such a τ is not resolved (its error is NaN); the others' come without it.
+    let dt = data
+        .series
+        .iter()
+        .map(|s| s.dt)
+        .fold(f64::INFINITY, f64::min);
+    let resolved: Vec<usize> = (0..10).filter(|&k| k < 8 || th[k].exp() >= dt).collect();
+    let cov = embed(
+        &covariance(&j.select_columns(&resolved), residuals.norm_squared()),
+        &resolved,
+        10,
+    );
     let mut out = FitResult {
         delta,
         iterations: evaluations,
@@ -508,4 +540,69 @@ pub fn fit_memory(data: &FitData, delta: f64) -> FitResult {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use eha_model::FrictionSets;
+
+    /// Four cycles of the paper's 2 Hz sine at 5 kHz through the memory model (lags τ+, τ−;
+    /// none: the Stribeck term sees v itself), with a deterministic 5 N ripple as noise.
+    fn sine(lags: Option<(f64, f64)>) -> (FitData, FrictionSets) {
+        let truth = FrictionSets::default();
+        let dt = 2e-4;
+        let w = 4.0 * std::f64::consts::PI;
+        let v: Vec<f64> = (0..10_000)
+            .map(|k| 0.44 * (w * k as f64 * dt).sin())
+            .collect();
+        let mut v_l = v.clone();
+        if let Some((up, down)) = lags {
+            lagged(&v, dt, up, down, &mut v_l);
+        }
+        let mut data = FitData::default();
+        for k in (0..v.len()).filter(|&k| v[k].abs() >= 0.005) {
+            let set = truth.for_velocity(v[k]);
+            let level = set.f_c + (set.f_s - set.f_c) * (-v_l[k].abs() / set.c_s).exp();
+            let ripple = 5.0 * (1.7 * k as f64).sin();
+            data.points.push(Point {
+                series: 0,
+                index: k,
+                v: v[k],
+                f: set.f_v * v[k] + v[k].signum() * level + ripple,
+            });
+        }
+        data.series.push(Series { v, dt });
+        (data, truth)
+    }
+
+    #[test]
+    fn a_lag_below_the_sample_time_is_not_resolved_and_the_rest_keep_their_errors() {
+        let (data, truth) = sine(None);
+        let r = fit_memory(&data, 1.0);
+        for (side, set) in [(&r.up, &truth.up), (&r.down, &truth.down)] {
+            let tau = side.coeffs.tau_s.unwrap();
+            assert!(tau < 2e-4, "τ = {tau}");
+            assert!(side.se.tau_s.unwrap().is_nan());
+            for (got, se, want) in [
+                (side.coeffs.f_v, side.se.f_v, set.f_v),
+                (side.coeffs.f_c, side.se.f_c, set.f_c),
+                (side.coeffs.f_s, side.se.f_s, set.f_s),
+            ] {
+                assert!(se.is_finite() && se > 0.0, "se {se}");
+                assert!((got - want).abs() < 0.02 * want, "{got} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_resolved_lag_has_a_standard_error() {
+        let (data, _) = sine(Some((0.020, 0.005)));
+        let r = fit_memory(&data, 1.0);
+        for (side, want) in [(&r.up, 0.020), (&r.down, 0.005)] {
+            let (tau, se) = (side.coeffs.tau_s.unwrap(), side.se.tau_s.unwrap());
+            assert!((tau - want).abs() < 0.1 * want, "τ = {tau}, want {want}");
+            assert!(se.is_finite() && se > 0.0, "se {se}");
+        }
+    }
 }

@@ -274,6 +274,9 @@ impl Outcome {
                 c.c_s,
                 e.c_s,
                 match (c.tau_s, e.tau_s) {
+                    (Some(_), Some(se)) if se.is_nan() => {
+                        ", τ not resolved (below the sample time: no frictional memory in these data)".into()
+                    }
                     (Some(t), Some(se)) => format!(", τ = {:.2} ± {:.2} ms", t * 1e3, se * 1e3),
                     _ => String::new(),
                 }
