@@ -6,6 +6,7 @@
 //! and closes its files). Every child is reaped.
 
 use std::io::{BufRead, BufReader};
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
@@ -505,13 +506,16 @@ fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
             if !matches!(s.child.try_wait(), Ok(None)) {
                 continue;
             }
-            if let Some(status) = terminate(s, grace)
-                && !status.success()
-            {
-                failures.push(format!(
-                    "stage {name} did not stop cleanly ({})",
+            match terminate(s, grace) {
+                Some(status) if status.success() => {}
+                Some(status) if status.signal() == Some(libc::SIGKILL) => failures.push(format!(
+                    "stage {name} did not stop within {grace:?} and was killed"
+                )),
+                Some(status) => failures.push(format!(
+                    "stage {name} failed as it stopped ({}; its reason is above)",
                     describe(status)
-                ));
+                )),
+                None => {}
             }
         }
     }
