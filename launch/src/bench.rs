@@ -70,6 +70,8 @@ struct Report {
     seconds: f64,
     iceoryx2: Latency,
     iceoryx2_deadline_misses: u64,
+    /// A trip ends the round-trip measurement: the quantiles then cover the ticks before it.
+    iceoryx2_trips: u64,
     uds: Latency,
     ratio_p99: f64,
     lockstep_realtime_factor: f64,
@@ -271,6 +273,10 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 &ts,
                 "--set",
                 "recorder.enabled=false",
+                // As in the soak: a latched trip at the first VM stall past 10 ms would end
+                // the measurement (the station measures no round trip while tripped).
+                "--set",
+                "station.watchdog_misses=250",
             ],
         )?;
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
@@ -306,6 +312,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             rate_hz: args.rate,
             seconds: args.seconds,
             iceoryx2_deadline_misses: rt["deadline_misses"].as_u64().unwrap_or(0),
+            iceoryx2_trips: rt["trips"].as_u64().unwrap_or(0),
             ratio_p99: uds.p99 as f64 / iox.p99.max(1) as f64,
             iceoryx2: iox.into(),
             uds: uds.into(),
@@ -330,6 +337,12 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         "  p99 ratio (unix socket / iceoryx2): {:.1}x; iceoryx2 deadline misses: {}",
         report.ratio_p99, report.iceoryx2_deadline_misses
     );
+    if report.iceoryx2_trips > 0 {
+        println!(
+            "  the iceoryx2 run's station tripped: its numbers cover only the {} round trips before the trip (this machine stalled for over 50 ms); run it again",
+            report.iceoryx2.samples
+        );
+    }
     println!(
         "lockstep default rig: {:.0}x real time ({:.0}x without the recorder; {:.0}x in one process, no bus)",
         report.lockstep_realtime_factor,
