@@ -259,19 +259,12 @@ fn csv_logs_are_read_as_is_or_through_map() {
     let rig = repo().join("launch/friction-sine.toml");
     let rig = rig.to_str().unwrap();
     let csv = export(&w, &e.sine, "sine.csv");
+    let fit_static = |log: &Path, out: &Path| {
+        let (log, out) = (log.to_str().unwrap(), out.to_str().unwrap());
+        fit(&w, &[log, "--rig", rig, "--model", "static", "--out", out])
+    };
     let as_is = w.dir.join("as-is.toml");
-    let o = fit(
-        &w,
-        &[
-            csv.to_str().unwrap(),
-            "--rig",
-            rig,
-            "--model",
-            "static",
-            "--out",
-            as_is.to_str().unwrap(),
-        ],
-    );
+    let o = fit_static(&csv, &as_is);
     assert!(o.status.success(), "{}", stderr(&o));
     // Other names and units: s, mm, bar.
     let other = w.dir.join("other.csv");
@@ -340,21 +333,26 @@ fn csv_logs_are_read_as_is_or_through_map() {
             f[4] = "NaN".into();
         }
     });
-    let o = fit(
-        &w,
-        &[
-            holes.to_str().unwrap(),
-            "--rig",
-            rig,
-            "--model",
-            "static",
-            "--out",
-            w.dir.join("h.toml").to_str().unwrap(),
-        ],
-    );
+    let o = fit_static(&holes, &w.dir.join("h.toml"));
     assert!(o.status.success(), "{}", stderr(&o));
     let printed = String::from_utf8_lossy(&o.stdout);
     assert!(printed.contains("30 rows with NaN skipped"), "{printed}");
+    // A fit over an existing file replaces it and keeps the old one beside it.
+    let before = std::fs::read_to_string(&as_is).unwrap();
+    let o = fit_static(&holes, &as_is);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let kept = w.dir.join("as-is.previous.toml");
+    let printed = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        printed.contains(&format!("kept as {}", kept.display())),
+        "{printed}"
+    );
+    assert_eq!(std::fs::read_to_string(&kept).unwrap(), before);
+    assert_eq!(
+        std::fs::read_to_string(&as_is).unwrap(),
+        std::fs::read_to_string(w.dir.join("h.toml")).unwrap()
+    );
+    assert!(!w.dir.join("as-is.partial.toml").exists());
 }
 
 #[test]

@@ -34,6 +34,32 @@ fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
     )))
 }
 
+/// Writes `path` whole or not at all, so that a controller starting meanwhile reads the old
+/// coefficients or the new ones, never half a file; a file it replaces is kept beside it as
+/// `NAME.previous.toml` (a fit gone wrong must not cost the lab the coefficients it runs
+/// with). Returns where the replaced file went.
+fn replace(path: &std::path::Path, text: &str) -> std::io::Result<Option<std::path::PathBuf>> {
+    let sibling = |suffix: &str| {
+        let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+        let ext = path
+            .extension()
+            .map(|e| format!(".{}", e.to_string_lossy()))
+            .unwrap_or_default();
+        path.with_file_name(format!("{stem}.{suffix}{ext}"))
+    };
+    let partial = sibling("partial");
+    std::fs::write(&partial, text)?;
+    let kept = if path.exists() {
+        let kept = sibling("previous");
+        std::fs::copy(path, &kept)?;
+        Some(kept)
+    } else {
+        None
+    };
+    std::fs::rename(&partial, path)?;
+    Ok(kept)
+}
+
 pub fn fit(args: &FrictionFitArgs) -> Result<(), Failure> {
     let rig = rig_for(args)?;
     let maps = args
@@ -66,8 +92,15 @@ pub fn fit(args: &FrictionFitArgs) -> Result<(), Failure> {
     print!("{}", outcome.report());
     let file = outcome.friction_file();
     let text = toml::to_string(&file).map_err(|e| Failure::Runtime(e.into()))?;
-    std::fs::write(&args.out, text).map_err(|e| usage(format!("{}: {e}", args.out.display())))?;
-    println!("wrote {}", args.out.display());
+    let io = |e: std::io::Error| usage(format!("{}: {e}", args.out.display()));
+    match replace(&args.out, &text).map_err(io)? {
+        Some(kept) => println!(
+            "wrote {} (the file it replaced is kept as {})",
+            args.out.display(),
+            kept.display()
+        ),
+        None => println!("wrote {}", args.out.display()),
+    }
     if let Some(dir) = &args.plot {
         std::fs::create_dir_all(dir).map_err(|e| usage(format!("{}: {e}", dir.display())))?;
         eha_friction_id::plots::fig2(&dir.join("fig2.png"), &outcome).map_err(usage)?;
