@@ -99,6 +99,45 @@ fn exe() -> anyhow::Result<PathBuf> {
     std::env::current_exe().context("locating the eha binary")
 }
 
+/// A bench's scratch folder `eha-bench-KIND-PID` in the temp dir: removed when the bench
+/// returns, however it returns; those that interrupted benches left (their pid runs no more)
+/// go when the next bench starts.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(kind: &str) -> std::io::Result<Self> {
+        let tmp = std::env::temp_dir();
+        for entry in std::fs::read_dir(&tmp).into_iter().flatten().flatten() {
+            let name = entry.file_name();
+            let pid = name
+                .to_str()
+                .and_then(|n| n.strip_prefix("eha-bench-"))
+                .and_then(|n| n.rsplit('-').next())
+                .and_then(|p| p.parse::<u32>().ok());
+            if let Some(pid) = pid
+                && pid != std::process::id()
+                && !Path::new(&format!("/proc/{pid}")).exists()
+            {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+        let dir = tmp.join(format!("eha-bench-{kind}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        Ok(Self(dir))
+    }
+
+    fn join(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// `eha up RIG --out DIR ARGS` for a measurement: a rig id of this bench's own (a rig of
 /// the same file may be running), and tied to this process (an interrupted bench leaves no
 /// rig running).
@@ -137,9 +176,7 @@ fn quantiles_of(v: &serde_json::Value) -> Quantiles {
 /// sensor bytes, blocks for the command bytes); a child `eha bench uds-peer` plays the
 /// controller with the same law.
 fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Quantiles> {
-    let dir = std::env::temp_dir().join(format!("eha-bench-uds-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
+    let dir = Scratch::new("uds")?;
     let ours = dir.join("station.sock");
     let theirs = dir.join("controller.sock");
     let sock = UnixDatagram::bind(&ours)?;
@@ -196,7 +233,6 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Qu
     let _ = sock.send(&[]);
     let _ = peer.kill();
     let _ = peer.wait();
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(hist.quantiles())
 }
 
@@ -256,7 +292,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     positive("--seconds", args.seconds)?;
     let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
     let run = || -> anyhow::Result<Report> {
-        let tmp = std::env::temp_dir().join(format!("eha-bench-{}", std::process::id()));
+        let tmp = Scratch::new("loop")?;
         let ts = format!("rig.ts={}", 1.0 / args.rate);
         let secs = args.seconds.to_string();
         eprintln!(
@@ -305,7 +341,6 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             let ticks = v["ticks"].as_f64().unwrap_or(0.0);
             ticks * rig.rig.ts / v["loop_wall_s"].as_f64().unwrap_or(f64::INFINITY)
         };
-        let _ = std::fs::remove_dir_all(&tmp);
         let iox = quantiles_of(&rt);
         Ok(Report {
             machine: machine(),
@@ -406,7 +441,7 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
     }
     RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
     let run = || -> anyhow::Result<ViewerBench> {
-        let tmp = std::env::temp_dir().join(format!("eha-bench-viewer-{}", std::process::id()));
+        let tmp = Scratch::new("viewer")?;
         let secs = args.seconds.to_string();
         let mut bench = ViewerBench {
             machine: machine(),
@@ -464,7 +499,6 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
             bench.viewer_rss_bytes = rss;
             bench.viewer_dropped = viewer["dropped"].as_u64().unwrap_or(0);
         }
-        let _ = std::fs::remove_dir_all(&tmp);
         let a = median(bench.without_viewer.iter().map(|l| l.p99_ns).collect());
         let b = median(bench.with_viewer.iter().map(|l| l.p99_ns).collect());
         bench.ratio_p99 = b as f64 / a.max(1) as f64;
@@ -531,7 +565,8 @@ pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
         )));
     }
     let run = || -> anyhow::Result<UdpReport> {
-        let dir = std::env::temp_dir().join(format!("eha-bench-udp-{}", std::process::id()));
+        let tmp = Scratch::new("udp")?;
+        let dir = tmp.join("run");
         let secs = args.seconds.to_string();
         eprintln!(
             "hardware path over UDP: {secs} s at {} Hz ...",
@@ -556,7 +591,6 @@ pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
             Ok(serde_json::from_str(&text)?)
         };
         let (daq, io) = (read("daq.json")?, read("io.json")?);
-        let _ = std::fs::remove_dir_all(&dir);
         Ok(UdpReport {
             machine: machine(),
             rate_hz: 1.0 / rig.rig.ts,
@@ -615,8 +649,8 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
     positive("--minutes", args.minutes)?;
     let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
     let run = || -> anyhow::Result<SoakBench> {
-        let dir = std::env::temp_dir().join(format!("eha-bench-soak-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let tmp = Scratch::new("soak")?;
+        let dir = tmp.join("run");
         let seconds = args.minutes * 60.0;
         eprintln!(
             "soak: {:.1} min in real time at {:.0} Hz ...",
@@ -676,7 +710,6 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
                     .collect()
             })
             .unwrap_or_default();
-        let _ = std::fs::remove_dir_all(&dir);
         Ok(SoakBench {
             machine: machine(),
             minutes: args.minutes,
