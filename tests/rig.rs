@@ -448,11 +448,19 @@ fn bad_input_exits_2_with_one_line() {
             ],
             "process.plant.restart",
         ),
+        (
+            vec!["up".into(), "--rig-id".into(), "lab/2".into()],
+            "'lab/2' for '--rig-id <ID>': must be 1-64 characters of [A-Za-z0-9_-]",
+        ),
+        (
+            vec!["status".into(), "--rig-id".into(), "../x".into()],
+            "'../x' for '--rig-id <ID>'",
+        ),
     ];
     for (args, needle) in cases {
         let mut cmd = w.command();
         cmd.args(&args);
-        if args[0] != "check" {
+        if !matches!(args[0].as_str(), "check" | "status") {
             cmd.arg("--out").arg(w.out("never"));
         }
         let o = cmd.output().unwrap();

@@ -74,14 +74,22 @@ pub struct RigArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Rig id (service names are eha/<ID>/<topic>); overrides rig.id.
-    #[arg(long, value_name = "ID")]
+    #[arg(long, value_name = "ID", value_parser = rig_id)]
     pub rig_id: Option<String>,
+}
+
+fn rig_id(id: &str) -> Result<String, String> {
+    if eha_rig::config::rig_id_ok(id) {
+        Ok(id.to_string())
+    } else {
+        Err(format!("must be {}", eha_rig::config::RIG_ID_RULE))
+    }
 }
 
 #[derive(Args, Debug, Clone)]
 pub struct LiveArgs {
     /// The running rig's id (rig.id of its rig file).
-    #[arg(long, value_name = "ID", default_value = "default")]
+    #[arg(long, value_name = "ID", default_value = "default", value_parser = rig_id)]
     pub rig_id: String,
 }
 

@@ -47,6 +47,18 @@ impl Default for RigSection {
     }
 }
 
+/// What a rig id may be: it is part of service names (`eha/<id>/<topic>`) and of lock-file
+/// names.
+pub const RIG_ID_RULE: &str = "1-64 characters of [A-Za-z0-9_-]";
+
+pub fn rig_id_ok(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 64
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
 impl RigSection {
     pub fn validate(&self) -> Result<(), ParamError> {
         let bad = |key: &str, value: f64, allowed: &str| ParamError {
@@ -54,14 +66,8 @@ impl RigSection {
             value,
             allowed: allowed.into(),
         };
-        let id_ok = !self.id.is_empty()
-            && self.id.len() <= 64
-            && self
-                .id
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-        if !id_ok {
-            return Err(bad("rig.id", f64::NAN, "1-64 characters of [A-Za-z0-9_-]"));
+        if !rig_id_ok(&self.id) {
+            return Err(bad("rig.id", f64::NAN, RIG_ID_RULE));
         }
         if !(self.ts.is_finite() && (1e-5..=0.1).contains(&self.ts)) {
             return Err(bad("rig.ts", self.ts, "in [1e-5, 0.1] s"));
