@@ -71,10 +71,15 @@ pub fn chart<'a, 'b>(
         .y_label_area_size(size * 9 / 2)
         .build_cartesian_2d(axes.x.0..axes.x.1, axes.y.0..axes.y.1)
         .map_err(err)?;
+    let (x_span, y_span) = (axes.x.1 - axes.x.0, axes.y.1 - axes.y.0);
+    let x_label = |v: &f64| tick_label(*v, x_span);
+    let y_label = |v: &f64| tick_label(*v, y_span);
     chart
         .configure_mesh()
         .x_desc(axes.x_desc)
         .y_desc(axes.y_desc)
+        .x_label_formatter(&x_label)
+        .y_label_formatter(&y_label)
         .label_style(("sans-serif", size))
         .axis_desc_style(("sans-serif", size + 4))
         .draw()
@@ -82,9 +87,17 @@ pub fn chart<'a, 'b>(
     Ok(chart)
 }
 
-/// The legend's line sample for a series of `color`.
+/// plotters' own tick label, except that the tick at zero reads `0.0`: the ticks are summed
+/// steps, and the one at zero comes out as -3e-17, which it prints as `-0.0`.
+fn tick_label(v: f64, span: f64) -> String {
+    let v = if v.abs() < 1e-9 * span.abs() { 0.0 } else { v };
+    <RangedCoordf64 as plotters::coord::ranged1d::ValueFormatter<f64>>::format(&v)
+}
+
+/// The legend's line sample for a series of `color`: short of the 30 px that plotters gives it,
+/// so that it does not run into the label.
 pub fn key(color: RGBColor) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
-    move |(x, y)| PathElement::new([(x, y), (x + 30, y)], color.stroke_width(3))
+    move |(x, y)| PathElement::new([(x, y), (x + 22, y)], color.stroke_width(3))
 }
 
 /// Draws the labels of the series that have one, boxed, at `position`.
@@ -151,4 +164,16 @@ pub fn fig3(
     }
     legend(&mut chart, SeriesLabelPosition::LowerRight, 22)?;
     root.present().map_err(err)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_tick_at_zero_reads_zero() {
+        let ticks: Vec<String> = (0..7)
+            .map(|k| super::tick_label(-0.3 + k as f64 * 0.1, 0.6))
+            .collect();
+        assert_eq!(ticks, ["-0.3", "-0.2", "-0.1", "0.0", "0.1", "0.2", "0.3"]);
+        assert_eq!(super::tick_label(0.865, 0.05), "0.865");
+    }
 }

@@ -81,10 +81,12 @@ pub fn fig4(path: &Path, results: &[CaseResult], w: &Window) -> PlotResult {
         .iter()
         .map(|r| series(r, w, |k| r.trace.e[k] * 1e6))
         .collect();
+    let (lo, hi) = range(&errors);
+    // Head room for the legend above the curves: the ×2 case peaks at the top.
     let mut chart = eha_figures::chart(
         &top,
         "Fig. 4: the plant's friction changed, nominal nonlinear estimate in the controller",
-        &time_axes(x, range(&errors), "tracking error e (µm)"),
+        &time_axes(x, (lo, hi + 0.3 * (hi - lo)), "tracking error e (µm)"),
         20,
     )?;
     for (k, (r, s)) in cases.iter().zip(&errors).enumerate() {
