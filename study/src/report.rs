@@ -83,7 +83,7 @@ pub fn markdown(results: &[CaseResult], claims: &[Claim], ctx: &Context) -> Stri
          {}, Ts = {} ms, plant friction `{}` with γ = {} s/m (the paper's \
          simulations keep the nominal smooth friction of Eqs 16-18 in the plant). Every case ran \
          {} s {}; errors are measured over {} whole cycles from t = {} s, \"near a reversal\" is within \
-         {} ms of a zero crossing of the reference velocity. The study took {:.1} s of wall time.\n",
+         {} ms of a zero crossing of the reference velocity. The cases took {:.1} s of wall time (writing this report and the figures not counted).\n",
         ctx.rig_path.display(),
         base.actuator.m_p,
         reference(base),
