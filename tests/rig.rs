@@ -469,6 +469,16 @@ fn bad_input_exits_2_with_one_line() {
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
         assert!(err.contains(needle), "{args:?} should name {needle}: {err}");
     }
+    // Outside the repository the default rig is not there, and the line says where it is
+    // looked for.
+    let o = w.command().current_dir(&w.dir).arg("up").output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("launch/emulator.toml") && err.contains("relative to the repository root"),
+        "{err}"
+    );
     assert!(!w.out("never").join("summary.json").exists());
     assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
 }

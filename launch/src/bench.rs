@@ -9,7 +9,6 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use eha_controller::Controller;
-use eha_rig::RigFile;
 use eha_rig::clock::{now_ns, sleep_until_ns, tight_timer_slack};
 use eha_rig::msg::{CommandSample, SensorSample, TelemetrySample};
 use eha_rig::stats::{Quantiles, RunHistogram};
@@ -238,7 +237,7 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Qu
 
 /// `eha bench uds-peer OURS THEIRS RIG`: answers each sensor datagram with the rig's law.
 pub fn uds_peer(ours: &Path, theirs: &Path, rig: &Path) -> Result<(), Failure> {
-    let rig = RigFile::load(rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    let rig = crate::stages::load_rig_file(rig, &[])?;
     let mut law = Controller::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
     let mut run = || -> anyhow::Result<()> {
         let sock = UnixDatagram::bind(ours)?;
@@ -290,7 +289,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         )));
     }
     positive("--seconds", args.seconds)?;
-    let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    let rig = crate::stages::load_rig_file(&args.rig, &[])?;
     let run = || -> anyhow::Result<Report> {
         let tmp = Scratch::new("loop")?;
         let ts = format!("rig.ts={}", 1.0 / args.rate);
@@ -439,7 +438,7 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
     if args.runs == 0 {
         return Err(Failure::Usage("--runs 0: must be >= 1".into()));
     }
-    RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    crate::stages::load_rig_file(&args.rig, &[])?;
     let run = || -> anyhow::Result<ViewerBench> {
         let tmp = Scratch::new("viewer")?;
         let secs = args.seconds.to_string();
@@ -557,7 +556,7 @@ struct UdpReport {
 /// `eha bench udp`: one real-time run of the hardware path, without recorder or viewer.
 pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
     positive("--seconds", args.seconds)?;
-    let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    let rig = crate::stages::load_rig_file(&args.rig, &[])?;
     if !rig.station.io.emulated_daq {
         return Err(Failure::Usage(format!(
             "{}: the bench needs station.io.emulated_daq = true (the board reports the round trip)",
@@ -647,7 +646,7 @@ const SOAK_WARM_UP: Duration = Duration::from_secs(10);
 
 pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
     positive("--minutes", args.minutes)?;
-    let rig = RigFile::load(&args.rig, &[]).map_err(|e| Failure::Usage(e.to_string()))?;
+    let rig = crate::stages::load_rig_file(&args.rig, &[])?;
     let run = || -> anyhow::Result<SoakBench> {
         let tmp = Scratch::new("soak")?;
         let dir = tmp.join("run");

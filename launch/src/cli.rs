@@ -68,7 +68,7 @@ pub enum Cmd {
 #[derive(Args, Debug, Clone)]
 pub struct RigArgs {
     /// Rig file (TOML); see docs/rig-file.md.
-    #[arg(default_value = "launch/emulator.toml")]
+    #[arg(default_value = DEFAULT_RIG)]
     pub rig: PathBuf,
     /// Override one key of the rig file, e.g. --set plant.friction.scale=2 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -77,6 +77,9 @@ pub struct RigArgs {
     #[arg(long, value_name = "ID", value_parser = rig_id)]
     pub rig_id: Option<String>,
 }
+
+/// The rig that every command runs when none is named.
+pub const DEFAULT_RIG: &str = "launch/emulator.toml";
 
 fn rig_id(id: &str) -> Result<String, String> {
     if eha_rig::config::rig_id_ok(id) {
@@ -282,7 +285,7 @@ pub struct BenchViewerArgs {
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// Rig file.
-    #[arg(long, default_value = "launch/emulator.toml")]
+    #[arg(long, default_value = DEFAULT_RIG)]
     pub rig: PathBuf,
 }
 
@@ -308,7 +311,7 @@ pub struct BenchSoakArgs {
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// Rig file (run in real time with the viewer off, as a lab's long test would).
-    #[arg(long, default_value = "launch/emulator.toml")]
+    #[arg(long, default_value = DEFAULT_RIG)]
     pub rig: PathBuf,
 }
 
@@ -324,6 +327,6 @@ pub struct BenchLoopArgs {
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// Rig file for the lockstep run.
-    #[arg(long, default_value = "launch/emulator.toml")]
+    #[arg(long, default_value = DEFAULT_RIG)]
     pub rig: PathBuf,
 }

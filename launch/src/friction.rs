@@ -16,7 +16,7 @@ fn usage(e: impl std::fmt::Display) -> Failure {
 /// folder.
 fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
     if let Some(path) = &args.rig {
-        return RigFile::load(path, &[]).map_err(usage);
+        return crate::stages::load_rig_file(path, &[]);
     }
     let first = &args.logs[0];
     if !first.exists() {

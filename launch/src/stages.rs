@@ -9,6 +9,7 @@ use anyhow::Context;
 use eha_controller::Controller;
 use eha_plant::Emulator;
 use eha_rig::bus::{Bus, Role, hold};
+use eha_rig::config::ConfigError;
 use eha_rig::shutdown::Shutdown;
 use eha_rig::station::{self, StationOptions};
 use eha_rig::{RigFile, reactor};
@@ -31,7 +32,22 @@ pub fn load_rig(args: &RigArgs) -> Result<RigFile, Failure> {
     if let Some(id) = &args.rig_id {
         overrides.push(format!("rig.id={id}"));
     }
-    RigFile::load(&args.rig, &overrides).map_err(|e| Failure::Usage(e.to_string()))
+    load_rig_file(&args.rig, &overrides)
+}
+
+/// A rig file with overrides, or the usage error that names what is wrong; a missing default
+/// rig says where it is looked for (an installed `eha` run outside the repository).
+pub fn load_rig_file(path: &Path, overrides: &[String]) -> Result<RigFile, Failure> {
+    RigFile::load(path, overrides).map_err(|e| {
+        let missing = matches!(&e, ConfigError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound);
+        if missing && path == Path::new(crate::cli::DEFAULT_RIG) {
+            Failure::Usage(format!(
+                "{e} (the default rig, relative to the repository root: run there or name a rig file)"
+            ))
+        } else {
+            Failure::Usage(e.to_string())
+        }
+    })
 }
 
 /// The run length: `--duration` or the rig's, s; refused unless > 0.
