@@ -2,13 +2,13 @@
 //! the io station answers each with an output frame. Silence, malformed frames and unsafe
 //! readings are counted and, where they matter, trip the station.
 
-use eha_rig::shutdown::Shutdown;
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
 use eha_rig::config::{IoConfig, RigFile};
 use eha_rig::msg::{SensorSample, fault};
+use eha_rig::shutdown::Shutdown;
 use eha_rig::station::{Backend, Reading};
 use serde::{Deserialize, Serialize};
 
@@ -83,7 +83,7 @@ pub struct UdpDaq {
     silence: Duration,
     /// How long the station waits for the DAQ's first frame (`station.connect_timeout`), and
     /// the stop request that ends that wait.
-    startup: Duration,
+    connect_timeout: Duration,
     shutdown: Shutdown,
     last_input: Option<u32>,
     t0_ns: Option<u64>,
@@ -116,7 +116,7 @@ impl UdpDaq {
             device,
             i_max: rig.i_max(),
             silence,
-            startup: Duration::from_secs_f64(rig.station.connect_timeout),
+            connect_timeout: Duration::from_secs_f64(rig.station.connect_timeout),
             shutdown: shutdown.clone(),
             cfg,
             last_input: None,
@@ -133,12 +133,11 @@ impl UdpDaq {
         while self.socket.recv_from(&mut buf).is_ok() {}
     }
 
-    /// The next valid input frame, or `None` after `patience` without one (at once for zero).
     /// The DAQ's first frame: it may take as long as the board takes to start, and a stop
     /// request ends the wait (the run then ends without a tick).
     fn first_frame(&mut self) -> Option<InputFrame> {
         const STOP_POLL: Duration = Duration::from_millis(50);
-        let deadline = std::time::Instant::now() + self.startup;
+        let deadline = std::time::Instant::now() + self.connect_timeout;
         loop {
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() || self.shutdown.requested() {
@@ -150,6 +149,7 @@ impl UdpDaq {
         }
     }
 
+    /// The next valid input frame, or `None` after `patience` without one (at once for zero).
     fn next_frame(&mut self, patience: Duration) -> Option<InputFrame> {
         let mut buf = [0u8; 2048];
         let deadline = std::time::Instant::now() + patience;

@@ -16,6 +16,7 @@ use serde::Serialize;
 
 use crate::cli::{BenchLoopArgs, BenchUdpArgs, BenchViewerArgs};
 use crate::exit::Failure;
+use crate::stages::positive;
 
 #[derive(Debug, Serialize)]
 struct Latency {
@@ -272,15 +273,6 @@ fn from_bytes<T: Copy + Default>(b: &[u8]) -> T {
     v
 }
 
-/// A duration flag: a finite number above 0.
-fn positive(flag: &str, value: f64) -> Result<(), Failure> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(Failure::Usage(format!("{flag} {value}: must be > 0")))
-    }
-}
-
 pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     if !(args.rate.is_finite() && args.rate >= 10.0 && args.rate <= 50_000.0) {
         return Err(Failure::Usage(format!(
@@ -288,7 +280,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             args.rate
         )));
     }
-    positive("--seconds", args.seconds)?;
+    positive("--seconds", args.seconds, " s")?;
     let rig = crate::stages::load_rig_file(&args.rig, &[])?;
     let run = || -> anyhow::Result<Report> {
         let tmp = Scratch::new("loop")?;
@@ -308,8 +300,9 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 &ts,
                 "--set",
                 "recorder.enabled=false",
-                // As in the soak: a latched trip at the first VM stall past 10 ms would end
-                // the measurement (the station measures no round trip while tripped).
+                // As in the soak, whatever the rig file says: a latched trip at a VM stall
+                // would end the measurement (the station measures no round trip while
+                // tripped), so the watchdog is 50 ms; a trip is reported.
                 "--set",
                 "station.watchdog_misses=250",
             ],
@@ -555,7 +548,7 @@ struct UdpReport {
 
 /// `eha bench udp`: one real-time run of the hardware path, without recorder or viewer.
 pub fn bench_udp(args: &BenchUdpArgs) -> Result<(), Failure> {
-    positive("--seconds", args.seconds)?;
+    positive("--seconds", args.seconds, " s")?;
     let rig = crate::stages::load_rig_file(&args.rig, &[])?;
     if !rig.station.io.emulated_daq {
         return Err(Failure::Usage(format!(
@@ -645,7 +638,7 @@ struct SoakBench {
 const SOAK_WARM_UP: Duration = Duration::from_secs(10);
 
 pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
-    positive("--minutes", args.minutes)?;
+    positive("--minutes", args.minutes, " min")?;
     let rig = crate::stages::load_rig_file(&args.rig, &[])?;
     let run = || -> anyhow::Result<SoakBench> {
         let tmp = Scratch::new("soak")?;
@@ -665,7 +658,8 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
                 "--set",
                 "viewer.mode=off",
                 // A soak measures the loop: a latched trip would end the measurement at the
-                // first 10 ms VM stall, so the watchdog is 50 ms; misses and trips are counted.
+                // first VM stall past a short watchdog (whatever the rig file says), so the
+                // watchdog is 50 ms; misses and trips are counted.
                 "--set",
                 "station.watchdog_misses=250",
             ],

@@ -48,7 +48,10 @@ fn replace(path: &std::path::Path, text: &str) -> std::io::Result<Option<std::pa
         path.with_file_name(format!("{stem}.{suffix}{ext}"))
     };
     let partial = sibling("partial");
-    std::fs::write(&partial, text)?;
+    if let Err(e) = std::fs::write(&partial, text) {
+        let _ = std::fs::remove_file(&partial);
+        return Err(e);
+    }
     let kept = if path.exists() {
         let kept = sibling("previous");
         std::fs::copy(path, &kept)?;

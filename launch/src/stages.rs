@@ -50,16 +50,18 @@ pub fn load_rig_file(path: &Path, overrides: &[String]) -> Result<RigFile, Failu
     })
 }
 
-/// The run length: `--duration` or the rig's, s; refused unless > 0.
-pub fn run_duration(flag: Option<f64>, rig: &RigFile) -> Result<f64, Failure> {
-    let duration = flag.unwrap_or(rig.rig.duration);
-    if duration.is_finite() && duration > 0.0 {
-        Ok(duration)
+/// The value of a numeric flag that must be finite and above 0 (`unit` ends the message: ` s`).
+pub fn positive(flag: &str, value: f64, unit: &str) -> Result<f64, Failure> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
     } else {
-        Err(Failure::Usage(format!(
-            "--duration {duration}: must be > 0 s"
-        )))
+        Err(Failure::Usage(format!("{flag} {value}: must be > 0{unit}")))
     }
+}
+
+/// The run length: `--duration` or the rig's, s.
+pub fn run_duration(flag: Option<f64>, rig: &RigFile) -> Result<f64, Failure> {
+    positive("--duration", flag.unwrap_or(rig.rig.duration), " s")
 }
 
 /// The rig file of stage `stage`, with the stage's real-time settings applied to this process.
@@ -258,10 +260,7 @@ pub fn viewer(args: &crate::cli::ViewerArgs) -> Result<(), Failure> {
             _ => save_default(),
         }
     };
-    let rate = args.rate.unwrap_or(rig.viewer.rate);
-    if !(rate.is_finite() && rate > 0.0) {
-        return Err(Failure::Usage(format!("--rate {rate}: must be > 0 Hz")));
-    }
+    let rate = positive("--rate", args.rate.unwrap_or(rig.viewer.rate), " Hz")?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let bus = Bus::open(&rig.rig.id, "viewer").map_err(|e| Failure::Runtime(e.into()))?;
     let opts = Options {
