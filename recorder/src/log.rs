@@ -219,7 +219,7 @@ pub fn read_file(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
             // What a recorder killed while writing leaves (its launcher, unless killed too,
             // sets such a file aside).
             detail: format!(
-                "{e}; a file whose recorder died has no footer: renamed *.parquet.partial, the others read"
+                "{e}; a file whose recorder was killed while writing it has no footer: rename it *.parquet.partial and the folder's other files read"
             ),
         })?
         .with_batch_size(65_536)
