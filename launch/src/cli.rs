@@ -228,10 +228,10 @@ pub struct FrictionFitArgs {
     #[arg(allow_negative_numbers = true, long, value_name = "M", default_value_t = eha_friction_id::SETTLE_M)]
     pub settle: f64,
     /// Savitzky-Golay window for the velocity, samples (odd).
-    #[arg(long, default_value_t = eha_friction_id::sg::WINDOW)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = eha_friction_id::sg::WINDOW)]
     pub sg_window: usize,
     /// Savitzky-Golay polynomial order.
-    #[arg(long, default_value_t = eha_friction_id::sg::ORDER)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = eha_friction_id::sg::ORDER)]
     pub sg_order: usize,
     /// Stribeck exponent δ (held fixed).
     #[arg(allow_negative_numbers = true, long, default_value_t = 1.0)]
@@ -279,7 +279,7 @@ pub struct BenchViewerArgs {
     #[arg(allow_negative_numbers = true, long, default_value_t = 20.0)]
     pub seconds: f64,
     /// Pairs of runs (without, then with the viewer), interleaved.
-    #[arg(long, default_value_t = 3)]
+    #[arg(allow_negative_numbers = true, long, default_value_t = 3)]
     pub runs: u32,
     /// Also write the results as JSON.
     #[arg(long, value_name = "FILE")]
@@ -329,4 +329,51 @@ pub struct BenchLoopArgs {
     /// Rig file for the lockstep run.
     #[arg(long, default_value = DEFAULT_RIG)]
     pub rig: PathBuf,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+    use std::any::TypeId;
+
+    /// clap reads `--seconds -1` as the value `-1` only with `allow_negative_numbers` on that
+    /// flag (clap 4 deprecates the command-wide setting); without it the user is told of an
+    /// unknown flag `-1` instead of a bad value of `--seconds`.
+    #[test]
+    fn every_numeric_flag_reads_a_negative_number_as_its_value() {
+        fn walk(cmd: &clap::Command, path: &str, found: &mut Vec<String>, bare: &mut Vec<String>) {
+            let numeric = [
+                TypeId::of::<f64>(),
+                TypeId::of::<u32>(),
+                TypeId::of::<u64>(),
+                TypeId::of::<usize>(),
+            ];
+            for arg in cmd.get_arguments() {
+                if numeric
+                    .iter()
+                    .any(|t| arg.get_value_parser().type_id() == *t)
+                {
+                    let name = format!("{path} --{}", arg.get_id());
+                    if !arg.is_allow_negative_numbers_set() {
+                        bare.push(name.clone());
+                    }
+                    found.push(name);
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &format!("{path} {}", sub.get_name()), found, bare);
+            }
+        }
+        let (mut found, mut bare) = (Vec::new(), Vec::new());
+        walk(&Cli::command(), "eha", &mut found, &mut bare);
+        assert!(
+            found.contains(&"eha up --duration".to_string()),
+            "{found:?}"
+        );
+        assert!(
+            bare.is_empty(),
+            "numeric flags without allow_negative_numbers: {bare:?}"
+        );
+    }
 }
