@@ -106,7 +106,12 @@ impl World {
     ) -> Output {
         let child = self.spawn_up(run, args);
         let victim = stage_pid(&self.out(run), stage);
-        self.wait_running(&self.rig_id());
+        if let Err(e) = self.poll_status(&self.rig_id(), "station running", RUNNING_LIMIT) {
+            // A graceful stop, so that its stderr says how far it got.
+            kill(child.id() as i32, libc::SIGTERM);
+            let o = child.wait_with_output().expect("eha ends");
+            panic!("{e}\neha up ({}): {}", o.status, stderr(&o));
+        }
         until(&self.out(run));
         kill(victim, libc::SIGKILL);
         child.wait_with_output().expect("eha ends")
@@ -115,11 +120,18 @@ impl World {
     /// Returns once the station of rig `rig_id` reports that it runs (its loop has started,
     /// however long a loaded machine took to start the stages).
     pub fn wait_running(&self, rig_id: &str) {
-        self.wait_status(rig_id, "station running", Duration::from_secs(30));
+        self.wait_status(rig_id, "station running", RUNNING_LIMIT);
     }
 
     /// Polls `eha status` until it `shows` a text; fails after `limit`.
     pub fn wait_status(&self, rig_id: &str, shows: &str, limit: Duration) {
+        if let Err(e) = self.poll_status(rig_id, shows, limit) {
+            panic!("{e}");
+        }
+    }
+
+    /// [`World::wait_status`] that says what the last `eha status` printed instead of failing.
+    fn poll_status(&self, rig_id: &str, shows: &str, limit: Duration) -> Result<(), String> {
         let t0 = Instant::now();
         loop {
             let o = self
@@ -129,9 +141,15 @@ impl World {
                 .expect("eha status runs");
             let text = String::from_utf8_lossy(&o.stdout);
             if text.contains(shows) {
-                return;
+                return Ok(());
             }
-            assert!(t0.elapsed() < limit, "{rig_id}: no `{shows}` in {text}");
+            if t0.elapsed() >= limit {
+                return Err(format!(
+                    "{rig_id}: no `{shows}` in {limit:?}; the last `eha status` ({}) printed {text:?}, stderr {:?}",
+                    o.status,
+                    stderr(&o)
+                ));
+            }
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -223,6 +241,9 @@ impl Drop for World {
         }
     }
 }
+
+/// How long a loaded machine may take to start a rig's stages.
+const RUNNING_LIMIT: Duration = Duration::from_secs(30);
 
 pub fn summary(dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("summary.json"))
