@@ -287,7 +287,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         let ts = format!("rig.ts={}", 1.0 / args.rate);
         let secs = args.seconds.to_string();
         eprintln!(
-            "iceoryx2 round trip: {secs} s at {} Hz (real rig, no recorder) ...",
+            "iceoryx2 round trip: {secs} s at {} Hz (real rig, no recorder, no viewer) ...",
             args.rate
         );
         let rt = run_rig(
@@ -300,6 +300,10 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 &ts,
                 "--set",
                 "recorder.enabled=false",
+                // Station and controller alone, as the socket baseline is two processes; what
+                // a viewer adds to the round trip is `eha bench viewer`'s measurement.
+                "--set",
+                "viewer.mode=off",
                 // As in the soak, whatever the rig file says: a latched trip at a VM stall
                 // would end the measurement (the station measures no round trip while
                 // tripped), so the watchdog is 50 ms; a trip is reported.

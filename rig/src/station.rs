@@ -95,6 +95,7 @@ pub struct StationReport {
     /// The latest start of a tick behind its schedule, ns.
     #[serde(default)]
     pub max_lateness_ns: u64,
+    /// Round trips, ns: from the start of the sensor send to the command's arrival.
     pub rtt_ns: Quantiles,
     /// The round trips per power-of-two bucket: (upper bound ns, count).
     #[serde(default)]
@@ -260,8 +261,10 @@ fn run_inner(
         if tripped != 0 {
             reading.sensor.flags |= sensor_flags::SAFE;
         }
-        ports.sensor.send(&reading.sensor)?;
+        // The round trip counts from before the send, as the socket baseline's does: the
+        // controller cannot answer before the send has delivered the sample.
         let t_pub = now_ns();
+        ports.sensor.send(&reading.sensor)?;
         let mut new_fault = reading.fault;
 
         // Wait for command `seq`; older ones are late answers to past ticks.
