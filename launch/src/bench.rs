@@ -306,9 +306,9 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 "viewer.mode=off",
                 // As in the soak, whatever the rig file says: a latched trip at a VM stall
                 // would end the measurement (the station measures no round trip while
-                // tripped), so the watchdog is 50 ms; a trip is reported.
+                // tripped), so the watchdog is 1000 ticks (200 ms at 5 kHz); a trip is reported.
                 "--set",
-                "station.watchdog_misses=250",
+                "station.watchdog_misses=1000",
             ],
         )?;
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
@@ -370,7 +370,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     );
     if report.iceoryx2_trips > 0 {
         println!(
-            "  the iceoryx2 run's station tripped: its numbers cover only the {} round trips before the trip (this machine stalled for over 50 ms); run it again",
+            "  the iceoryx2 run's station tripped: its numbers cover only the {} round trips before the trip (this machine stalled for over 1000 ticks); run it again",
             report.iceoryx2.samples
         );
     }
@@ -663,9 +663,9 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
                 "viewer.mode=off",
                 // A soak measures the loop: a latched trip would end the measurement at the
                 // first VM stall past a short watchdog (whatever the rig file says), so the
-                // watchdog is 50 ms; misses and trips are counted.
+                // watchdog is 1000 ticks (200 ms); misses and trips are counted.
                 "--set",
-                "station.watchdog_misses=250",
+                "station.watchdog_misses=1000",
             ],
         )?
         .spawn()?;
