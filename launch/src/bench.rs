@@ -273,6 +273,11 @@ fn from_bytes<T: Copy + Default>(b: &[u8]) -> T {
     v
 }
 
+/// The real-time benches' watchdog, whatever the rig file says: a latched trip at a VM stall
+/// would end the measurement (a tripped station measures no round trip), so the benches ride
+/// through 1000 ticks (200 ms at 5 kHz); misses and trips are counted and reported.
+const BENCH_WATCHDOG: &str = "station.watchdog_misses=1000";
+
 pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     if !(args.rate.is_finite() && args.rate >= 10.0 && args.rate <= 50_000.0) {
         return Err(Failure::Usage(format!(
@@ -304,11 +309,8 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 // a viewer adds to the round trip is `eha bench viewer`'s measurement.
                 "--set",
                 "viewer.mode=off",
-                // As in the soak, whatever the rig file says: a latched trip at a VM stall
-                // would end the measurement (the station measures no round trip while
-                // tripped), so the watchdog is 1000 ticks (200 ms at 5 kHz); a trip is reported.
                 "--set",
-                "station.watchdog_misses=1000",
+                BENCH_WATCHDOG,
             ],
         )?;
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
@@ -661,11 +663,8 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
                 &seconds.to_string(),
                 "--set",
                 "viewer.mode=off",
-                // A soak measures the loop: a latched trip would end the measurement at the
-                // first VM stall past a short watchdog (whatever the rig file says), so the
-                // watchdog is 1000 ticks (200 ms); misses and trips are counted.
                 "--set",
-                "station.watchdog_misses=1000",
+                BENCH_WATCHDOG,
             ],
         )?
         .spawn()?;

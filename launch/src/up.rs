@@ -404,10 +404,13 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 failures.push(format!("stage viewer died ({})", describe(status)));
                 stage.gone = true;
             } else {
-                // The station notices a dead controller (watchdog) or a dead DAQ (silence) by
-                // itself and trips to its safe state; give it that time before stopping it, so
-                // the log shows the trip rather than a stop.
+                // The station trips on a dead controller when told (or on its watchdog), and on
+                // a dead DAQ by its silence; give it that time before stopping it, so the log
+                // shows the trip rather than a stop.
+                let told =
+                    name == "controller" && report.as_ref().is_some_and(|r| r.controller_died());
                 let ticks = match name {
+                    "controller" if told => Some(0),
                     "controller" => Some(rig.station.watchdog_misses),
                     "daq" => Some(rig.station.io.silence_ticks),
                     _ => None,
@@ -438,10 +441,11 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
 
 const STAGE_REPORT_EVERY: Duration = Duration::from_millis(200);
 
-/// The launcher's `stages` topic.
+/// The launcher's `stages` topic, and its word to the station on `control`.
 struct StageReport {
     _bus: eha_rig::bus::Bus,
     publisher: eha_rig::bus::Publisher<eha_rig::StageSample>,
+    control: eha_rig::bus::Publisher<eha_rig::msg::ControlSample>,
     seq: std::cell::Cell<u64>,
 }
 
@@ -449,9 +453,11 @@ impl StageReport {
     fn open(rig: &RigFile) -> Option<Self> {
         let opened = eha_rig::bus::Bus::open(&rig.rig.id, "launcher").and_then(|bus| {
             let publisher = bus.publisher(false, &eha_rig::bus::Delivery::Lossy)?;
+            let control = bus.publisher(false, &eha_rig::bus::Delivery::Lossy)?;
             Ok(Self {
                 _bus: bus,
                 publisher,
+                control,
                 seq: Default::default(),
             })
         });
@@ -462,6 +468,15 @@ impl StageReport {
                 None
             }
         }
+    }
+
+    /// Tells the station that the controller's process ended; whether the word went out.
+    fn controller_died(&self) -> bool {
+        let sample = eha_rig::msg::ControlSample {
+            seq: 0,
+            op: eha_rig::msg::control_ops::CONTROLLER_DIED,
+        };
+        self.control.subscribers() > 0 && self.control.send(&sample).is_ok()
     }
 
     fn publish(&self, stages: &mut [Stage]) {

@@ -469,6 +469,9 @@ impl TuneReply {
 pub mod control_ops {
     /// Clear a latched trip; the station resumes if the fault is gone.
     pub const RESET: u32 = 1;
+    /// Trip to the safe state now (`controller-died`): the launcher saw the controller's process
+    /// end, so the station need not hold its last command until the watchdog runs out.
+    pub const CONTROLLER_DIED: u32 = 2;
 }
 
 /// The station's lifecycle.
@@ -511,6 +514,7 @@ pub mod fault {
     pub const DAQ_SILENCE: u32 = 1 << 4;
     pub const SAFE_REQUEST: u32 = 1 << 5;
     pub const NON_FINITE_COMMAND: u32 = 1 << 6;
+    pub const CONTROLLER_DIED: u32 = 1 << 7;
 
     const NAMES: &[(u32, &str)] = &[
         (WATCHDOG, "watchdog"),
@@ -520,6 +524,7 @@ pub mod fault {
         (DAQ_SILENCE, "daq-silence"),
         (SAFE_REQUEST, "safe-request"),
         (NON_FINITE_COMMAND, "non-finite-command"),
+        (CONTROLLER_DIED, "controller-died"),
     ];
 
     /// `watchdog|daq-silence`, or `none`.

@@ -230,7 +230,11 @@ fn run_inner(
             }
             report.max_lateness_ns = report.max_lateness_ns.max(late);
         }
+        let mut told: u32 = 0;
         while let Some(c) = ports.control.try_recv()? {
+            if c.op == control_ops::CONTROLLER_DIED {
+                told |= fault::CONTROLLER_DIED;
+            }
             if c.op == control_ops::RESET && tripped != 0 {
                 tracing::warn!(seq, fault = %fault::describe(tripped), "station reset: resuming");
                 tripped = 0;
@@ -265,7 +269,7 @@ fn run_inner(
         // controller cannot answer before the send has delivered the sample.
         let t_pub = now_ns();
         ports.sensor.send(&reading.sensor)?;
-        let mut new_fault = reading.fault;
+        let mut new_fault = reading.fault | told;
 
         // Wait for command `seq`; older ones are late answers to past ticks.
         // The deadline counts from the sample, so a tick that starts late (a slow wake-up) is
@@ -603,6 +607,72 @@ mod tests {
         assert!(!report.stopped_by_signal, "the run stalled after the trip");
         assert_eq!(report.ticks, 2_000);
         assert_eq!((report.trips, report.trip_seq), (1, Some(10)));
+    }
+
+    /// A backend whose tick `at` also has the launcher's word that the controller died.
+    struct ToldAt {
+        at: u64,
+        control: crate::bus::Publisher<ControlSample>,
+    }
+
+    impl Backend for ToldAt {
+        fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
+            if seq == self.at {
+                let word = ControlSample {
+                    seq,
+                    op: control_ops::CONTROLLER_DIED,
+                };
+                self.control.send(&word).unwrap();
+            }
+            Reading {
+                sensor: SensorSample {
+                    seq,
+                    ..Default::default()
+                },
+                ..Default::default()
+            }
+        }
+        fn write(&mut self, _i_v: f64) {}
+        fn safe(&mut self) {}
+        fn has_truth(&self) -> bool {
+            false
+        }
+    }
+
+    /// Told that the controller died, the station trips at the next tick, however long its
+    /// watchdog, with the cause named; the answers that still come do not undo the latch.
+    #[test]
+    fn the_launchers_word_trips_the_station_at_once() {
+        let id = format!("told-{}", std::process::id());
+        let bus = Bus::open(&id, "station").unwrap();
+        let launcher = Bus::open(&id, "launcher").unwrap();
+        let done = Arc::new(AtomicBool::new(false));
+        let stop = Shutdown::never();
+        let controller = controller(
+            id.clone(),
+            Delivery::Lossless(stop.clone()),
+            usize::MAX,
+            done.clone(),
+        );
+        let opts = StationOptions {
+            ts_ns: 200_000,
+            ticks: Some(100),
+            lockstep: true,
+            cfg: StationConfig {
+                watchdog_misses: 1000,
+                ..Default::default()
+            },
+        };
+        let mut backend = ToldAt {
+            at: 10,
+            control: launcher.publisher(false, &Delivery::Lossy).unwrap(),
+        };
+        let report = run(&bus, &mut backend, &opts, &stop, || {}).unwrap();
+        done.store(true, Ordering::Relaxed);
+        controller.join().unwrap();
+        assert_eq!(report.ticks, 100);
+        assert_eq!((report.trips, report.trip_seq), (1, Some(11)));
+        assert_eq!(report.fault, "controller-died");
     }
 
     /// The watchdog counts ticks of the station's clock, not loop iterations: with a controller
