@@ -470,11 +470,14 @@ mod tests {
     }
 
     /// An emulator-like backend on the station's clock that does one thing at tick `at`:
-    /// reports `fault` (a DAQ fault), or takes `stall` to read (a held-up station).
+    /// reports `fault` (a DAQ fault), takes `stall` to read (a held-up station), or sends the
+    /// launcher's word that the controller died on `tell`.
+    #[derive(Default)]
     struct AtTick {
         at: u64,
         fault: u32,
         stall: std::time::Duration,
+        tell: Option<crate::bus::Publisher<ControlSample>>,
     }
 
     impl Backend for AtTick {
@@ -482,6 +485,13 @@ mod tests {
             let now = seq == self.at;
             if now {
                 std::thread::sleep(self.stall);
+                if let Some(control) = &self.tell {
+                    let word = ControlSample {
+                        seq,
+                        op: control_ops::CONTROLLER_DIED,
+                    };
+                    control.send(&word).unwrap();
+                }
             }
             Reading {
                 sensor: SensorSample {
@@ -518,8 +528,8 @@ mod tests {
         };
         let mut backend = AtTick {
             at: 100,
-            fault: 0,
             stall: std::time::Duration::from_millis(5),
+            ..Default::default()
         };
         let report = run(&bus, &mut backend, &opts, &Shutdown::never(), || {}).unwrap();
         done.store(true, Ordering::Relaxed);
@@ -598,7 +608,7 @@ mod tests {
         let mut backend = AtTick {
             at: 10,
             fault: fault::DAQ_SILENCE,
-            stall: std::time::Duration::ZERO,
+            ..Default::default()
         };
         let report = run(&bus, &mut backend, &opts, &stop, || {}).unwrap();
         done.store(true, Ordering::Relaxed);
@@ -607,36 +617,6 @@ mod tests {
         assert!(!report.stopped_by_signal, "the run stalled after the trip");
         assert_eq!(report.ticks, 2_000);
         assert_eq!((report.trips, report.trip_seq), (1, Some(10)));
-    }
-
-    /// A backend whose tick `at` also has the launcher's word that the controller died.
-    struct ToldAt {
-        at: u64,
-        control: crate::bus::Publisher<ControlSample>,
-    }
-
-    impl Backend for ToldAt {
-        fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
-            if seq == self.at {
-                let word = ControlSample {
-                    seq,
-                    op: control_ops::CONTROLLER_DIED,
-                };
-                self.control.send(&word).unwrap();
-            }
-            Reading {
-                sensor: SensorSample {
-                    seq,
-                    ..Default::default()
-                },
-                ..Default::default()
-            }
-        }
-        fn write(&mut self, _i_v: f64) {}
-        fn safe(&mut self) {}
-        fn has_truth(&self) -> bool {
-            false
-        }
     }
 
     /// Told that the controller died, the station trips at the next tick, however long its
@@ -663,9 +643,10 @@ mod tests {
                 ..Default::default()
             },
         };
-        let mut backend = ToldAt {
+        let mut backend = AtTick {
             at: 10,
-            control: launcher.publisher(false, &Delivery::Lossy).unwrap(),
+            tell: Some(launcher.publisher(false, &Delivery::Lossy).unwrap()),
+            ..Default::default()
         };
         let report = run(&bus, &mut backend, &opts, &stop, || {}).unwrap();
         done.store(true, Ordering::Relaxed);
