@@ -281,7 +281,9 @@ fn killed_recorder_leaves_its_closed_files_counted() {
 }
 
 /// With `on-failure`, the launcher restarts the controller and the run goes on to its end;
-/// the station stays in its safe state (a trip latches).
+/// the station stays in its safe state (a trip latches). It trips on the launcher's word, not
+/// by holding the dead controller's last command through the restart's backoff until its
+/// watchdog runs out (here 200 ms, as long as the backoff).
 #[test]
 fn killed_controller_is_restarted_by_policy() {
     let _one = exclusive();
@@ -293,6 +295,8 @@ fn killed_controller_is_restarted_by_policy() {
             "3",
             "--set",
             "process.controller.restart=on-failure",
+            "--set",
+            "station.watchdog_misses=1000",
         ],
         "controller",
         after(Duration::from_secs(1)),
@@ -307,9 +311,9 @@ fn killed_controller_is_restarted_by_policy() {
     );
     assert_eq!(s["restarts"]["controller"], 1);
     assert_eq!(s["trips"], 1);
+    assert_eq!(s["fault"], "controller-died", "{s}");
     assert_eq!(o.status.code(), Some(1));
-    // The restarted controller answers again, so the last command is after the trip; the
-    // first trip still came within the watchdog of the kill.
+    // The restarted controller answers again, so the last command is after the trip.
     let (trip, _) = trip_and_last_command(&dir);
     assert!(trip > 0);
 }

@@ -379,6 +379,10 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 });
                 break;
             }
+            // A dead controller's last command must not stay on the valve while the launcher
+            // restarts it or stops the rig: the station trips at its next tick (and latches,
+            // so a restarted controller takes over only after `eha reset`).
+            let told = name == "controller" && report.as_ref().is_some_and(|r| r.controller_died());
             let policy = rig.process(name);
             let restarts = stage.restarts;
             if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
@@ -407,8 +411,6 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 // The station trips on a dead controller when told (or on its watchdog), and on
                 // a dead DAQ by its silence; give it that time before stopping it, so the log
                 // shows the trip rather than a stop.
-                let told =
-                    name == "controller" && report.as_ref().is_some_and(|r| r.controller_died());
                 let ticks = match name {
                     "controller" if told => Some(0),
                     "controller" => Some(rig.station.watchdog_misses),
