@@ -211,7 +211,6 @@ fn a_killed_recorder_restarts_into_a_new_file() {
         })
         .count();
     assert!(partial <= 1, "{partial}");
-    read_log(&dir).unwrap();
     // Every file reads back; the first holds rows from tick 0, the last the end of the run.
     let first = eha_recorder::log::read_file(&files[0]).unwrap();
     let last = eha_recorder::log::read_file(files.last().unwrap()).unwrap();
@@ -219,6 +218,20 @@ fn a_killed_recorder_restarts_into_a_new_file() {
     let seq_last = column_u64(&last, "sensor.seq", "last").unwrap();
     assert_eq!(seq_first[0], Some(0), "{files:?}");
     assert!(seq_last.iter().flatten().any(|s| *s >= 24_000));
+    // The summary counts the rows of every readable file, not only those of the last
+    // recorder (whose own report starts at its first row).
+    let readable: u64 = read_log(&dir)
+        .unwrap()
+        .iter()
+        .map(|b| b.num_rows() as u64)
+        .sum();
+    assert_eq!(s["recorded_rows"], readable, "{s}");
+    assert_eq!(s["seq_gaps"], 25_000 - readable, "{s}");
+    let aside = s["logs_set_aside"].as_array().map_or(0, Vec::len);
+    assert_eq!(aside, partial, "{s}");
+    assert!(s["tracking_error_m"].is_null(), "{s}");
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("the recorder was restarted"), "{out}");
 }
 
 /// kill -9 of the viewer: the loop runs on to its end with every tick recorded. (Trips are not

@@ -111,18 +111,19 @@ pub fn build(
 ) -> anyhow::Result<Summary> {
     let station: Option<StationReport> = read(&out.join("station.json"))?;
     let recorder: Option<RecorderReport> = read(&out.join("recorder.json"))?;
-    // A recorder that died left no report: what its closed files hold is what was recorded.
+    // A recorder that died left no report, and a restarted one reports only the rows it got
+    // itself: then what the readable files hold is what was recorded.
+    let restarted = restarts.get("recorder").is_some_and(|&n| n > 0);
+    let whole = recorder.as_ref().filter(|_| !restarted);
     let mut set_aside = Vec::new();
-    let logged = match (&recorder, rig.recorder.enabled) {
+    let logged = match (whole, rig.recorder.enabled) {
         (Some(r), _) => Some(LogExtent {
             rows: r.rows,
             last_seq: r.last_seq,
         }),
         (None, true) => {
-            set_aside = eha_recorder::log::set_aside_footerless(out)?
-                .iter()
-                .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
-                .collect();
+            eha_recorder::log::set_aside_footerless(out)?;
+            set_aside = eha_recorder::log::set_aside_files(out)?;
             Some(eha_recorder::log::extent(out)?)
         }
         (None, false) => None,
@@ -149,11 +150,11 @@ pub fn build(
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
         rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
-        tracking_error_m: recorder.as_ref().map(|r| PeakRms {
+        tracking_error_m: whole.map(|r| PeakRms {
             peak: r.peak_error_m,
             rms: r.rms_error_m,
         }),
-        current_a: recorder.as_ref().map(|r| Peak {
+        current_a: whole.map(|r| Peak {
             peak: r.peak_current_a,
         }),
         recorded_rows: logged.as_ref().map_or(0, |l| l.rows),
@@ -231,6 +232,18 @@ pub fn print(s: &Summary, out: &Path) {
         };
         println!(
             "  the recorder left no report: recorded rows are those of the log files it closed{aside}"
+        );
+    } else if s.restarts.get("recorder").is_some_and(|&n| n > 0) {
+        println!(
+            "  the recorder was restarted: recorded rows are those of the readable log files{}; tracking error and current over the whole run not known",
+            if s.logs_set_aside.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    " (set aside without a footer: {})",
+                    s.logs_set_aside.join(", ")
+                )
+            }
         );
     }
     if let Some(f) = &s.recorder_fault {

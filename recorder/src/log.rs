@@ -81,6 +81,19 @@ pub fn set_aside_footerless(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
     Ok(out)
 }
 
+/// The names of the log files of `dir` set aside without a footer, by a recorder that
+/// followed a killed one or by [`set_aside_footerless`].
+pub fn set_aside_files(dir: &Path) -> Result<Vec<String>, LogError> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .map_err(io(dir))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("log-") && n.ends_with(".parquet.partial"))
+        .collect();
+    names.sort();
+    Ok(names)
+}
+
 fn index_of(path: &Path) -> Option<u32> {
     path.file_name()?
         .to_str()?
