@@ -276,7 +276,11 @@ fn from_bytes<T: Copy + Default>(b: &[u8]) -> T {
 /// The real-time benches' watchdog, whatever the rig file says: a latched trip at a VM stall
 /// would end the measurement (a tripped station measures no round trip), so the benches ride
 /// through 1000 ticks (200 ms at 5 kHz); misses and trips are counted and reported.
-const BENCH_WATCHDOG: &str = "station.watchdog_misses=1000";
+const BENCH_WATCHDOG_TICKS: u32 = 1000;
+
+fn bench_watchdog() -> String {
+    format!("station.watchdog_misses={BENCH_WATCHDOG_TICKS}")
+}
 
 pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     if !(args.rate.is_finite() && args.rate >= 10.0 && args.rate <= 50_000.0) {
@@ -310,7 +314,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 "--set",
                 "viewer.mode=off",
                 "--set",
-                BENCH_WATCHDOG,
+                &bench_watchdog(),
             ],
         )?;
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
@@ -372,7 +376,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     );
     if report.iceoryx2_trips > 0 {
         println!(
-            "  the iceoryx2 run's station tripped: its numbers cover only the {} round trips before the trip (this machine stalled for over 1000 ticks); run it again",
+            "  the iceoryx2 run's station tripped: its numbers cover only the {} round trips before the trip (this machine stalled for over {BENCH_WATCHDOG_TICKS} ticks); run it again",
             report.iceoryx2.samples
         );
     }
@@ -664,7 +668,7 @@ pub fn bench_soak(args: &crate::cli::BenchSoakArgs) -> Result<(), Failure> {
                 "--set",
                 "viewer.mode=off",
                 "--set",
-                BENCH_WATCHDOG,
+                &bench_watchdog(),
             ],
         )?
         .spawn()?;

@@ -102,6 +102,11 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<Option<T>
     ))
 }
 
+/// The recorder's report then has only the rows of the last recorder.
+fn recorder_restarted(restarts: &std::collections::BTreeMap<String, u32>) -> bool {
+    restarts.get("recorder").is_some_and(|&n| n > 0)
+}
+
 pub fn build(
     out: &Path,
     rig: &RigFile,
@@ -113,7 +118,7 @@ pub fn build(
     let recorder: Option<RecorderReport> = read(&out.join("recorder.json"))?;
     // A recorder that died left no report, and a restarted one reports only the rows it got
     // itself: then what the readable files hold is what was recorded.
-    let restarted = restarts.get("recorder").is_some_and(|&n| n > 0);
+    let restarted = recorder_restarted(&restarts);
     let whole = recorder.as_ref().filter(|_| !restarted);
     let mut set_aside = Vec::new();
     let logged = match (whole, rig.recorder.enabled) {
@@ -233,7 +238,7 @@ pub fn print(s: &Summary, out: &Path) {
         println!(
             "  the recorder left no report: recorded rows are those of the log files it closed{aside}"
         );
-    } else if s.restarts.get("recorder").is_some_and(|&n| n > 0) {
+    } else if recorder_restarted(&s.restarts) {
         println!(
             "  the recorder was restarted: recorded rows are those of the readable log files{}; tracking error and current over the whole run not known",
             if s.logs_set_aside.is_empty() {

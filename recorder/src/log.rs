@@ -65,6 +65,9 @@ pub fn log_files(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
     Ok(files)
 }
 
+/// The extension of a log file set aside without its footer.
+const PARTIAL: &str = "parquet.partial";
+
 /// Renames each log file of `dir` that has no footer (its recorder was killed while writing
 /// it; no Parquet reader opens it) to `*.parquet.partial`, so that the folder reads back;
 /// returns the new names.
@@ -73,7 +76,7 @@ pub fn set_aside_footerless(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
     for path in log_files(dir)? {
         let open = File::open(&path).map_err(io(&path))?;
         if ParquetRecordBatchReaderBuilder::try_new(open).is_err() {
-            let partial = path.with_extension("parquet.partial");
+            let partial = path.with_extension(PARTIAL);
             std::fs::rename(&path, &partial).map_err(io(&path))?;
             out.push(partial);
         }
@@ -88,7 +91,7 @@ pub fn set_aside_files(dir: &Path) -> Result<Vec<String>, LogError> {
         .map_err(io(dir))?
         .filter_map(|e| e.ok())
         .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with("log-") && n.ends_with(".parquet.partial"))
+        .filter(|n| n.starts_with("log-") && n.ends_with(&format!(".{PARTIAL}")))
         .collect();
     names.sort();
     Ok(names)

@@ -442,6 +442,19 @@ mod tests {
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
 
+    /// A run of `ticks` at 5 kHz whose watchdog trips after `watchdog_misses`.
+    fn at_5_khz(ticks: u64, lockstep: bool, watchdog_misses: u32) -> StationOptions {
+        StationOptions {
+            ts_ns: 200_000,
+            ticks: Some(ticks),
+            lockstep,
+            cfg: StationConfig {
+                watchdog_misses,
+                ..Default::default()
+            },
+        }
+    }
+
     /// A DAQ with its own clock whose frames reach the station only every `stride` ticks (the
     /// others were lost or overtaken).
     struct SparseDaq {
@@ -517,15 +530,7 @@ mod tests {
         let bus = Bus::open(&id, "station").unwrap();
         let done = Arc::new(AtomicBool::new(false));
         let controller = controller(id.clone(), Delivery::Lossy, usize::MAX, done.clone());
-        let opts = StationOptions {
-            ts_ns: 200_000,
-            ticks: Some(500),
-            lockstep: false,
-            cfg: StationConfig {
-                watchdog_misses: 1_000,
-                ..Default::default()
-            },
-        };
+        let opts = at_5_khz(500, false, 1_000);
         let mut backend = AtTick {
             at: 100,
             stall: std::time::Duration::from_millis(5),
@@ -599,12 +604,7 @@ mod tests {
                 stop.request();
             })
         };
-        let opts = StationOptions {
-            ts_ns: 200_000,
-            ticks: Some(2_000),
-            lockstep: true,
-            cfg: StationConfig::default(),
-        };
+        let opts = at_5_khz(2_000, true, StationConfig::default().watchdog_misses);
         let mut backend = AtTick {
             at: 10,
             fault: fault::DAQ_SILENCE,
@@ -634,15 +634,7 @@ mod tests {
             usize::MAX,
             done.clone(),
         );
-        let opts = StationOptions {
-            ts_ns: 200_000,
-            ticks: Some(100),
-            lockstep: true,
-            cfg: StationConfig {
-                watchdog_misses: 1000,
-                ..Default::default()
-            },
-        };
+        let opts = at_5_khz(100, true, 1000);
         let mut backend = AtTick {
             at: 10,
             tell: Some(launcher.publisher(false, &Delivery::Lossy).unwrap()),
@@ -665,15 +657,7 @@ mod tests {
         let bus = Bus::open(&id, "station").unwrap();
         let done = Arc::new(AtomicBool::new(false));
         let controller = controller(id.clone(), Delivery::Lossy, 1, done.clone());
-        let opts = StationOptions {
-            ts_ns: 200_000,
-            ticks: Some(10_000),
-            lockstep: false,
-            cfg: StationConfig {
-                watchdog_misses: 40,
-                ..Default::default()
-            },
-        };
+        let opts = at_5_khz(10_000, false, 40);
         let report = run(
             &bus,
             &mut SparseDaq { stride: 4 },
