@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use eha_controller::Controller;
-use eha_rig::clock::{now_ns, sleep_until_ns, tight_timer_slack};
+use eha_rig::clock::{PhaseGuard, now_ns, sleep_until_ns, tight_timer_slack};
 use eha_rig::msg::{CommandSample, SensorSample, TelemetrySample};
 use eha_rig::stats::{Quantiles, RunHistogram};
 use serde::Serialize;
@@ -73,6 +73,9 @@ struct Report {
     /// A trip ends the round-trip measurement: the quantiles then cover the ticks before it.
     iceoryx2_trips: u64,
     uds: Latency,
+    /// How often each pacing moved its schedule by half a tick ([`eha_rig::clock::PhaseGuard`]).
+    iceoryx2_phase_moves: u64,
+    uds_phase_moves: u64,
     ratio_p99: f64,
     lockstep_realtime_factor: f64,
     lockstep_realtime_factor_without_recorder: f64,
@@ -175,7 +178,8 @@ fn quantiles_of(v: &serde_json::Value) -> Quantiles {
 /// The Unix-socket round trip: this process plays the station (paced at `rate`, sends the
 /// sensor bytes, blocks for the command bytes); a child `eha bench uds-peer` plays the
 /// controller with the same law.
-fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Quantiles> {
+/// Returns the round trips and how often the pacing moved.
+fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<(Quantiles, u64)> {
     let dir = Scratch::new("uds")?;
     let ours = dir.join("station.sock");
     let theirs = dir.join("controller.sock");
@@ -203,8 +207,12 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Qu
     let mut hist = RunHistogram::default();
     let mut buf = [0u8; 256];
     let t0 = now_ns() + ts;
+    // Paced as the station paces itself, so that the two transports meet the same stalls.
+    let mut guard = PhaseGuard::default();
+    let mut moved_ns = 0;
+    let mut moves = 0;
     for seq in 0..ticks {
-        sleep_until_ns(t0 + seq * ts);
+        sleep_until_ns(t0 + moved_ns + seq * ts);
         let s = SensorSample {
             seq,
             t_ns: seq * ts,
@@ -221,7 +229,12 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Qu
                 Ok(n) if n == std::mem::size_of::<CommandSample>() => {
                     let c: CommandSample = from_bytes(&buf[..n]);
                     if c.seq == seq {
-                        hist.record(now_ns() - t_pub);
+                        let rtt = now_ns() - t_pub;
+                        hist.record(rtt);
+                        if guard.observe(rtt) {
+                            moved_ns += ts / 2;
+                            moves += 1;
+                        }
                         break;
                     }
                 }
@@ -233,7 +246,7 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<Qu
     let _ = sock.send(&[]);
     let _ = peer.kill();
     let _ = peer.wait();
-    Ok(hist.quantiles())
+    Ok((hist.quantiles(), moves))
 }
 
 /// `eha bench uds-peer OURS THEIRS RIG`: answers each sensor datagram with the rig's law.
@@ -318,7 +331,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             ],
         )?;
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
-        let uds = uds_round_trip(&args.rig, args.rate, args.seconds)?;
+        let (uds, uds_phase_moves) = uds_round_trip(&args.rig, args.rate, args.seconds)?;
         eprintln!(
             "lockstep real-time factor: 20 s of the default rig, with and without recorder, and in one process ..."
         );
@@ -350,6 +363,8 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             seconds: args.seconds,
             iceoryx2_deadline_misses: rt["deadline_misses"].as_u64().unwrap_or(0),
             iceoryx2_trips: rt["trips"].as_u64().unwrap_or(0),
+            iceoryx2_phase_moves: rt["phase_moves"].as_u64().unwrap_or(0),
+            uds_phase_moves,
             ratio_p99: uds.p99 as f64 / iox.p99.max(1) as f64,
             iceoryx2: iox.into(),
             uds: uds.into(),
@@ -373,6 +388,10 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     println!(
         "  p99 ratio (unix socket / iceoryx2): {:.1}x; iceoryx2 deadline misses: {}",
         report.ratio_p99, report.iceoryx2_deadline_misses
+    );
+    println!(
+        "  schedule moved by half a tick (over 2 % of 500 round trips slow): iceoryx2 {}, unix socket {}",
+        report.iceoryx2_phase_moves, report.uds_phase_moves
     );
     if report.iceoryx2_trips > 0 {
         println!(

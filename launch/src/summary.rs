@@ -70,6 +70,10 @@ pub struct Summary {
     /// latest start (the station was held up); `null` without the station's report.
     pub late_ticks: Option<u64>,
     pub max_lateness_ns: Option<u64>,
+    /// Real time: how often the station moved its schedule by half a tick because over 2 % of
+    /// 500 round trips were slow (a stall of the machine that kept meeting them at one phase);
+    /// `null` without the station's report.
+    pub phase_moves: Option<u64>,
     pub trips: Option<u32>,
     pub fault: Option<String>,
     pub rtt_ns: Option<Rtt>,
@@ -152,6 +156,7 @@ pub fn build(
         deadline_misses: station.as_ref().map(|st| st.deadline_misses),
         late_ticks: station.as_ref().map(|st| st.late_ticks),
         max_lateness_ns: station.as_ref().map(|st| st.max_lateness_ns),
+        phase_moves: station.as_ref().map(|st| st.phase_moves),
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
         rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
@@ -218,6 +223,11 @@ pub fn print(s: &Summary, out: &Path) {
                 println!(
                     "  {n} ticks started a tick or more late (the latest {:.1} ms): the station was held up",
                     worst as f64 / 1e6
+                );
+            }
+            if let Some(n @ 1..) = s.phase_moves {
+                println!(
+                    "  the schedule moved by half a tick {n} times, away from round trips that were slow at one phase"
                 );
             }
         }

@@ -102,6 +102,53 @@ pub fn wait_until_ns(t_ns: u64, spin_ns: u64) {
     }
 }
 
+/// Moves a paced loop's ticks away from a stall of the machine that comes at the same tick
+/// phase again and again.
+///
+/// On this class of VM the host takes each vCPU away for 15-20 µs once every millisecond, at one
+/// phase of CLOCK_MONOTONIC on both vCPUs that drifts by ~5 µs a second against it. A 5 kHz loop
+/// whose round trips meet the stall meets it every 5th tick for seconds on end, and those
+/// round trips alone are its p99. When more than [`PhaseGuard::SLOW_IN_BLOCK`] of a block of
+/// [`PhaseGuard::BLOCK`] round trips are slow (over twice the block's median + 2 µs), the guard
+/// says to move the schedule by half a tick: a stall whose period is a multiple of the tick
+/// then falls half-way between two ticks' round trips, as far from both as it can be, and
+/// drifts back only after ~15 s. A move costs one tick half a tick longer and changes no
+/// number the loop computes (the ticks keep their nominal times). A loop whose slow round trips
+/// come at random (a socket's wake-ups) may move now and then, to no gain; one without slow
+/// round trips (a real-time kernel) never moves.
+pub struct PhaseGuard {
+    block: Vec<u64>,
+}
+
+impl Default for PhaseGuard {
+    fn default() -> Self {
+        Self {
+            block: Vec::with_capacity(Self::BLOCK),
+        }
+    }
+}
+
+impl PhaseGuard {
+    /// Round trips judged together: 100 ms at 5 kHz.
+    pub const BLOCK: usize = 500;
+    /// Slow round trips in a block that make the schedule move: 2 %, twice what p99 allows.
+    pub const SLOW_IN_BLOCK: usize = 10;
+    const MARGIN_NS: u64 = 2_000;
+
+    /// Counts one round trip, ns; true when the schedule should move now. Never allocates.
+    pub fn observe(&mut self, rtt_ns: u64) -> bool {
+        self.block.push(rtt_ns);
+        if self.block.len() < Self::BLOCK {
+            return false;
+        }
+        let (_, median, _) = self.block.select_nth_unstable(Self::BLOCK / 2);
+        let slow_above = median.saturating_mul(2).saturating_add(Self::MARGIN_NS);
+        let slow = self.block.iter().filter(|&&r| r > slow_above).count();
+        self.block.clear();
+        slow > Self::SLOW_IN_BLOCK
+    }
+}
+
 /// `YYYY-MM-DDTHH:MM:SSZ` for Unix seconds (civil-from-days, H. Hinnant's algorithm).
 pub fn utc_iso8601(unix_s: u64) -> String {
     let days = (unix_s / 86_400) as i64;
@@ -126,6 +173,30 @@ pub fn utc_iso8601(unix_s: u64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Round trips of 3 µs with every `every`-th one `slow_ns` long, for `n` ticks: how many
+    /// times the guard moves the schedule.
+    fn moves(n: usize, every: usize, slow_ns: u64) -> usize {
+        let mut guard = PhaseGuard::default();
+        (0..n)
+            .filter(|i| guard.observe(if i % every == 0 { slow_ns } else { 3_000 }))
+            .count()
+    }
+
+    #[test]
+    fn a_stall_at_every_fifth_tick_moves_the_schedule_once_a_block() {
+        // 5 kHz against a 1 kHz stall of 18 µs: 100 slow round trips in each block of 500.
+        assert_eq!(moves(5 * PhaseGuard::BLOCK, 5, 21_000), 5);
+    }
+
+    #[test]
+    fn scattered_or_mildly_slow_round_trips_do_not_move_it() {
+        // 1 in 100 slow (5 per block, the p99 itself), and round trips only 2 µs above the rest.
+        assert_eq!(moves(20 * PhaseGuard::BLOCK, 100, 50_000), 0);
+        assert_eq!(moves(20 * PhaseGuard::BLOCK, 5, 5_000), 0);
+        // A block that is not complete is not judged.
+        assert_eq!(moves(PhaseGuard::BLOCK - 1, 2, 50_000), 0);
+    }
 
     #[test]
     fn utc_dates() {

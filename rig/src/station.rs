@@ -11,7 +11,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::bus::{Bus, BusError, Delivery, Publisher, Reader, Subscriber};
-use crate::clock::{now_ns, wait_until_ns};
+use crate::clock::{PhaseGuard, now_ns, wait_until_ns};
 use crate::config::{RigFile, StationConfig};
 use crate::msg::{
     CommandSample, ControlSample, SensorSample, StationState, StatusSample, TruthSample,
@@ -95,6 +95,10 @@ pub struct StationReport {
     /// The latest start of a tick behind its schedule, ns.
     #[serde(default)]
     pub max_lateness_ns: u64,
+    /// Real time on the station's own clock: how often the schedule moved by half a tick to
+    /// take the round trips away from a stall that kept meeting them ([`crate::clock::PhaseGuard`]).
+    #[serde(default)]
+    pub phase_moves: u64,
     /// Round trips, ns: from the start of the sensor send to the command's arrival.
     pub rtt_ns: Quantiles,
     /// The round trips per power-of-two bucket: (upper bound ns, count).
@@ -210,6 +214,11 @@ fn run_inner(
     let mut consecutive: u32 = 0;
     let mut tripped: u32 = 0;
     let mut t0 = now_ns() + if opts.lockstep { 0 } else { 2 * ts };
+    let paced = !opts.lockstep && !backend.external_clock();
+    let mut guard = PhaseGuard::default();
+    // What the guard has moved the schedule by; t0 stays the start of tick 0 for the loop's
+    // wall time.
+    let mut moved_ns: u64 = 0;
     status.state = StationState::Running as u32;
 
     let mut seq: u64 = 0;
@@ -221,8 +230,8 @@ fn run_inner(
             report.stopped_by_signal = shutdown.failure().is_none();
             break;
         }
-        let t_tick = t0 + seq * ts;
-        if !opts.lockstep && !backend.external_clock() {
+        let t_tick = t0 + moved_ns + seq * ts;
+        if paced {
             wait_until_ns(t_tick, spin_ns);
             let late = now_ns().saturating_sub(t_tick);
             if late >= ts {
@@ -306,6 +315,14 @@ fn run_inner(
                 let rtt = t_rx.saturating_sub(t_pub);
                 hist.record(rtt);
                 window.record(rtt);
+                if paced && guard.observe(rtt) {
+                    moved_ns += ts / 2;
+                    report.phase_moves += 1;
+                    tracing::debug!(
+                        seq,
+                        "round trips slow at one phase: schedule moved by half a tick"
+                    );
+                }
                 consecutive = 0;
                 if !cmd.i_v.is_finite() {
                     new_fault |= fault::NON_FINITE_COMMAND;
