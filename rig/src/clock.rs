@@ -118,18 +118,21 @@ pub fn wait_until_ns(t_ns: u64, spin_ns: u64) {
 /// round trips (a real-time kernel) never moves.
 pub struct PhaseGuard {
     block: Vec<u64>,
+    warm: bool,
 }
 
 impl Default for PhaseGuard {
     fn default() -> Self {
         Self {
             block: Vec::with_capacity(Self::BLOCK),
+            warm: false,
         }
     }
 }
 
 impl PhaseGuard {
-    /// Round trips judged together: 100 ms at 5 kHz.
+    /// Round trips judged together: 100 ms at 5 kHz. The first block is not judged: a loop's
+    /// first few dozen round trips are slow everywhere (cold caches, first page touches).
     pub const BLOCK: usize = 500;
     /// Slow round trips in a block that make the schedule move: 2 %, twice what p99 allows.
     pub const SLOW_IN_BLOCK: usize = 10;
@@ -145,7 +148,9 @@ impl PhaseGuard {
         let slow_above = median.saturating_mul(2).saturating_add(Self::MARGIN_NS);
         let slow = self.block.iter().filter(|&&r| r > slow_above).count();
         self.block.clear();
-        slow > Self::SLOW_IN_BLOCK
+        let judged = self.warm;
+        self.warm = true;
+        judged && slow > Self::SLOW_IN_BLOCK
     }
 }
 
@@ -185,8 +190,9 @@ mod tests {
 
     #[test]
     fn a_stall_at_every_fifth_tick_moves_the_schedule_once_a_block() {
-        // 5 kHz against a 1 kHz stall of 18 µs: 100 slow round trips in each block of 500.
-        assert_eq!(moves(5 * PhaseGuard::BLOCK, 5, 21_000), 5);
+        // 5 kHz against a 1 kHz stall of 18 µs: 100 slow round trips in each block of 500,
+        // judged from the second block on.
+        assert_eq!(moves(5 * PhaseGuard::BLOCK, 5, 21_000), 4);
     }
 
     #[test]
