@@ -71,8 +71,8 @@ pub struct Summary {
     pub late_ticks: Option<u64>,
     pub max_lateness_ns: Option<u64>,
     /// Real time: how often the station moved its schedule by half a tick because over 2 % of
-    /// 500 round trips were slow (a stall of the machine that kept meeting them at one phase);
-    /// `null` without the station's report.
+    /// 500 round trips were slow (a stall of the machine that kept meeting them at one phase,
+    /// or load that made them slow at random); `null` without the station's report.
     pub phase_moves: Option<u64>,
     pub trips: Option<u32>,
     pub fault: Option<String>,
@@ -227,7 +227,7 @@ pub fn print(s: &Summary, out: &Path) {
             }
             if let Some(n @ 1..) = s.phase_moves {
                 println!(
-                    "  the schedule moved by half a tick {n} times, away from round trips that were slow at one phase"
+                    "  the schedule moved by half a tick {n} times: over 2 % of 500 round trips were slow (a stall of the machine at one phase, or load)"
                 );
             }
         }

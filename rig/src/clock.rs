@@ -114,8 +114,8 @@ pub fn wait_until_ns(t_ns: u64, spin_ns: u64) {
 /// then falls half-way between two ticks' round trips, as far from both as it can be, and
 /// drifts back only after ~15 s. A move costs one tick half a tick longer and changes no
 /// number the loop computes (the ticks keep their nominal times). A loop whose slow round trips
-/// come at random (a socket's wake-ups) may move now and then, to no gain; one without slow
-/// round trips (a real-time kernel) never moves.
+/// come at random (a socket's wake-ups, a loaded machine) may move now and then, to no gain;
+/// one without slow round trips (a real-time kernel) never moves.
 pub struct PhaseGuard {
     block: Vec<u64>,
     warm: bool,
