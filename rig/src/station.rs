@@ -119,6 +119,14 @@ struct Ports {
     control: Subscriber<ControlSample>,
 }
 
+impl Ports {
+    /// Loans the next tick's sensor and truth samples ([`Publisher::prepare`]).
+    fn prepare(&self) -> Result<(), BusError> {
+        self.sensor.prepare()?;
+        self.truth.as_ref().map_or(Ok(()), |p| p.prepare())
+    }
+}
+
 /// Runs the station until `opts.ticks` ticks are done or `shutdown` is requested. The backend
 /// is in its safe state when this returns, whatever the outcome. The caller holds the rig's
 /// station part ([`crate::bus::hold`]) from before it opens its hardware, so that a second
@@ -299,9 +307,15 @@ fn run_inner(
                 &mut report.late_commands,
                 command_spin_ns,
                 opts.lockstep,
+                // Lockstep: the next tick follows the answer at once, so the next samples are
+                // loaned while the controller computes. Real time loans them at the end of
+                // the tick instead (below): a loan in the wait makes the answer wait for it.
                 || {
-                    ports.sensor.prepare()?;
-                    ports.truth.as_ref().map_or(Ok(()), |p| p.prepare())
+                    if opts.lockstep {
+                        ports.prepare()
+                    } else {
+                        Ok(())
+                    }
                 },
             )?;
         } else {
@@ -363,6 +377,9 @@ fn run_inner(
         if let (Some(p), Some(truth)) = (&ports.truth, &reading.truth) {
             p.send(truth)?;
         }
+        if !opts.lockstep {
+            ports.prepare()?;
+        }
 
         if seq % status_every == status_every - 1 || just_tripped {
             let (p50, p99, max) = window.quantiles();
@@ -410,8 +427,8 @@ fn run_inner(
 /// runnable process (the viewer or the recorder) for up to a scheduler slice, milliseconds.
 /// In lockstep (`yielding`) it does, after 20 µs, so that a controller sharing the core runs.
 ///
-/// Once the controller has had time to take the sample, `prepare` loans the next tick's
-/// samples ([`Publisher::prepare`]), off the critical path.
+/// Once the controller has had time to take the sample, `prepare` runs once (the station
+/// loans the next tick's samples there in lockstep).
 fn wait_for_command(
     sub: &Subscriber<CommandSample>,
     seq: u64,
