@@ -95,8 +95,8 @@ pub struct StationReport {
     /// The latest start of a tick behind its schedule, ns.
     #[serde(default)]
     pub max_lateness_ns: u64,
-    /// Real time on the station's own clock: how often the schedule moved by half a tick to
-    /// take the round trips away from a stall that kept meeting them ([`crate::clock::PhaseGuard`]).
+    /// Real time on the station's own clock: how often the schedule moved by half a tick
+    /// because over 2 % of a block of round trips were slow ([`crate::clock::PhaseGuard`]).
     #[serde(default)]
     pub phase_moves: u64,
     /// Round trips, ns: from the start of the sensor send to the command's arrival.
@@ -334,7 +334,7 @@ fn run_inner(
                     report.phase_moves += 1;
                     tracing::debug!(
                         seq,
-                        "round trips slow at one phase: schedule moved by half a tick"
+                        "over 2 % of the last 500 round trips slow: schedule moved by half a tick"
                     );
                 }
                 consecutive = 0;
