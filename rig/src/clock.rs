@@ -116,9 +116,20 @@ pub fn wait_until_ns(t_ns: u64, spin_ns: u64) {
 /// number the loop computes (the ticks keep their nominal times). A loop whose slow round trips
 /// come at random (a socket's wake-ups, a loaded machine) may move now and then, to no gain;
 /// one without slow round trips (a real-time kernel) never moves.
+///
+/// A move that does not help (the next block is slow again: the stall is wider than half a
+/// tick, or not periodic; measured once here, ~50 µs stalls over 150 µs of each millisecond)
+/// makes the guard wait 1, 2, 4 ... up to [`PhaseGuard::MAX_WAIT`] slow blocks before it moves
+/// again, so that it does not move the schedule every block to no end; a clean block ends the
+/// waiting.
 pub struct PhaseGuard {
     block: Vec<u64>,
     warm: bool,
+    /// The last judged block ended in a move.
+    moved: bool,
+    /// Slow blocks to let pass before the next move, and what the next wait will be.
+    wait: u32,
+    backoff: u32,
 }
 
 impl Default for PhaseGuard {
@@ -126,6 +137,9 @@ impl Default for PhaseGuard {
         Self {
             block: Vec::with_capacity(Self::BLOCK),
             warm: false,
+            moved: false,
+            wait: 0,
+            backoff: 1,
         }
     }
 }
@@ -136,6 +150,8 @@ impl PhaseGuard {
     pub const BLOCK: usize = 500;
     /// Slow round trips in a block that make the schedule move: 2 %, twice what p99 allows.
     pub const SLOW_IN_BLOCK: usize = 10;
+    /// The longest wait between two moves that did not help, in blocks: 6.4 s at 5 kHz.
+    pub const MAX_WAIT: u32 = 64;
     const MARGIN_NS: u64 = 2_000;
 
     /// Counts one round trip, ns; true when the schedule should move now. Never allocates.
@@ -148,9 +164,28 @@ impl PhaseGuard {
         let slow_above = median.saturating_mul(2).saturating_add(Self::MARGIN_NS);
         let slow = self.block.iter().filter(|&&r| r > slow_above).count();
         self.block.clear();
-        let judged = self.warm;
-        self.warm = true;
-        judged && slow > Self::SLOW_IN_BLOCK
+        if !std::mem::replace(&mut self.warm, true) {
+            return false;
+        }
+        if slow <= Self::SLOW_IN_BLOCK {
+            self.moved = false;
+            self.wait = 0;
+            self.backoff = 1;
+            return false;
+        }
+        if self.moved {
+            // The move did not take the round trips away from what slows them.
+            self.moved = false;
+            self.wait = self.backoff - 1;
+            self.backoff = (self.backoff * 2).min(Self::MAX_WAIT);
+            return false;
+        }
+        if self.wait > 0 {
+            self.wait -= 1;
+            return false;
+        }
+        self.moved = true;
+        true
     }
 }
 
@@ -179,20 +214,48 @@ pub fn utc_iso8601(unix_s: u64) -> String {
 mod tests {
     use super::*;
 
-    /// Round trips of 3 µs with every `every`-th one `slow_ns` long, for `n` ticks: how many
-    /// times the guard moves the schedule.
-    fn moves(n: usize, every: usize, slow_ns: u64) -> usize {
+    /// Round trips of 3 µs for `n` ticks, tick `i` lasting `slow(i, moves so far)` instead
+    /// when that says so: the ticks at which the guard moves the schedule.
+    fn moves_with(n: usize, slow: impl Fn(usize, usize) -> Option<u64>) -> Vec<usize> {
         let mut guard = PhaseGuard::default();
-        (0..n)
-            .filter(|i| guard.observe(if i % every == 0 { slow_ns } else { 3_000 }))
-            .count()
+        let mut moved = Vec::new();
+        for i in 0..n {
+            if guard.observe(slow(i, moved.len()).unwrap_or(3_000)) {
+                moved.push(i);
+            }
+        }
+        moved
+    }
+
+    /// Every `every`-th round trip `slow_ns` long, whatever the guard does.
+    fn moves(n: usize, every: usize, slow_ns: u64) -> usize {
+        moves_with(n, |i, _| (i.is_multiple_of(every)).then_some(slow_ns)).len()
+    }
+
+    const B: usize = PhaseGuard::BLOCK;
+
+    #[test]
+    fn a_stall_at_every_fifth_tick_moves_the_schedule_away_from_it() {
+        // 5 kHz against a 1 kHz stall of 18 µs that a move takes away: 100 slow round trips
+        // in a block of 500. The first block is not judged; the second ends in the move.
+        let stall = |i: usize, moves: usize| (moves == 0 && i.is_multiple_of(5)).then_some(21_000);
+        assert_eq!(moves_with(10 * B, stall), vec![2 * B - 1]);
+        // The stall drifts back onto the round trips 20 blocks later: the guard moves at once.
+        let back = |i: usize, moves: usize| {
+            (i.is_multiple_of(5) && (moves == 0 || (moves == 1 && i >= 20 * B))).then_some(21_000)
+        };
+        assert_eq!(moves_with(30 * B, back), vec![2 * B - 1, 20 * B + B - 1]);
     }
 
     #[test]
-    fn a_stall_at_every_fifth_tick_moves_the_schedule_once_a_block() {
-        // 5 kHz against a 1 kHz stall of 18 µs: 100 slow round trips in each block of 500,
-        // judged from the second block on.
-        assert_eq!(moves(5 * PhaseGuard::BLOCK, 5, 21_000), 4);
+    fn moves_that_do_not_help_come_less_and_less_often() {
+        // A stall the moves cannot escape, for 200 blocks: moves after 1, 2, 4 ... 64 slow
+        // blocks, instead of after every block.
+        let at: Vec<usize> = moves_with(200 * B, |i, _| (i.is_multiple_of(5)).then_some(21_000))
+            .iter()
+            .map(|i| (i + 1) / B)
+            .collect();
+        assert_eq!(at, vec![2, 4, 7, 12, 21, 38, 71, 136]);
     }
 
     #[test]
