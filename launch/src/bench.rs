@@ -208,11 +208,9 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<(Q
     let mut buf = [0u8; 256];
     let t0 = now_ns() + ts;
     // Paced as the station paces itself, so that the two transports meet the same stalls.
-    let mut guard = PhaseGuard::default();
-    let mut moved_ns = 0;
-    let mut moves = 0;
+    let mut guard = PhaseGuard::new(ts);
     for seq in 0..ticks {
-        sleep_until_ns(t0 + moved_ns + seq * ts);
+        sleep_until_ns(t0 + guard.offset_ns() + seq * ts);
         let s = SensorSample {
             seq,
             t_ns: seq * ts,
@@ -231,10 +229,7 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<(Q
                     if c.seq == seq {
                         let rtt = now_ns() - t_pub;
                         hist.record(rtt);
-                        if guard.observe(rtt) {
-                            moved_ns += ts / 2;
-                            moves += 1;
-                        }
+                        guard.observe(rtt);
                         break;
                     }
                 }
@@ -246,7 +241,7 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<(Q
     let _ = sock.send(&[]);
     let _ = peer.kill();
     let _ = peer.wait();
-    Ok((hist.quantiles(), moves))
+    Ok((hist.quantiles(), guard.moves()))
 }
 
 /// `eha bench uds-peer OURS THEIRS RIG`: answers each sensor datagram with the rig's law.
@@ -390,8 +385,10 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         report.ratio_p99, report.iceoryx2_deadline_misses
     );
     println!(
-        "  schedule moved by half a tick (over 2 % of 500 round trips slow): iceoryx2 {}, unix socket {}",
-        report.iceoryx2_phase_moves, report.uds_phase_moves
+        "  schedule moved by half a tick ({}): iceoryx2 {}, unix socket {}",
+        PhaseGuard::rule(),
+        report.iceoryx2_phase_moves,
+        report.uds_phase_moves
     );
     if report.iceoryx2_trips > 0 {
         println!(

@@ -227,7 +227,8 @@ pub fn print(s: &Summary, out: &Path) {
             }
             if let Some(n @ 1..) = s.phase_moves {
                 println!(
-                    "  the schedule moved by half a tick {n} times: over 2 % of 500 round trips were slow (a stall of the machine at one phase, or load)"
+                    "  the schedule moved by half a tick {n} times: {} (a stall of the machine at one phase, or load)",
+                    eha_rig::clock::PhaseGuard::rule()
                 );
             }
         }
@@ -236,29 +237,22 @@ pub fn print(s: &Summary, out: &Path) {
             s.recorded_rows, s.seq_gaps
         ),
     }
-    if s.recorder_died {
-        let aside = if s.logs_set_aside.is_empty() {
+    let aside = |lead: &str| {
+        if s.logs_set_aside.is_empty() {
             String::new()
         } else {
-            format!(
-                " (the one it was writing has no footer and is set aside: {})",
-                s.logs_set_aside.join(", ")
-            )
-        };
+            format!(" ({lead}: {})", s.logs_set_aside.join(", "))
+        }
+    };
+    if s.recorder_died {
         println!(
-            "  the recorder left no report: recorded rows are those of the log files it closed{aside}"
+            "  the recorder left no report: recorded rows are those of the log files it closed{}",
+            aside("the one it was writing has no footer and is set aside")
         );
     } else if recorder_restarted(&s.restarts) {
         println!(
             "  the recorder was restarted: recorded rows are those of the readable log files{}; tracking error and current over the whole run not known",
-            if s.logs_set_aside.is_empty() {
-                String::new()
-            } else {
-                format!(
-                    " (set aside without a footer: {})",
-                    s.logs_set_aside.join(", ")
-                )
-            }
+            aside("set aside without a footer")
         );
     }
     if let Some(f) = &s.recorder_fault {

@@ -123,6 +123,8 @@ pub fn wait_until_ns(t_ns: u64, spin_ns: u64) {
 /// again, so that it does not move the schedule every block to no end; a clean block ends the
 /// waiting.
 pub struct PhaseGuard {
+    tick_ns: u64,
+    moves: u64,
     block: Vec<u64>,
     warm: bool,
     /// The last judged block ended in a move.
@@ -132,9 +134,12 @@ pub struct PhaseGuard {
     backoff: u32,
 }
 
-impl Default for PhaseGuard {
-    fn default() -> Self {
+impl PhaseGuard {
+    /// The guard of a loop ticking every `tick_ns`.
+    pub fn new(tick_ns: u64) -> Self {
         Self {
+            tick_ns,
+            moves: 0,
             block: Vec::with_capacity(Self::BLOCK),
             warm: false,
             moved: false,
@@ -142,9 +147,26 @@ impl Default for PhaseGuard {
             backoff: 1,
         }
     }
-}
 
-impl PhaseGuard {
+    /// How often the schedule moved.
+    pub fn moves(&self) -> u64 {
+        self.moves
+    }
+
+    /// What the moves add to the schedule, ns: half a tick each.
+    pub fn offset_ns(&self) -> u64 {
+        self.moves * (self.tick_ns / 2)
+    }
+
+    /// The rule that moves the schedule, for reports.
+    pub fn rule() -> String {
+        format!(
+            "over {} of {} round trips slow",
+            Self::SLOW_IN_BLOCK,
+            Self::BLOCK
+        )
+    }
+
     /// Round trips judged together: 100 ms at 5 kHz. The first block is not judged: a loop's
     /// first few dozen round trips are slow everywhere (cold caches, first page touches).
     pub const BLOCK: usize = 500;
@@ -154,7 +176,8 @@ impl PhaseGuard {
     pub const MAX_WAIT: u32 = 64;
     const MARGIN_NS: u64 = 2_000;
 
-    /// Counts one round trip, ns; true when the schedule should move now. Never allocates.
+    /// Counts one round trip, ns; true when it moved the schedule ([`PhaseGuard::offset_ns`]).
+    /// Never allocates.
     pub fn observe(&mut self, rtt_ns: u64) -> bool {
         self.block.push(rtt_ns);
         if self.block.len() < Self::BLOCK {
@@ -185,6 +208,7 @@ impl PhaseGuard {
             return false;
         }
         self.moved = true;
+        self.moves += 1;
         true
     }
 }
@@ -217,13 +241,15 @@ mod tests {
     /// Round trips of 3 µs for `n` ticks, tick `i` lasting `slow(i, moves so far)` instead
     /// when that says so: the ticks at which the guard moves the schedule.
     fn moves_with(n: usize, slow: impl Fn(usize, usize) -> Option<u64>) -> Vec<usize> {
-        let mut guard = PhaseGuard::default();
+        let mut guard = PhaseGuard::new(200_000);
         let mut moved = Vec::new();
         for i in 0..n {
             if guard.observe(slow(i, moved.len()).unwrap_or(3_000)) {
                 moved.push(i);
             }
         }
+        assert_eq!(guard.moves(), moved.len() as u64);
+        assert_eq!(guard.offset_ns(), moved.len() as u64 * 100_000);
         moved
     }
 

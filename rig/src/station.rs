@@ -223,10 +223,8 @@ fn run_inner(
     let mut tripped: u32 = 0;
     let mut t0 = now_ns() + if opts.lockstep { 0 } else { 2 * ts };
     let paced = !opts.lockstep && !backend.external_clock();
-    let mut guard = PhaseGuard::default();
-    // What the guard has moved the schedule by; t0 stays the start of tick 0 for the loop's
-    // wall time.
-    let mut moved_ns: u64 = 0;
+    // Moves the schedule; t0 stays the start of tick 0 for the loop's wall time.
+    let mut guard = PhaseGuard::new(ts);
     status.state = StationState::Running as u32;
 
     let mut seq: u64 = 0;
@@ -238,7 +236,7 @@ fn run_inner(
             report.stopped_by_signal = shutdown.failure().is_none();
             break;
         }
-        let t_tick = t0 + moved_ns + seq * ts;
+        let t_tick = t0 + guard.offset_ns() + seq * ts;
         if paced {
             wait_until_ns(t_tick, spin_ns);
             let late = now_ns().saturating_sub(t_tick);
@@ -330,12 +328,7 @@ fn run_inner(
                 hist.record(rtt);
                 window.record(rtt);
                 if paced && guard.observe(rtt) {
-                    moved_ns += ts / 2;
-                    report.phase_moves += 1;
-                    tracing::debug!(
-                        seq,
-                        "over 2 % of the last 500 round trips slow: schedule moved by half a tick"
-                    );
+                    tracing::debug!(seq, "{}: schedule moved by half a tick", PhaseGuard::rule());
                 }
                 consecutive = 0;
                 if !cmd.i_v.is_finite() {
@@ -400,6 +393,7 @@ fn run_inner(
     }
 
     report.ticks = seq;
+    report.phase_moves = guard.moves();
     report.rtt_ns = hist.quantiles();
     report.rtt_histogram = hist.buckets();
     report.loop_wall_s = (now_ns().saturating_sub(t0)) as f64 * 1e-9;
