@@ -157,6 +157,25 @@ fn live_tools_refuse_bad_input_in_one_line() {
     }
 }
 
+/// `eha up` with `args`, a recorder restarted `on-failure` that closes a file every 2000 rows,
+/// and no viewer; the recorder is killed once its first file is closed (the second exists:
+/// files open at a batch), however far behind the loop a debug build's recorder runs.
+fn kill_restarted_recorder(w: &World, args: &[&str]) -> std::process::Output {
+    let ours = [
+        "--set",
+        "viewer.mode=off",
+        "--set",
+        "process.recorder.restart=on-failure",
+        "--set",
+        "recorder.batch_rows=1024",
+        "--set",
+        "recorder.max_file_seconds=0.4",
+    ];
+    w.up_killing("run", &[args, &ours[..]].concat(), "recorder", |dir| {
+        wait_for_file(&dir.join("log-00001.parquet"))
+    })
+}
+
 /// kill -9 of the recorder under `on-failure`: the restarted recorder continues in a new file,
 /// and the rows of the files closed before stay readable (a file closes every
 /// `max_file_seconds`; the one open at the kill is lost); the run goes on to its end.
@@ -164,32 +183,7 @@ fn live_tools_refuse_bad_input_in_one_line() {
 fn a_killed_recorder_restarts_into_a_new_file() {
     let _one = exclusive();
     let w = World::new("killrec");
-    // Killed once its first file is closed (the second exists; files open at a batch), however
-    // far behind the loop a debug build's recorder runs on a loaded machine.
-    let first_closed = |dir: &Path| {
-        let t0 = std::time::Instant::now();
-        while !dir.join("log-00001.parquet").exists() {
-            assert!(t0.elapsed() < Duration::from_secs(20), "no second log file");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    };
-    let o = w.up_killing(
-        "run",
-        &[
-            "--duration",
-            "5",
-            "--set",
-            "viewer.mode=off",
-            "--set",
-            "process.recorder.restart=on-failure",
-            "--set",
-            "recorder.batch_rows=1024",
-            "--set",
-            "recorder.max_file_seconds=0.4",
-        ],
-        "recorder",
-        first_closed,
-    );
+    let o = kill_restarted_recorder(&w, &["--duration", "5"]);
     let dir = w.out("run");
     // A stage died: the run says so, but it ran to its end.
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
@@ -232,6 +226,52 @@ fn a_killed_recorder_restarts_into_a_new_file() {
     assert!(s["tracking_error_m"].is_null(), "{s}");
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("the recorder was restarted"), "{out}");
+}
+
+/// kill -9 of the recorder under `on-failure` in lockstep: the launcher holds the run until the
+/// new recorder is subscribed, so the log lacks only the rows the killed one held (its queue,
+/// its batch, its open file): one gap, and every row after it whole.
+#[test]
+fn a_killed_recorder_holds_lockstep_until_its_successor_reads() {
+    let _one = exclusive();
+    let w = World::new("killreclock");
+    let ticks = 100_000u64;
+    let o = kill_restarted_recorder(&w, &["--lockstep", "--duration", "20"]);
+    let dir = w.out("run");
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let s = summary(&dir);
+    assert_eq!(s["ticks"], ticks, "{s}");
+    assert_eq!(s["restarts"]["recorder"], 1, "{s}");
+    let station: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("station.json")).unwrap()).unwrap();
+    assert!(station["paused_s"].as_f64().unwrap() > 0.0, "{station}");
+
+    let log = read_log(&dir).unwrap();
+    let col = |name: &str| column_u64(&log, name, "log").unwrap();
+    let seq: Vec<u64> = col("sensor.seq").into_iter().map(Option::unwrap).collect();
+    assert_eq!(seq[0], 0);
+    assert_eq!(*seq.last().unwrap(), ticks - 1);
+    let gaps: Vec<(u64, u64)> = seq
+        .windows(2)
+        .filter(|p| p[1] != p[0] + 1)
+        .map(|p| (p[0], p[1]))
+        .collect();
+    assert!(gaps.len() <= 1, "{gaps:?}");
+    assert_eq!(s["seq_gaps"], ticks - seq.len() as u64, "{s}");
+    // From the successor's first row on, every topic of every tick is there.
+    let first = gaps.first().map_or(0, |&(_, b)| b);
+    let from = seq.iter().position(|&q| q == first).unwrap();
+    for name in ["command.seq", "telemetry.seq", "truth.seq"] {
+        let column = col(name);
+        let whole = column[from..]
+            .iter()
+            .zip(&seq[from..])
+            .all(|(c, q)| *c == Some(*q));
+        assert!(whole, "{name}: rows from {first} lack it");
+    }
+    let recorder: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("recorder.json")).unwrap()).unwrap();
+    assert_eq!(recorder["first_seq"], first, "{recorder}");
 }
 
 /// kill -9 of the viewer: the loop runs on to its end with every tick recorded. (Trips are not

@@ -16,6 +16,7 @@ use anyhow::Context;
 use eha_rig::RigFile;
 use eha_rig::bus::{Claim, Role, RoleLock, claim};
 use eha_rig::config::{RestartPolicy, StationKind, ViewerMode};
+use eha_rig::msg::control_ops;
 use eha_rig::shutdown::Shutdown;
 
 use crate::cli::UpArgs;
@@ -382,10 +383,17 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
             // A dead controller's last command must not stay on the valve while the launcher
             // restarts it or stops the rig: the station trips at its next tick (and latches,
             // so a restarted controller takes over only after `eha reset`).
-            let told = name == "controller" && report.as_ref().is_some_and(|r| r.controller_died());
+            let tell = |op| report.as_ref().is_some_and(|r| r.tell(op));
+            let told = name == "controller" && tell(control_ops::CONTROLLER_DIED);
             let policy = rig.process(name);
             let restarts = stage.restarts;
             if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
+                // Lockstep waits for the new recorder: the ticks the dead one left in its queue
+                // are lost, none after them.
+                let hold = name == "recorder" && l.lockstep && tell(control_ops::PAUSE);
+                // Its ports go now, not when its successor's node is created: a lockstep
+                // publisher waiting for room in its queue goes on to the pause.
+                let _ = eha_rig::bus::clean_dead_nodes();
                 let backoff = policy.backoff * 2f64.powi(restarts as i32);
                 tracing::warn!(
                     "stage {name} died ({}); restarting in {backoff:.2} s ({}/{})",
@@ -396,7 +404,15 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 failures.push(format!("stage {name} died ({})", describe(status)));
                 std::thread::sleep(Duration::from_secs_f64(backoff));
                 match l.start(name, restarts + 1) {
-                    Ok(s) => *stage = s,
+                    Ok(s) => {
+                        *stage = s;
+                        if hold && !tell(control_ops::RESUME) {
+                            ended = Some(End::Failed(
+                                "the station could not be told to resume lockstep".into(),
+                            ));
+                            break;
+                        }
+                    }
                     Err(e) => {
                         ended = Some(End::Failed(format!("restart of {name} failed: {e:#}")));
                         break;
@@ -472,12 +488,9 @@ impl StageReport {
         }
     }
 
-    /// Tells the station that the controller's process ended; whether the word went out.
-    fn controller_died(&self) -> bool {
-        let sample = eha_rig::msg::ControlSample {
-            seq: 0,
-            op: eha_rig::msg::control_ops::CONTROLLER_DIED,
-        };
+    /// Gives the station `op` ([`eha_rig::msg::control_ops`]); whether the word went out.
+    fn tell(&self, op: u32) -> bool {
+        let sample = eha_rig::msg::ControlSample { seq: 0, op };
         self.control.subscribers() > 0 && self.control.send(&sample).is_ok()
     }
 

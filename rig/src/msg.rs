@@ -472,6 +472,11 @@ pub mod control_ops {
     /// Trip to the safe state now (`controller-died`): the launcher saw the controller's process
     /// end, so the station need not hold its last command until the watchdog runs out.
     pub const CONTROLLER_DIED: u32 = 2;
+    /// Lockstep on the station's own clock: run no tick until [`RESUME`]. The launcher holds
+    /// the run while it restarts the recorder, so that no tick runs unrecorded (real time and
+    /// an external clock cannot wait, and ignore it).
+    pub const PAUSE: u32 = 3;
+    pub const RESUME: u32 = 4;
 }
 
 /// The station's lifecycle.

@@ -107,6 +107,10 @@ pub struct StationReport {
     pub stopped_by_signal: bool,
     /// Wall time from tick 0 to the end of the last tick, s.
     pub loop_wall_s: f64,
+    /// Lockstep: wall time the run was held by the launcher ([`control_ops::PAUSE`]) while it
+    /// restarted the recorder, s; part of `loop_wall_s`.
+    #[serde(default)]
+    pub paused_s: f64,
     /// CPU time of the station process, s.
     pub cpu_s: f64,
 }
@@ -223,6 +227,8 @@ fn run_inner(
     let mut tripped: u32 = 0;
     let mut t0 = now_ns() + if opts.lockstep { 0 } else { 2 * ts };
     let paced = !opts.lockstep && !backend.external_clock();
+    // Only a clock the station keeps itself can stop ([`control_ops::PAUSE`]).
+    let can_pause = opts.lockstep && !backend.external_clock();
     // Moves the schedule; t0 stays the start of tick 0 for the loop's wall time.
     let mut guard = PhaseGuard::new(ts);
     status.state = StationState::Running as u32;
@@ -246,21 +252,44 @@ fn run_inner(
             report.max_lateness_ns = report.max_lateness_ns.max(late);
         }
         let mut told: u32 = 0;
-        while let Some(c) = ports.control.try_recv()? {
-            if c.op == control_ops::CONTROLLER_DIED {
-                told |= fault::CONTROLLER_DIED;
+        let mut paused_at = None;
+        loop {
+            while let Some(c) = ports.control.try_recv()? {
+                match c.op {
+                    control_ops::CONTROLLER_DIED => told |= fault::CONTROLLER_DIED,
+                    control_ops::RESET if tripped != 0 => {
+                        tracing::warn!(seq, fault = %fault::describe(tripped), "station reset: resuming");
+                        tripped = 0;
+                        consecutive = 0;
+                        // The command held before the trip is stale.
+                        i_hold = 0.0;
+                        status.state = StationState::Running as u32;
+                        // The report keeps the fault of the last trip: the run had one.
+                        status.fault = 0;
+                        backend.resume();
+                    }
+                    control_ops::PAUSE if can_pause && paused_at.is_none() => {
+                        tracing::info!(seq, "lockstep paused");
+                        paused_at = Some(now_ns());
+                    }
+                    control_ops::RESUME => {
+                        if let Some(t) = paused_at.take() {
+                            let s = now_ns().saturating_sub(t) as f64 * 1e-9;
+                            tracing::info!(seq, "lockstep resumed after {s:.3} s");
+                            report.paused_s += s;
+                        }
+                    }
+                    _ => {}
+                }
             }
-            if c.op == control_ops::RESET && tripped != 0 {
-                tracing::warn!(seq, fault = %fault::describe(tripped), "station reset: resuming");
-                tripped = 0;
-                consecutive = 0;
-                // The command held before the trip is stale.
-                i_hold = 0.0;
-                status.state = StationState::Running as u32;
-                // The report keeps the fault of the last trip: the run had one.
-                status.fault = 0;
-                backend.resume();
+            if paused_at.is_none() || shutdown.requested() {
+                break;
             }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        if paused_at.is_some() {
+            report.stopped_by_signal = shutdown.failure().is_none();
+            break;
         }
         let mut reading = backend.read(seq, seq * ts);
         if reading.end {
