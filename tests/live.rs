@@ -212,6 +212,22 @@ fn a_killed_recorder_restarts_into_a_new_file() {
     let seq_last = column_u64(&last, "sensor.seq", "last").unwrap();
     assert_eq!(seq_first[0], Some(0), "{files:?}");
     assert!(seq_last.iter().flatten().any(|s| *s >= 24_000));
+    // The new recorder joined a running loop: its first row is a tick it has whole (it
+    // subscribes to `sensor` last and starts at its first sensor sample).
+    let recorder: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("recorder.json")).unwrap()).unwrap();
+    let start = recorder["first_seq"].as_u64().unwrap();
+    let log = read_log(&dir).unwrap();
+    let seq = column_u64(&log, "sensor.seq", "log").unwrap();
+    let row = seq.iter().position(|q| *q == Some(start)).unwrap();
+    for name in ["command.seq", "telemetry.seq", "truth.seq"] {
+        let got = column_u64(&log, name, "log").unwrap()[row];
+        assert_eq!(
+            got,
+            Some(start),
+            "{name} of the new recorder's first row {start}"
+        );
+    }
     // The summary counts the rows of every readable file, not only those of the last
     // recorder (whose own report starts at its first row).
     let readable: u64 = read_log(&dir)

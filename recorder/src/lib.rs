@@ -171,6 +171,11 @@ struct Sink {
 impl Sink {
     fn emit(&mut self, row: Row) {
         let r = &mut self.report;
+        // Ticks whose sensor sample went by before this recorder subscribed: a row keyed by
+        // `sensor.seq` starts the log.
+        if r.first_seq.is_none() && row.sensor.is_none() {
+            return;
+        }
         if self.failure.is_some() {
             r.rows_not_written += 1;
             return;
@@ -242,13 +247,22 @@ pub fn run(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<RecorderReport, RecorderError> {
+    // `sensor` last: a recorder that joins a running loop (restarted in real time) then has
+    // every later topic of a tick whose sensor sample it gets, and starts at the first such
+    // tick (the rows before it are dropped at the join, [`Sink::emit`]).
+    let tuning = bus.subscriber(64, false, Reader::Every)?;
+    let status = bus.subscriber(BUFFER, false, Reader::Every)?;
+    let truth = bus.subscriber(BUFFER, false, Reader::Every)?;
+    let telemetry = bus.subscriber(BUFFER, false, Reader::Every)?;
+    let command = bus.subscriber(BUFFER, false, Reader::Every)?;
+    let sensor = bus.subscriber(BUFFER, false, Reader::Every)?;
     let ports = Ports {
-        sensor: bus.subscriber(BUFFER, false, Reader::Every)?,
-        command: bus.subscriber(BUFFER, false, Reader::Every)?,
-        telemetry: bus.subscriber(BUFFER, false, Reader::Every)?,
-        truth: bus.subscriber(BUFFER, false, Reader::Every)?,
-        status: bus.subscriber(BUFFER, false, Reader::Every)?,
-        tuning: bus.subscriber(64, false, Reader::Every)?,
+        sensor,
+        command,
+        telemetry,
+        truth,
+        status,
+        tuning,
     };
     write_sidecar(
         &opts.out,
