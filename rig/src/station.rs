@@ -541,13 +541,24 @@ mod tests {
 
     /// An emulator-like backend on the station's clock that does one thing at tick `at`:
     /// reports `fault` (a DAQ fault), takes `stall` to read (a held-up station), or sends the
-    /// launcher's word that the controller died on `tell`.
+    /// launcher's word `op` on `tell` (the controller died, a pause).
     #[derive(Default)]
     struct AtTick {
         at: u64,
         fault: u32,
         stall: std::time::Duration,
-        tell: Option<crate::bus::Publisher<ControlSample>>,
+        tell: Option<(crate::bus::Publisher<ControlSample>, u32)>,
+    }
+
+    impl AtTick {
+        /// Sends the launcher's word `op` from `launcher` at tick `at`.
+        fn telling(launcher: &Bus, at: u64, op: u32) -> Self {
+            Self {
+                at,
+                tell: Some((launcher.publisher(false, &Delivery::Lossy).unwrap(), op)),
+                ..Default::default()
+            }
+        }
     }
 
     impl Backend for AtTick {
@@ -555,12 +566,8 @@ mod tests {
             let now = seq == self.at;
             if now {
                 std::thread::sleep(self.stall);
-                if let Some(control) = &self.tell {
-                    let word = ControlSample {
-                        seq,
-                        op: control_ops::CONTROLLER_DIED,
-                    };
-                    control.send(&word).unwrap();
+                if let Some((control, op)) = &self.tell {
+                    control.send(&ControlSample { seq, op: *op }).unwrap();
                 }
             }
             Reading {
@@ -692,17 +699,56 @@ mod tests {
             done.clone(),
         );
         let opts = at_5_khz(100, true, 1000);
-        let mut backend = AtTick {
-            at: 10,
-            tell: Some(launcher.publisher(false, &Delivery::Lossy).unwrap()),
-            ..Default::default()
-        };
+        let mut backend = AtTick::telling(&launcher, 10, control_ops::CONTROLLER_DIED);
         let report = run(&bus, &mut backend, &opts, &stop, || {}).unwrap();
         done.store(true, Ordering::Relaxed);
         controller.join().unwrap();
         assert_eq!(report.ticks, 100);
         assert_eq!((report.trips, report.trip_seq), (1, Some(11)));
         assert_eq!(report.fault, "controller-died");
+    }
+
+    /// The launcher's pause holds a lockstep station until it says resume, and the run then
+    /// goes on to its end; a station in real time cannot wait and runs through it.
+    #[test]
+    fn lockstep_pauses_until_resumed_and_real_time_does_not() {
+        for lockstep in [true, false] {
+            let id = format!("pause-{lockstep}-{}", std::process::id());
+            let bus = Bus::open(&id, "station").unwrap();
+            let launcher = Bus::open(&id, "launcher").unwrap();
+            let done = Arc::new(AtomicBool::new(false));
+            let stop = Shutdown::never();
+            let delivery = Delivery::for_mode(lockstep, &stop);
+            let controller = controller(id.clone(), delivery, usize::MAX, done.clone());
+            let opts = at_5_khz(1000, lockstep, 1000);
+            let mut backend = AtTick::telling(&launcher, 10, control_ops::PAUSE);
+            // A resume every 20 ms until the run ends (one before the pause changes nothing).
+            let resume_id = id.clone();
+            let run_done = done.clone();
+            let resume = std::thread::spawn(move || {
+                let bus = Bus::open(&resume_id, "resumer").unwrap();
+                let control = bus.publisher(false, &Delivery::Lossy).unwrap();
+                while !run_done.load(Ordering::Relaxed) {
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                    let word = ControlSample {
+                        seq: 0,
+                        op: control_ops::RESUME,
+                    };
+                    control.send(&word).unwrap();
+                }
+            });
+            let report = run(&bus, &mut backend, &opts, &stop, || {}).unwrap();
+            done.store(true, Ordering::Relaxed);
+            controller.join().unwrap();
+            resume.join().unwrap();
+            assert_eq!(report.ticks, 1000, "{report:?}");
+            assert_eq!(report.trips, 0, "{report:?}");
+            if lockstep {
+                assert!(report.paused_s > 0.0, "{report:?}");
+            } else {
+                assert_eq!(report.paused_s, 0.0, "{report:?}");
+            }
+        }
     }
 
     /// The watchdog counts ticks of the station's clock, not loop iterations: with a controller
