@@ -3,7 +3,7 @@
 //!
 //! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n, waits for
 //! `command` n until the deadline, writes the command for [t_n, t_n+1), and then publishes
-//! `truth` n for an emulator. A missed deadline holds the last command; `watchdog_misses`
+//! `truth` n for an emulator (in lockstep, while it waits for the command). A missed deadline holds the last command; `watchdog_misses`
 //! misses in a row, a fault reported by the backend, a non-finite command or a safe request
 //! from the controller trip the station: the valve goes to its safe state and stays there (the
 //! trip latches).
@@ -313,6 +313,14 @@ fn run_inner(
         // controller cannot answer before the send has delivered the sample.
         let t_pub = now_ns();
         ports.sensor.send(&reading.sensor)?;
+        // Truth is for the log and the viewer only. In lockstep it goes out while the
+        // controller computes (the next tick follows the answer at once: 2.7 → 2.4 µs a tick
+        // without readers); a round trip then counts it when the answer comes sooner.
+        if opts.lockstep
+            && let (Some(p), Some(truth)) = (&ports.truth, &reading.truth)
+        {
+            p.send(truth)?;
+        }
         let mut new_fault = reading.fault | told;
 
         // Wait for command `seq`; older ones are late answers to past ticks.
@@ -394,9 +402,10 @@ fn run_inner(
             );
         }
         backend.write(if tripped != 0 { 0.0 } else { i_hold });
-        // Truth is for the log and the viewer only: sent after the round trip, so that taking
-        // back the samples its readers released is not on the loop's critical path.
-        if let (Some(p), Some(truth)) = (&ports.truth, &reading.truth) {
+        // In real time, truth goes after the round trip, off the loop's critical path.
+        if !opts.lockstep
+            && let (Some(p), Some(truth)) = (&ports.truth, &reading.truth)
+        {
             p.send(truth)?;
         }
         if !opts.lockstep {
