@@ -3,10 +3,10 @@
 //!
 //! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n, waits for
 //! `command` n until the deadline, writes the command for [t_n, t_n+1), and then publishes
-//! `truth` n for an emulator (in lockstep, while it waits for the command). A missed deadline holds the last command; `watchdog_misses`
-//! misses in a row, a fault reported by the backend, a non-finite command or a safe request
-//! from the controller trip the station: the valve goes to its safe state and stays there (the
-//! trip latches).
+//! `truth` n for an emulator (in lockstep, while it waits for the command). A missed deadline
+//! holds the last command; `watchdog_misses` misses in a row, a fault reported by the backend,
+//! a non-finite command or a safe request from the controller trip the station: the valve goes
+//! to its safe state and stays there (the trip latches).
 
 use serde::{Deserialize, Serialize};
 
