@@ -67,9 +67,7 @@ fn hil_udp_tracks_like_the_direct_rig() {
         (a - b).abs() <= 0.05 * b,
         "peak error {a} m over UDP vs {b} m direct"
     );
-    let io: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(w.out("udp").join("io.json")).unwrap())
-            .unwrap();
+    let io: serde_json::Value = report(&w.out("udp"), "io.json");
     assert_eq!(io["frames"], 10_000);
     assert_eq!(io["lost"], 0);
 }
@@ -199,8 +197,7 @@ fn a_daq_never_heard_ends_the_run_and_says_what_came_instead() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("no tick ran"), "{out}");
     assert_eq!(summary(&dir)["ticks"], 0);
-    let io: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("io.json")).unwrap()).unwrap();
+    let io: serde_json::Value = report(&dir, "io.json");
     assert_eq!(io["frames"], 0, "{io}");
     // The one output frame is the safe state the station leaves the valve in at its end.
     assert_eq!(io["outputs"], 1, "{io}");
@@ -287,8 +284,7 @@ fn hostile_datagrams_are_counted_and_dropped() {
         s["recorded_rows"].as_u64().unwrap() + s["seq_gaps"].as_u64().unwrap(),
         25_000
     );
-    let io: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("io.json")).unwrap()).unwrap();
+    let io: serde_json::Value = report(&dir, "io.json");
     for (_, counter) in &sent {
         assert!(io[counter].as_u64().unwrap() >= 1, "{counter}: {io}");
     }

@@ -214,8 +214,7 @@ fn a_killed_recorder_restarts_into_a_new_file() {
     assert!(seq_last.iter().flatten().any(|s| *s >= 24_000));
     // The new recorder joined a running loop: its first row is a tick it has whole (it
     // subscribes to `sensor` last and starts at its first sensor sample).
-    let recorder: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("recorder.json")).unwrap()).unwrap();
+    let recorder: serde_json::Value = report(&dir, "recorder.json");
     let start = recorder["first_seq"].as_u64().unwrap();
     let log = read_log(&dir).unwrap();
     let seq = column_u64(&log, "sensor.seq", "log").unwrap();
@@ -258,9 +257,11 @@ fn a_killed_recorder_holds_lockstep_until_its_successor_reads() {
     let s = summary(&dir);
     assert_eq!(s["ticks"], ticks, "{s}");
     assert_eq!(s["restarts"]["recorder"], 1, "{s}");
-    let station: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("station.json")).unwrap()).unwrap();
+    let station = report(&dir, "station.json");
     assert!(station["paused_s"].as_f64().unwrap() > 0.0, "{station}");
+    assert_eq!(s["paused_s"], station["paused_s"], "{s}");
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("lockstep held for it"), "{out}");
 
     let log = read_log(&dir).unwrap();
     let col = |name: &str| column_u64(&log, name, "log").unwrap();
@@ -285,8 +286,7 @@ fn a_killed_recorder_holds_lockstep_until_its_successor_reads() {
             .all(|(c, q)| *c == Some(*q));
         assert!(whole, "{name}: rows from {first} lack it");
     }
-    let recorder: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("recorder.json")).unwrap()).unwrap();
+    let recorder: serde_json::Value = report(&dir, "recorder.json");
     assert_eq!(recorder["first_seq"], first, "{recorder}");
 }
 

@@ -371,8 +371,7 @@ fn a_killed_launchers_stages_stop_gracefully() {
     for report in ["station.json", "controller.json", "recorder.json"] {
         assert!(dir.join(report).exists(), "no {report}");
     }
-    let recorder: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("recorder.json")).unwrap()).unwrap();
+    let recorder: serde_json::Value = report(&dir, "recorder.json");
     let rows: u64 = read_log(&dir)
         .unwrap()
         .iter()

@@ -81,7 +81,6 @@ fn a_saved_run_has_the_series_decimated_with_its_peaks() {
         .map(|v| v.abs())
         .fold(0.0, f64::max);
     assert_eq!(i_peak, s["current_a"]["peak"].as_f64().unwrap());
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("viewer.json")).unwrap()).unwrap();
+    let report: serde_json::Value = report(&dir, "viewer.json");
     assert_eq!(report["dropped"], 0);
 }

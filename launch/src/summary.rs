@@ -70,10 +70,12 @@ pub struct Summary {
     /// latest start (the station was held up); `null` without the station's report.
     pub late_ticks: Option<u64>,
     pub max_lateness_ns: Option<u64>,
-    /// Real time: how often the station moved its schedule by half a tick because over 2 % of
-    /// 500 round trips were slow (a stall of the machine that kept meeting them at one phase,
-    /// or load that made them slow at random); `null` without the station's report.
+    /// Real time: how often the station moved its schedule by half a tick
+    /// ([`eha_rig::clock::PhaseGuard`]); `null` without the station's report.
     pub phase_moves: Option<u64>,
+    /// Lockstep: wall time the station was held while the recorder restarted, s; `null`
+    /// without the station's report.
+    pub paused_s: Option<f64>,
     pub trips: Option<u32>,
     pub fault: Option<String>,
     pub rtt_ns: Option<Rtt>,
@@ -157,6 +159,7 @@ pub fn build(
         late_ticks: station.as_ref().map(|st| st.late_ticks),
         max_lateness_ns: station.as_ref().map(|st| st.max_lateness_ns),
         phase_moves: station.as_ref().map(|st| st.phase_moves),
+        paused_s: station.as_ref().map(|st| st.paused_s),
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
         rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
@@ -251,7 +254,11 @@ pub fn print(s: &Summary, out: &Path) {
         );
     } else if recorder_restarted(&s.restarts) {
         println!(
-            "  the recorder was restarted: recorded rows are those of the readable log files{}; tracking error and current over the whole run not known",
+            "  the recorder was restarted{}: recorded rows are those of the readable log files{}; tracking error and current over the whole run not known",
+            match s.paused_s {
+                Some(p) if p > 0.0 => format!(" (lockstep held for it {p:.2} s)"),
+                _ => String::new(),
+            },
             aside("set aside without a footer")
         );
     }

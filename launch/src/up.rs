@@ -390,7 +390,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
             if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
                 // Lockstep waits for the new recorder: the ticks the dead one left in its queue
                 // are lost, none after them.
-                let hold = name == "recorder" && l.lockstep && tell(control_ops::PAUSE);
+                let paused = name == "recorder" && l.lockstep && tell(control_ops::PAUSE);
                 // Its ports go now, not when its successor's node is created: a lockstep
                 // publisher waiting for room in its queue goes on to the pause.
                 let _ = eha_rig::bus::clean_dead_nodes();
@@ -406,7 +406,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 match l.start(name, restarts + 1) {
                     Ok(s) => {
                         *stage = s;
-                        if hold && !tell(control_ops::RESUME) {
+                        if paused && !tell(control_ops::RESUME) {
                             ended = Some(End::Failed(
                                 "the station could not be told to resume lockstep".into(),
                             ));

@@ -128,8 +128,9 @@ impl Delivery {
 
 pub const LOSSLESS_PATIENCE: Duration = Duration::from_secs(5);
 
-/// A loop that waits for its peer's answer loans its next samples ([`Publisher::prepare`])
-/// after this long: by then the peer has taken (and released) the last one.
+/// The controller loop loans its next samples ([`Publisher::prepare`]) this long after its
+/// send, while it waits for the next sensor sample: by then the station has taken (and
+/// released) the last one.
 pub const PREPARE_AFTER_NS: u64 = 500;
 
 /// One process's connection to the rig's bus.

@@ -287,10 +287,10 @@ mod tests {
     #[test]
     fn scattered_or_mildly_slow_round_trips_do_not_move_it() {
         // 1 in 100 slow (5 per block, the p99 itself), and round trips only 2 µs above the rest.
-        assert_eq!(moves(20 * PhaseGuard::BLOCK, 100, 50_000), 0);
-        assert_eq!(moves(20 * PhaseGuard::BLOCK, 5, 5_000), 0);
+        assert_eq!(moves(20 * B, 100, 50_000), 0);
+        assert_eq!(moves(20 * B, 5, 5_000), 0);
         // A block that is not complete is not judged.
-        assert_eq!(moves(PhaseGuard::BLOCK - 1, 2, 50_000), 0);
+        assert_eq!(moves(B - 1, 2, 50_000), 0);
     }
 
     #[test]

@@ -95,8 +95,8 @@ pub struct StationReport {
     /// The latest start of a tick behind its schedule, ns.
     #[serde(default)]
     pub max_lateness_ns: u64,
-    /// Real time on the station's own clock: how often the schedule moved by half a tick
-    /// because over 2 % of a block of round trips were slow ([`crate::clock::PhaseGuard`]).
+    /// Real time on the station's own clock: how often [`crate::clock::PhaseGuard`] moved the
+    /// schedule by half a tick.
     #[serde(default)]
     pub phase_moves: u64,
     /// Round trips, ns: from the start of the sensor send to the command's arrival.
@@ -124,8 +124,15 @@ struct Ports {
 }
 
 impl Ports {
-    /// Loans the next tick's sensor and truth samples ([`Publisher::prepare`]).
-    fn prepare(&self) -> Result<(), BusError> {
+    /// The tick's work that the controller does not wait for: `truth` (for the log and the
+    /// viewer only) and the loans of the next tick's samples ([`Publisher::prepare`], which
+    /// take back the samples readers released). Lockstep does it while the controller
+    /// computes, since the next tick follows the answer at once (2.7 → 2.4 µs a tick without
+    /// readers); real time after the answer, which would otherwise wait for it.
+    fn off_path(&self, truth: Option<&TruthSample>) -> Result<(), BusError> {
+        if let (Some(p), Some(truth)) = (&self.truth, truth) {
+            p.send(truth)?;
+        }
         self.sensor.prepare()?;
         self.truth.as_ref().map_or(Ok(()), |p| p.prepare())
     }
@@ -313,13 +320,9 @@ fn run_inner(
         // controller cannot answer before the send has delivered the sample.
         let t_pub = now_ns();
         ports.sensor.send(&reading.sensor)?;
-        // Truth is for the log and the viewer only. In lockstep it goes out while the
-        // controller computes (the next tick follows the answer at once: 2.7 → 2.4 µs a tick
-        // without readers); a round trip then counts it when the answer comes sooner.
-        if opts.lockstep
-            && let (Some(p), Some(truth)) = (&ports.truth, &reading.truth)
-        {
-            p.send(truth)?;
+        // A lockstep round trip counts this too when the answer comes sooner.
+        if opts.lockstep {
+            ports.off_path(reading.truth.as_ref())?;
         }
         let mut new_fault = reading.fault | told;
 
@@ -342,16 +345,6 @@ fn run_inner(
                 &mut report.late_commands,
                 command_spin_ns,
                 opts.lockstep,
-                // Lockstep: the next tick follows the answer at once, so the next samples are
-                // loaned while the controller computes. Real time loans them at the end of
-                // the tick instead (below): a loan in the wait makes the answer wait for it.
-                || {
-                    if opts.lockstep {
-                        ports.prepare()
-                    } else {
-                        Ok(())
-                    }
-                },
             )?;
         } else {
             // Tripped, the answers are not used but still taken off the queue: in lockstep a
@@ -402,14 +395,8 @@ fn run_inner(
             );
         }
         backend.write(if tripped != 0 { 0.0 } else { i_hold });
-        // In real time, truth goes after the round trip, off the loop's critical path.
-        if !opts.lockstep
-            && let (Some(p), Some(truth)) = (&ports.truth, &reading.truth)
-        {
-            p.send(truth)?;
-        }
         if !opts.lockstep {
-            ports.prepare()?;
+            ports.off_path(reading.truth.as_ref())?;
         }
 
         if seq % status_every == status_every - 1 || just_tripped {
@@ -458,9 +445,6 @@ fn run_inner(
 /// In real time the busy-poll never calls `sched_yield`: a yield hands the core to any other
 /// runnable process (the viewer or the recorder) for up to a scheduler slice, milliseconds.
 /// In lockstep (`yielding`) it does, after 20 µs, so that a controller sharing the core runs.
-///
-/// Once the controller has had time to take the sample, `prepare` runs once (the station
-/// loans the next tick's samples there in lockstep).
 fn wait_for_command(
     sub: &Subscriber<CommandSample>,
     seq: u64,
@@ -468,11 +452,9 @@ fn wait_for_command(
     late: &mut u64,
     spin_ns: u64,
     yielding: bool,
-    mut prepare: impl FnMut() -> Result<(), BusError>,
 ) -> Result<Option<(CommandSample, u64)>, BusError> {
     const STEP_NS: u64 = 20_000;
     let start = now_ns();
-    let mut prepared = false;
     loop {
         while let Some(cmd) = sub.try_recv()? {
             if cmd.seq == seq {
@@ -485,10 +467,6 @@ fn wait_for_command(
         let now = now_ns();
         if now >= give_up {
             return Ok(None);
-        }
-        if !prepared && now - start >= crate::bus::PREPARE_AFTER_NS {
-            prepare()?;
-            prepared = true;
         }
         if now - start < spin_ns {
             if yielding {

@@ -246,9 +246,14 @@ impl Drop for World {
 const RUNNING_LIMIT: Duration = Duration::from_secs(30);
 
 pub fn summary(dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join("summary.json"))
-        .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
-    serde_json::from_str(&text).unwrap()
+    report(dir, "summary.json")
+}
+
+/// A run folder's JSON report `name` (`station.json`, `recorder.json`, ...).
+pub fn report(dir: &Path, name: &str) -> serde_json::Value {
+    let path = dir.join(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 pub fn stderr(o: &Output) -> String {
