@@ -128,6 +128,10 @@ fn steps_static_fit_recovers_the_static_map() {
             "{p}"
         );
     }
+    // One log file of a run folder, without --rig: its folder's sidecar gives the actuator.
+    let one = e.dir.join("steps-one-file.toml");
+    let (f, _) = fit_file(&e.steps.join("log-00000.parquet"), "static", &one, &[]);
+    assert!(f.up.f_c > 0.0 && f.down.f_c > 0.0);
 }
 
 #[test]

@@ -13,7 +13,7 @@ fn usage(e: impl std::fmt::Display) -> Failure {
 }
 
 /// The rig whose actuator turns pressures into forces: `--rig`, else the sidecar of a run
-/// folder.
+/// folder (the folder given, or the one of the log file given).
 fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
     if let Some(path) = &args.rig {
         return crate::stages::load_rig_file(path, &[]);
@@ -25,8 +25,13 @@ fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
             first.display()
         )));
     }
-    if first.is_dir() && first.join("run.toml").exists() {
-        return eha_recorder::sidecar_rig(first).map_err(Failure::Usage);
+    let folder = match first.parent() {
+        _ if first.is_dir() => first.as_path(),
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => std::path::Path::new("."),
+    };
+    if folder.join("run.toml").exists() {
+        return eha_recorder::sidecar_rig(folder).map_err(Failure::Usage);
     }
     Err(Failure::Usage(format!(
         "{}: no run.toml beside the log; pass --rig RIG (its [actuator] gives the piston area and mass)",
