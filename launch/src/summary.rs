@@ -229,8 +229,13 @@ pub fn print(s: &Summary, out: &Path) {
                 );
             }
             if let Some(n @ 1..) = s.phase_moves {
+                let times = if n == 1 {
+                    "once".into()
+                } else {
+                    format!("{n} times")
+                };
                 println!(
-                    "  the schedule moved by half a tick {n} times: {} (a stall of the machine at one phase, or load)",
+                    "  the schedule moved by half a tick {times}: {} (a stall of the machine at one phase, or load)",
                     eha_rig::clock::PhaseGuard::rule()
                 );
             }
