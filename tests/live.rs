@@ -290,6 +290,62 @@ fn a_killed_recorder_holds_lockstep_until_its_successor_reads() {
     assert_eq!(recorder["first_seq"], first, "{recorder}");
 }
 
+/// A recorder waiting out a long restart backoff in lockstep: `eha status` shows it restarting
+/// and the run held, and a stop then ends the run in order (the launcher used to sleep
+/// through the backoff, deaf to the stop, and `eha status` found no rig).
+#[test]
+fn a_stop_during_a_restart_backoff_ends_the_run() {
+    let _one = exclusive();
+    let w = World::new("backoff");
+    // A failed test must not leave this rig waiting out its hour.
+    let mut up = Launched(w.spawn_up(
+        "run",
+        &[
+            "--lockstep",
+            "--duration",
+            "100000",
+            "--set",
+            "viewer.mode=off",
+            "--set",
+            "process.recorder.restart=on-failure",
+            "--set",
+            "process.recorder.backoff=3600",
+        ],
+    ));
+    let dir = w.out("run");
+    let recorder = stage_pid(&dir, "recorder");
+    w.wait_running(&w.rig_id());
+    kill(recorder, libc::SIGKILL);
+    w.wait_status(
+        &w.rig_id(),
+        "held while its recorder restarts",
+        Duration::from_secs(60),
+    );
+    kill(up.0.id() as i32, libc::SIGTERM);
+    // Not the hour of the backoff: a stop takes seconds.
+    let t0 = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = up.0.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "eha up did not stop during the restart backoff"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut up.0.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("stage recorder died"), "{err}");
+    let s = summary(&dir);
+    assert_eq!(s["restarts"]["recorder"], 0, "{s}");
+    let station = report(&dir, "station.json");
+    assert_eq!(station["stopped_by_signal"], true, "{station}");
+    // The hold until the stop counts.
+    assert!(station["paused_s"].as_f64().unwrap() > 0.0, "{station}");
+}
+
 /// kill -9 of the viewer: the loop runs on to its end with every tick recorded. (Trips are not
 /// checked: on a shared VM a stall of the test build past the 50 ms watchdog is not the
 /// viewer's doing.)

@@ -177,9 +177,18 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
             );
         }
         _ => {
+            // A lockstep station sends nothing while the launcher holds it for a new recorder.
+            let held = snap.stages.values().any(|s| {
+                s.state == stage_states::RESTARTING && stage_kinds::name(s.stage) == "recorder"
+            });
             out += &format!(
-                "  loop: no status from the station in {:.1} s\n",
-                snap.window.as_secs_f64()
+                "  loop: no status from the station in {:.1} s{}\n",
+                snap.window.as_secs_f64(),
+                if held {
+                    " (a lockstep run is held while its recorder restarts)"
+                } else {
+                    ""
+                }
             )
         }
     }

@@ -163,11 +163,12 @@ pub fn build(
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
         rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
-        tracking_error_m: whole.map(|r| PeakRms {
+        // No row, no statistics (a run stopped before its first tick): not zeros.
+        tracking_error_m: whole.filter(|r| r.rows > 0).map(|r| PeakRms {
             peak: r.peak_error_m,
             rms: r.rms_error_m,
         }),
-        current_a: whole.map(|r| Peak {
+        current_a: whole.filter(|r| r.rows > 0).map(|r| Peak {
             peak: r.peak_current_a,
         }),
         recorded_rows: logged.as_ref().map_or(0, |l| l.rows),

@@ -35,6 +35,16 @@ struct Stage {
     ready: mpsc::Receiver<()>,
     /// Exited and judged (an optional stage the rig runs on without).
     gone: bool,
+    /// Died and waits out its restart policy's backoff; the launcher keeps supervising (and
+    /// answering a stop) meanwhile.
+    restart: Option<Restart>,
+}
+
+#[derive(Clone, Copy)]
+struct Restart {
+    at: Instant,
+    /// The station was told to hold lockstep until the successor reads.
+    resume: bool,
 }
 
 /// What ended the run.
@@ -111,16 +121,27 @@ impl Launcher {
             restarts,
             ready: rx,
             gone: false,
+            restart: None,
         })
     }
 
-    /// Starts a stage and waits for its ready line (or its early death).
-    fn start(&self, name: &'static str, restarts: u32) -> anyhow::Result<Stage> {
+    /// Starts a stage and waits for its ready line (or its early death); a stop request ends
+    /// the wait, and the stage.
+    fn start(
+        &self,
+        name: &'static str,
+        restarts: u32,
+        shutdown: &Shutdown,
+    ) -> anyhow::Result<Stage> {
         let mut stage = self.spawn(name, restarts)?;
         let t0 = Instant::now();
         loop {
             if stage.ready.try_recv().is_ok() {
                 return Ok(stage);
+            }
+            if shutdown.requested() {
+                terminate(&mut stage, Duration::from_secs(5));
+                anyhow::bail!("stopped while stage {name} started");
             }
             if let Some(status) = stage.child.try_wait()? {
                 anyhow::bail!(
@@ -301,7 +322,8 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let summary = summary::build(&out, &rig, restarts, args.lockstep, wall.elapsed())
         .map_err(Failure::Runtime)?;
     summary::print(&summary, &out);
-    if let Some(hint) = open_hint {
+    // A viewer stopped before it opened its file left none to open.
+    if let Some(hint) = open_hint.filter(|_| out.join("run.rrd").exists()) {
         println!("  {hint}");
     }
     let mut problems = failures;
@@ -344,11 +366,16 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
         order.push("daq");
     }
     for name in &order {
-        match l.start(name, 0) {
+        match l.start(name, 0, shutdown) {
             Ok(s) => stages.push(s),
             Err(e) => {
                 stop_all(&mut stages, &mut failures);
-                return (End::Failed(format!("{e:#}")), failures, Restarts::new());
+                let end = if shutdown.requested() {
+                    End::Signal
+                } else {
+                    End::Failed(format!("{e:#}"))
+                };
+                return (end, failures, Restarts::new());
             }
         }
     }
@@ -367,11 +394,35 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
             }
         }
         let mut ended = None;
+        let tell = |op| report.as_ref().is_some_and(|r| r.tell(op));
         for stage in stages.iter_mut().filter(|s| !s.gone) {
+            let name = stage.name;
+            if let Some(restart) = stage.restart {
+                if Instant::now() < restart.at {
+                    continue;
+                }
+                match l.start(name, stage.restarts + 1, shutdown) {
+                    Ok(s) => *stage = s,
+                    Err(_) if shutdown.requested() => {
+                        ended = Some(End::Signal);
+                        break;
+                    }
+                    Err(e) => {
+                        ended = Some(End::Failed(format!("restart of {name} failed: {e:#}")));
+                        break;
+                    }
+                }
+                if restart.resume && !tell(control_ops::RESUME) {
+                    ended = Some(End::Failed(
+                        "the station could not be told to resume lockstep".into(),
+                    ));
+                    break;
+                }
+                continue;
+            }
             let Ok(Some(status)) = stage.child.try_wait() else {
                 continue;
             };
-            let name = stage.name;
             if name == station {
                 ended = Some(if status.success() {
                     End::Completed
@@ -383,14 +434,13 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
             // A dead controller's last command must not stay on the valve while the launcher
             // restarts it or stops the rig: the station trips at its next tick (and latches,
             // so a restarted controller takes over only after `eha reset`).
-            let tell = |op| report.as_ref().is_some_and(|r| r.tell(op));
             let told = name == "controller" && tell(control_ops::CONTROLLER_DIED);
             let policy = rig.process(name);
             let restarts = stage.restarts;
             if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
                 // Lockstep waits for the new recorder: the ticks the dead one left in its queue
                 // are lost, none after them.
-                let paused = name == "recorder" && l.lockstep && tell(control_ops::PAUSE);
+                let resume = name == "recorder" && l.lockstep && tell(control_ops::PAUSE);
                 // Its ports go now, not when its successor's node is created: a lockstep
                 // publisher waiting for room in its queue goes on to the pause.
                 let _ = eha_rig::bus::clean_dead_nodes();
@@ -402,22 +452,10 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                     policy.max_restarts
                 );
                 failures.push(format!("stage {name} died ({})", describe(status)));
-                std::thread::sleep(Duration::from_secs_f64(backoff));
-                match l.start(name, restarts + 1) {
-                    Ok(s) => {
-                        *stage = s;
-                        if paused && !tell(control_ops::RESUME) {
-                            ended = Some(End::Failed(
-                                "the station could not be told to resume lockstep".into(),
-                            ));
-                            break;
-                        }
-                    }
-                    Err(e) => {
-                        ended = Some(End::Failed(format!("restart of {name} failed: {e:#}")));
-                        break;
-                    }
-                }
+                stage.restart = Some(Restart {
+                    at: Instant::now() + Duration::from_secs_f64(backoff),
+                    resume,
+                });
             } else if name == "viewer" {
                 // Nothing depends on the viewer: the rig runs on without it.
                 tracing::warn!("stage viewer died ({}); the rig runs on", describe(status));
@@ -500,6 +538,7 @@ impl StageReport {
         self.seq.set(seq);
         for s in stages.iter_mut() {
             let state = match s.child.try_wait() {
+                _ if s.restart.is_some() => stage_states::RESTARTING,
                 Ok(None)
                     if crate::child::proc_stat(s.child.id())
                         .is_some_and(|p| matches!(p.state, 'T' | 't')) =>

@@ -373,12 +373,14 @@ pub mod stage_kinds {
 
 /// Codes of [`StageSample::state`].
 pub mod stage_states {
-    pub const NAMES: &[&str] = &["running", "exited", "failed", "stopped"];
+    pub const NAMES: &[&str] = &["running", "exited", "failed", "stopped", "restarting"];
     pub const RUNNING: u32 = 0;
     pub const EXITED: u32 = 1;
     pub const FAILED: u32 = 2;
     /// Alive but suspended (SIGSTOP, a tracer): it does nothing until continued.
     pub const STOPPED: u32 = 3;
+    /// Died; the launcher starts it again after its restart policy's backoff.
+    pub const RESTARTING: u32 = 4;
 
     pub fn name(code: u32) -> &'static str {
         NAMES.get(code as usize).copied().unwrap_or("?")

@@ -294,7 +294,8 @@ fn run_inner(
             }
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
-        if paused_at.is_some() {
+        if let Some(t) = paused_at {
+            report.paused_s += now_ns().saturating_sub(t) as f64 * 1e-9;
             report.stopped_by_signal = shutdown.failure().is_none();
             break;
         }

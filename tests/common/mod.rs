@@ -303,6 +303,18 @@ pub fn stage_pid(dir: &Path, stage: &str) -> i32 {
     }
 }
 
+/// A launcher killed (and reaped) if it still runs when dropped, as when its test fails.
+pub struct Launched(pub Child);
+
+impl Drop for Launched {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 pub fn kill(pid: i32, signal: i32) {
     // SAFETY: kill(2) with a pid we found.
     unsafe { libc::kill(pid, signal) };
