@@ -346,6 +346,47 @@ fn a_stop_during_a_restart_backoff_ends_the_run() {
     assert!(station["paused_s"].as_f64().unwrap() > 0.0, "{station}");
 }
 
+/// `eha reset` while the controller is down (waiting out its restart): refused in one line
+/// that says why, exit 1, and the station stays in its safe state.
+#[test]
+fn a_reset_without_a_controller_is_refused_with_the_reason() {
+    let _one = exclusive();
+    let w = World::new("resetalone");
+    let mut up = Launched(w.spawn_up(
+        "run",
+        &[
+            "--duration",
+            "600",
+            "--set",
+            "viewer.mode=off",
+            "--set",
+            "process.controller.restart=on-failure",
+            "--set",
+            "process.controller.backoff=3600",
+        ],
+    ));
+    let dir = w.out("run");
+    let controller = stage_pid(&dir, "controller");
+    w.wait_running(&w.rig_id());
+    kill(controller, libc::SIGKILL);
+    w.wait_status(&w.rig_id(), "station tripped", Duration::from_secs(60));
+    let o = w
+        .command()
+        .args(["reset", "--rig-id", &w.rig_id()])
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("no controller is connected"), "{err}");
+    w.wait_status(&w.rig_id(), "station tripped", Duration::from_secs(60));
+    kill(up.0.id() as i32, libc::SIGTERM);
+    let status = up.0.wait().unwrap();
+    assert_eq!(status.code(), Some(1));
+    let s = summary(&dir);
+    assert_eq!(s["trips"], 1, "{s}");
+}
+
 /// kill -9 of the viewer: the loop runs on to its end with every tick recorded. (Trips are not
 /// checked: on a shared VM a stall of the test build past the 50 ms watchdog is not the
 /// viewer's doing.)

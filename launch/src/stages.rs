@@ -381,6 +381,10 @@ pub fn reset(args: &RigArgs) -> Result<(), Failure> {
     let control = bus
         .publisher::<ControlSample>(false, &eha_rig::bus::Delivery::Lossy)
         .map_err(runtime)?;
+    // The station refuses a reset without a controller; say why here.
+    let controllers = bus
+        .publishers_of::<eha_rig::CommandSample>()
+        .map_err(runtime)?;
     // The station publishes its status at about 100 Hz: 3 s without the answer is a station
     // that is not there or a fault that is still present (it trips again at once).
     let t0 = Instant::now();
@@ -391,6 +395,12 @@ pub fn reset(args: &RigArgs) -> Result<(), Failure> {
                 (Some(StationState::Running), false) => {
                     println!("the station of rig {} is not tripped", rig.rig.id);
                     return Ok(());
+                }
+                (Some(StationState::Tripped), false) if controllers == 0 => {
+                    return Err(Failure::Failed(format!(
+                        "no controller is connected to rig {}: the station stays in its safe state (reset once one runs)",
+                        rig.rig.id
+                    )));
                 }
                 (Some(StationState::Tripped), false) if control.subscribers() > 0 => {
                     control

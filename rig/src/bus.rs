@@ -208,6 +208,12 @@ impl Bus {
             .map_err(|e| iox(format!("service {name}"), e))
     }
 
+    /// Publishers of `M` connected now, without a port of this process on the topic (a
+    /// reader of `command` would sit in the loop's round trip).
+    pub fn publishers_of<M: Message>(&self) -> Result<usize, BusError> {
+        Ok(self.service::<M>()?.dynamic_config().number_of_publishers())
+    }
+
     /// The iceoryx2 version that created the service of `topic`, if it exists.
     pub fn iceoryx2_version(&self, topic: &str) -> Option<String> {
         let name = ServiceName::new(&self.service_name(topic)).ok()?;

@@ -264,6 +264,11 @@ fn run_inner(
             while let Some(c) = ports.control.try_recv()? {
                 match c.op {
                     control_ops::CONTROLLER_DIED => told |= fault::CONTROLLER_DIED,
+                    // Without a controller the valve would go back to a command nobody
+                    // sends, until the watchdog trips again.
+                    control_ops::RESET if tripped != 0 && ports.command.publishers() == 0 => {
+                        tracing::warn!(seq, "station reset refused: no controller is connected");
+                    }
                     control_ops::RESET if tripped != 0 => {
                         tracing::warn!(seq, fault = %fault::describe(tripped), "station reset: resuming");
                         tripped = 0;
@@ -737,6 +742,47 @@ mod tests {
                 assert_eq!(report.paused_s, 0.0, "{report:?}");
             }
         }
+    }
+
+    /// A reset while no controller is connected is refused: the station stays tripped instead
+    /// of resuming to a command nobody sends (and tripping again on its watchdog).
+    #[test]
+    fn a_reset_without_a_controller_is_refused() {
+        let id = format!("reset-alone-{}", std::process::id());
+        let bus = Bus::open(&id, "station").unwrap();
+        let launcher = Bus::open(&id, "launcher").unwrap();
+        // Answers 20 ticks, then leaves (its publisher goes with it).
+        let controller_id = id.clone();
+        let controller = std::thread::spawn(move || {
+            let bus = Bus::open(&controller_id, "controller").unwrap();
+            let sensor = bus
+                .subscriber::<SensorSample>(64, false, Reader::Every)
+                .unwrap();
+            let command = bus
+                .publisher::<CommandSample>(false, &Delivery::Lossy)
+                .unwrap();
+            let mut answered = 0;
+            while answered < 20 {
+                if let Some(s) = sensor.try_recv().unwrap() {
+                    let answer = CommandSample {
+                        seq: s.seq,
+                        ..Default::default()
+                    };
+                    command.send(&answer).unwrap();
+                    answered += 1;
+                }
+            }
+        });
+        let opts = at_5_khz(1000, false, 10);
+        let mut backend = AtTick::telling(&launcher, 500, control_ops::RESET);
+        let report = run(&bus, &mut backend, &opts, &Shutdown::never(), || {}).unwrap();
+        controller.join().unwrap();
+        assert_eq!(report.ticks, 1000);
+        assert_eq!(
+            (report.trips, report.fault.as_str()),
+            (1, "watchdog"),
+            "{report:?}"
+        );
     }
 
     /// The watchdog counts ticks of the station's clock, not loop iterations: with a controller
