@@ -80,6 +80,7 @@ pub struct Summary {
     pub fault: Option<String>,
     pub rtt_ns: Option<Rtt>,
     pub tracking_error_m: Option<PeakRms>,
+    /// The valve commands the station applied (not those it held off in its safe state).
     pub current_a: Option<Peak>,
     pub recorded_rows: u64,
     /// The recorder left no report (it was killed): `recorded_rows` counts the rows of the

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use eha_rig::bus::{BUFFER, Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::Message;
+use eha_rig::msg::{Message, sensor_flags};
 use eha_rig::shutdown::Shutdown;
 use eha_rig::{
     CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
@@ -51,7 +51,8 @@ pub struct RecorderReport {
     pub missing_truth: u64,
     pub files: Vec<String>,
     pub bytes: u64,
-    /// Running statistics of `telemetry.e` (m) and `command.i_v` (A) over the rows.
+    /// Running statistics of `telemetry.e` (m) over the rows, and of `command.i_v` (A) over
+    /// the rows whose command the station applied (not in its safe state).
     pub peak_error_m: f64,
     pub rms_error_m: f64,
     pub peak_current_a: f64,
@@ -195,7 +196,13 @@ impl Sink {
             r.peak_error_m = r.peak_error_m.max(t.e.abs());
             self.sum_e2 += t.e * t.e;
         }
-        if let Some(c) = &row.command {
+        // A command the station did not apply (it was in its safe state: a restarted
+        // controller's first answers, say) never reached the valve.
+        if let Some(c) = &row.command
+            && row
+                .sensor
+                .is_some_and(|s| s.flags & sensor_flags::SAFE == 0)
+        {
             r.peak_current_a = r.peak_current_a.max(c.i_v.abs());
         }
         self.batch.push(&row);
@@ -447,6 +454,43 @@ mod tests {
     fn put(j: &mut Joiner, rows: &mut Vec<Row>, seq: u64, set: impl Fn(&mut Row)) {
         let mut emit = |r: Row| rows.push(r);
         set(j.slot(seq, &mut emit).unwrap());
+    }
+
+    /// The valve current's peak counts the commands the station applied, not those it held
+    /// off in its safe state.
+    #[test]
+    fn the_current_peak_leaves_out_commands_in_the_safe_state() {
+        let dir = std::env::temp_dir().join(format!("eha-sink-{}", std::process::id()));
+        let mut sink = Sink {
+            batch: Batch::new(16),
+            writer: log::RotatingWriter::new(&dir, table::schema(), 1 << 20, 1 << 20).unwrap(),
+            report: RecorderReport::default(),
+            sum_e2: 0.0,
+            failure: None,
+        };
+        for (seq, flags, i_v) in [
+            (0, 0, 0.010),
+            (1, sensor_flags::SAFE, 0.030),
+            (2, 0, -0.012),
+        ] {
+            sink.emit(Row {
+                seq,
+                sensor: Some(SensorSample {
+                    seq,
+                    flags,
+                    ..Default::default()
+                }),
+                command: Some(CommandSample {
+                    seq,
+                    i_v,
+                    ..Default::default()
+                }),
+                ..Default::default()
+            });
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(sink.report.rows, 3);
+        assert_eq!(sink.report.peak_current_a, 0.012);
     }
 
     /// The trip status of tick n comes after command and telemetry n: the row waits for it.
