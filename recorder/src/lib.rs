@@ -51,8 +51,8 @@ pub struct RecorderReport {
     pub missing_truth: u64,
     pub files: Vec<String>,
     pub bytes: u64,
-    /// Running statistics of `telemetry.e` (m) over the rows, and of `command.i_v` (A) over
-    /// the rows whose command the station applied (not in its safe state).
+    /// Running statistics of `telemetry.e` (m) and `command.i_v` (A) over the rows in which
+    /// the station closed the loop (not in its safe state).
     pub peak_error_m: f64,
     pub rms_error_m: f64,
     pub peak_current_a: f64,
@@ -165,7 +165,9 @@ struct Sink {
     batch: Batch,
     writer: log::RotatingWriter,
     report: RecorderReport,
+    /// Σe² and how many rows it holds.
     sum_e2: f64,
+    n_e2: u64,
     failure: Option<RecorderError>,
 }
 
@@ -192,17 +194,18 @@ impl Sink {
         r.missing_command += row.command.is_none() as u64;
         r.missing_telemetry += row.telemetry.is_none() as u64;
         r.missing_truth += row.truth.is_none() as u64;
-        if let Some(t) = &row.telemetry {
+        // In its safe state the station closes no loop: the valve gets none of the commands
+        // (a restarted controller's first answers, say) and the controller only follows the
+        // actuator, so neither counts for the run's error and current.
+        let closed = row
+            .sensor
+            .is_some_and(|s| s.flags & sensor_flags::SAFE == 0);
+        if let Some(t) = row.telemetry.as_ref().filter(|_| closed) {
             r.peak_error_m = r.peak_error_m.max(t.e.abs());
             self.sum_e2 += t.e * t.e;
+            self.n_e2 += 1;
         }
-        // A command the station did not apply (it was in its safe state: a restarted
-        // controller's first answers, say) never reached the valve.
-        if let Some(c) = &row.command
-            && row
-                .sensor
-                .is_some_and(|s| s.flags & sensor_flags::SAFE == 0)
-        {
+        if let Some(c) = row.command.as_ref().filter(|_| closed) {
             r.peak_current_a = r.peak_current_a.max(c.i_v.abs());
         }
         self.batch.push(&row);
@@ -287,6 +290,7 @@ pub fn run(
         )?,
         report: RecorderReport::default(),
         sum_e2: 0.0,
+        n_e2: 0,
         failure: None,
     };
     let mut joiner = Joiner::new();
@@ -334,6 +338,7 @@ pub fn run(
         writer,
         mut report,
         sum_e2,
+        n_e2,
         failure,
         ..
     } = sink;
@@ -352,7 +357,7 @@ pub fn run(
         .collect();
     report.bytes = writer.bytes;
     if report.rows > 0 {
-        report.rms_error_m = (sum_e2 / report.rows as f64).sqrt();
+        report.rms_error_m = (sum_e2 / n_e2.max(1) as f64).sqrt();
     }
     report.cpu_s = eha_rig::clock::cpu_time_s();
     Ok(report)
@@ -456,23 +461,25 @@ mod tests {
         set(j.slot(seq, &mut emit).unwrap());
     }
 
-    /// The valve current's peak counts the commands the station applied, not those it held
-    /// off in its safe state.
+    /// The run's error and current count the rows in which the station closed the loop: in
+    /// its safe state the valve gets no command and the controller only follows (e = 0).
     #[test]
-    fn the_current_peak_leaves_out_commands_in_the_safe_state() {
+    fn the_error_and_current_leave_out_the_safe_state() {
         let dir = std::env::temp_dir().join(format!("eha-sink-{}", std::process::id()));
         let mut sink = Sink {
             batch: Batch::new(16),
             writer: log::RotatingWriter::new(&dir, table::schema(), 1 << 20, 1 << 20).unwrap(),
             report: RecorderReport::default(),
             sum_e2: 0.0,
+            n_e2: 0,
             failure: None,
         };
-        for (seq, flags, i_v) in [
-            (0, 0, 0.010),
-            (1, sensor_flags::SAFE, 0.030),
-            (2, 0, -0.012),
-        ] {
+        let rows = [
+            (0, 0, 1e-5, 0.010),
+            (1, sensor_flags::SAFE, 0.0, 0.030),
+            (2, 0, -3e-5, -0.012),
+        ];
+        for (seq, flags, e, i_v) in rows {
             sink.emit(Row {
                 seq,
                 sensor: Some(SensorSample {
@@ -485,12 +492,19 @@ mod tests {
                     i_v,
                     ..Default::default()
                 }),
+                telemetry: Some(TelemetrySample {
+                    seq,
+                    e,
+                    ..Default::default()
+                }),
                 ..Default::default()
             });
         }
         let _ = std::fs::remove_dir_all(&dir);
         assert_eq!(sink.report.rows, 3);
         assert_eq!(sink.report.peak_current_a, 0.012);
+        assert_eq!(sink.report.peak_error_m, 3e-5);
+        assert_eq!((sink.sum_e2, sink.n_e2), (1e-10 + 9e-10, 2));
     }
 
     /// The trip status of tick n comes after command and telemetry n: the row waits for it.
