@@ -381,7 +381,9 @@ pub fn reset(args: &RigArgs) -> Result<(), Failure> {
     let control = bus
         .publisher::<ControlSample>(false, &eha_rig::bus::Delivery::Lossy)
         .map_err(runtime)?;
-    // The station refuses a reset without a controller; say why here.
+    // The station refuses a reset without a controller; say why here. A controller killed
+    // outside a launcher stays registered until its node is cleaned.
+    let _ = eha_rig::bus::clean_dead_nodes();
     let controllers = bus
         .publishers_of::<eha_rig::CommandSample>()
         .map_err(runtime)?;
