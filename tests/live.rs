@@ -321,21 +321,8 @@ fn a_stop_during_a_restart_backoff_ends_the_run() {
         "held while its recorder restarts",
         Duration::from_secs(60),
     );
-    kill(up.0.id() as i32, libc::SIGTERM);
     // Not the hour of the backoff: a stop takes seconds.
-    let t0 = std::time::Instant::now();
-    let status = loop {
-        if let Some(status) = up.0.try_wait().unwrap() {
-            break status;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "eha up did not stop during the restart backoff"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut up.0.stderr.take().unwrap(), &mut err).unwrap();
+    let (status, err) = up.stop();
     assert_eq!(status.code(), Some(1), "{err}");
     assert!(err.contains("stage recorder died"), "{err}");
     let s = summary(&dir);
@@ -380,9 +367,8 @@ fn a_reset_without_a_controller_is_refused_with_the_reason() {
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
     assert!(err.contains("no controller is connected"), "{err}");
     w.wait_status(&w.rig_id(), "station tripped", Duration::from_secs(60));
-    kill(up.0.id() as i32, libc::SIGTERM);
-    let status = up.0.wait().unwrap();
-    assert_eq!(status.code(), Some(1));
+    let (status, err) = up.stop();
+    assert_eq!(status.code(), Some(1), "{err}");
     let s = summary(&dir);
     assert_eq!(s["trips"], 1, "{s}");
 }

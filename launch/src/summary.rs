@@ -79,8 +79,9 @@ pub struct Summary {
     pub trips: Option<u32>,
     pub fault: Option<String>,
     pub rtt_ns: Option<Rtt>,
+    /// Both over the ticks in which the loop was closed (not in the station's safe state):
+    /// the valve commands the station applied, and the error while it did.
     pub tracking_error_m: Option<PeakRms>,
-    /// The valve commands the station applied (not those it held off in its safe state).
     pub current_a: Option<Peak>,
     pub recorded_rows: u64,
     /// The recorder left no report (it was killed): `recorded_rows` counts the rows of the
@@ -127,6 +128,9 @@ pub fn build(
     // itself: then what the readable files hold is what was recorded.
     let restarted = recorder_restarted(&restarts);
     let whole = recorder.as_ref().filter(|_| !restarted);
+    // No closed loop, no statistics (a run stopped before its first tick, or tripped at it):
+    // not zeros.
+    let closed = whole.filter(|r| r.closed_rows > 0);
     let mut set_aside = Vec::new();
     let logged = match (whole, rig.recorder.enabled) {
         (Some(r), _) => Some(LogExtent {
@@ -164,12 +168,11 @@ pub fn build(
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
         rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
-        // No row, no statistics (a run stopped before its first tick): not zeros.
-        tracking_error_m: whole.filter(|r| r.rows > 0).map(|r| PeakRms {
+        tracking_error_m: closed.map(|r| PeakRms {
             peak: r.peak_error_m,
             rms: r.rms_error_m,
         }),
-        current_a: whole.filter(|r| r.rows > 0).map(|r| Peak {
+        current_a: closed.map(|r| Peak {
             peak: r.peak_current_a,
         }),
         recorded_rows: logged.as_ref().map_or(0, |l| l.rows),

@@ -51,8 +51,12 @@ pub struct RecorderReport {
     pub missing_truth: u64,
     pub files: Vec<String>,
     pub bytes: u64,
+    /// Rows in which the station closed the loop (not in its safe state) and the controller's
+    /// telemetry came: what the error statistics below are over (none: they are not known).
+    #[serde(default)]
+    pub closed_rows: u64,
     /// Running statistics of `telemetry.e` (m) and `command.i_v` (A) over the rows in which
-    /// the station closed the loop (not in its safe state).
+    /// the station closed the loop.
     pub peak_error_m: f64,
     pub rms_error_m: f64,
     pub peak_current_a: f64,
@@ -165,9 +169,8 @@ struct Sink {
     batch: Batch,
     writer: log::RotatingWriter,
     report: RecorderReport,
-    /// Σe² and how many rows it holds.
+    /// Σe² over the report's `closed_rows`.
     sum_e2: f64,
-    n_e2: u64,
     failure: Option<RecorderError>,
 }
 
@@ -203,7 +206,7 @@ impl Sink {
         if let Some(t) = row.telemetry.as_ref().filter(|_| closed) {
             r.peak_error_m = r.peak_error_m.max(t.e.abs());
             self.sum_e2 += t.e * t.e;
-            self.n_e2 += 1;
+            r.closed_rows += 1;
         }
         if let Some(c) = row.command.as_ref().filter(|_| closed) {
             r.peak_current_a = r.peak_current_a.max(c.i_v.abs());
@@ -290,7 +293,6 @@ pub fn run(
         )?,
         report: RecorderReport::default(),
         sum_e2: 0.0,
-        n_e2: 0,
         failure: None,
     };
     let mut joiner = Joiner::new();
@@ -338,7 +340,6 @@ pub fn run(
         writer,
         mut report,
         sum_e2,
-        n_e2,
         failure,
         ..
     } = sink;
@@ -356,8 +357,8 @@ pub fn run(
         })
         .collect();
     report.bytes = writer.bytes;
-    if report.rows > 0 {
-        report.rms_error_m = (sum_e2 / n_e2.max(1) as f64).sqrt();
+    if report.closed_rows > 0 {
+        report.rms_error_m = (sum_e2 / report.closed_rows as f64).sqrt();
     }
     report.cpu_s = eha_rig::clock::cpu_time_s();
     Ok(report)
@@ -471,7 +472,6 @@ mod tests {
             writer: log::RotatingWriter::new(&dir, table::schema(), 1 << 20, 1 << 20).unwrap(),
             report: RecorderReport::default(),
             sum_e2: 0.0,
-            n_e2: 0,
             failure: None,
         };
         let rows = [
@@ -504,7 +504,7 @@ mod tests {
         assert_eq!(sink.report.rows, 3);
         assert_eq!(sink.report.peak_current_a, 0.012);
         assert_eq!(sink.report.peak_error_m, 3e-5);
-        assert_eq!((sink.sum_e2, sink.n_e2), (1e-10 + 9e-10, 2));
+        assert_eq!((sink.sum_e2, sink.report.closed_rows), (1e-10 + 9e-10, 2));
     }
 
     /// The trip status of tick n comes after command and telemetry n: the row waits for it.

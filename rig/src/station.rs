@@ -236,6 +236,7 @@ fn run_inner(
     let paced = !opts.lockstep && !backend.external_clock();
     // Only a clock the station keeps itself can stop ([`control_ops::PAUSE`]).
     let can_pause = opts.lockstep && !backend.external_clock();
+    let held_s = |since_ns: u64| now_ns().saturating_sub(since_ns) as f64 * 1e-9;
     // Moves the schedule; t0 stays the start of tick 0 for the loop's wall time.
     let mut guard = PhaseGuard::new(ts);
     status.state = StationState::Running as u32;
@@ -286,7 +287,7 @@ fn run_inner(
                     }
                     control_ops::RESUME => {
                         if let Some(t) = paused_at.take() {
-                            let s = now_ns().saturating_sub(t) as f64 * 1e-9;
+                            let s = held_s(t);
                             tracing::info!(seq, "lockstep resumed after {s:.3} s");
                             report.paused_s += s;
                         }
@@ -300,7 +301,7 @@ fn run_inner(
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
         if let Some(t) = paused_at {
-            report.paused_s += now_ns().saturating_sub(t) as f64 * 1e-9;
+            report.paused_s += held_s(t);
             report.stopped_by_signal = shutdown.failure().is_none();
             break;
         }

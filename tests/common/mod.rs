@@ -306,6 +306,30 @@ pub fn stage_pid(dir: &Path, stage: &str) -> i32 {
 /// A launcher killed (and reaped) if it still runs when dropped, as when its test fails.
 pub struct Launched(pub Child);
 
+impl Launched {
+    /// SIGTERM, then its exit status and stderr once it has stopped; fails the test if that
+    /// takes over 2 minutes (a stop takes seconds).
+    pub fn stop(&mut self) -> (std::process::ExitStatus, String) {
+        kill(self.0.id() as i32, libc::SIGTERM);
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(status) = self.0.try_wait().unwrap() {
+                break status;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(120),
+                "eha up did not stop within 2 minutes of SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let mut err = String::new();
+        if let Some(mut pipe) = self.0.stderr.take() {
+            std::io::Read::read_to_string(&mut pipe, &mut err).unwrap();
+        }
+        (status, err)
+    }
+}
+
 impl Drop for Launched {
     fn drop(&mut self) {
         if let Ok(None) = self.0.try_wait() {
