@@ -544,9 +544,11 @@ fn sigint_is_a_graceful_stop() {
 }
 
 /// A recorder stopped by SIGSTOP in lockstep: the loop waits for it (no row is dropped).
-/// Ctrl-C then still stops the rig in order: the station and the controller give up waiting
-/// and write their reports, and the launcher wakes the recorder to drain and close its log.
-/// Left stopped past the lossless patience, the run stops by itself and names the stall.
+/// Ctrl-C then still stops the rig in order and loses no row: the launcher wakes the recorder
+/// as it stops the rig, the station's and the controller's last blocks wait for its room, and
+/// the recorder drains and closes its log. Left stopped past the lossless patience, the run
+/// stops by itself and names the stall; the blocks the station was sending then are lost,
+/// and counted.
 /// (A signal on a loop that waited ended iceoryx2's wait with an error, killing the stage; a
 /// stopped recorder never saw the launcher's SIGTERM; and each send waited 5 s again.)
 #[test]
@@ -601,9 +603,17 @@ fn a_stopped_recorder_pauses_lockstep_and_loses_no_row() {
             assert!(dir.join(report).exists(), "{run}: no {report}: {err}");
         }
         let s = summary(&dir);
-        assert!(s["ticks"].as_u64().unwrap() > 0, "{s}");
-        assert_eq!(s["recorded_rows"], s["ticks"], "{run}: {s}");
-        assert_eq!(s["seq_gaps"], 0, "{run}: {s}");
+        let ticks = s["ticks"].as_u64().unwrap();
+        assert!(ticks > 0, "{s}");
+        if stop_with_sigint {
+            assert_eq!(s["recorded_rows"], ticks, "{run}: {s}");
+            assert_eq!(s["seq_gaps"], 0, "{run}: {s}");
+        } else {
+            // The block in flight at the stall and those the station still held.
+            let rows = s["recorded_rows"].as_u64().unwrap();
+            assert_eq!(rows + s["seq_gaps"].as_u64().unwrap(), ticks, "{run}: {s}");
+            assert!(ticks - rows <= 2 * eha_rig::msg::BLOCK as u64, "{run}: {s}");
+        }
     }
 }
 

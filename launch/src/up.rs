@@ -562,6 +562,14 @@ impl StageReport {
 
 /// Station first, recorder last; every child reaped.
 fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
+    // A suspended recorder (SIGSTOP, job control) drains while the loop stages stop: their last
+    // sends wait a moment for room in its queues (`eha_rig::bus::STOP_PATIENCE`).
+    for s in stages.iter_mut() {
+        if matches!(s.child.try_wait(), Ok(None)) {
+            // SAFETY: kill(2) on our own child's pid, not yet reaped.
+            unsafe { libc::kill(s.child.id() as i32, libc::SIGCONT) };
+        }
+    }
     for (name, grace) in [
         ("plant", Duration::from_secs(5)),
         ("io", Duration::from_secs(5)),

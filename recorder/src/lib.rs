@@ -1,5 +1,6 @@
-//! `eha-recorder`: subscribes to every topic of a rig, joins the samples of one tick into one
-//! row by `seq`, and writes Parquet logs (one column per field, `topic.field`).
+//! `eha-recorder`: subscribes to every topic of a rig (the per-tick ones as the blocks their
+//! publishers keep for the log, [`eha_rig::msg::Block`]), joins the samples of one tick into
+//! one row by `seq`, and writes Parquet logs (one column per field, `topic.field`).
 //!
 //! It is a subscriber with bounded queues: it can fall behind or die without ever slowing the
 //! loop. What it could not record is counted, not hidden: `seq_gaps` (ticks with no row) and,
@@ -11,8 +12,8 @@ pub mod table;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use eha_rig::bus::{BUFFER, Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::{Message, sensor_flags};
+use eha_rig::bus::{Bus, BusError, Reader, Subscriber};
+use eha_rig::msg::{Block, Message, Payload, sensor_flags};
 use eha_rig::shutdown::Shutdown;
 use eha_rig::{
     CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
@@ -75,10 +76,10 @@ pub struct RecorderReport {
 }
 
 struct Ports {
-    sensor: Subscriber<SensorSample>,
-    command: Subscriber<CommandSample>,
-    telemetry: Subscriber<TelemetrySample>,
-    truth: Subscriber<TruthSample>,
+    sensor: Subscriber<Block<SensorSample>>,
+    command: Subscriber<Block<CommandSample>>,
+    telemetry: Subscriber<Block<TelemetrySample>>,
+    truth: Subscriber<Block<TruthSample>>,
     status: Subscriber<StatusSample>,
     tuning: Subscriber<TuningSample>,
 }
@@ -123,6 +124,17 @@ impl Joiner {
         }))
     }
 
+    /// Puts sample `s` of topic `M` into its row with `set`.
+    fn put<M: Message>(&mut self, s: M, emit: &mut dyn FnMut(Row), set: &impl Fn(&mut Row, M)) {
+        let seq = s.seq();
+        if M::TOPIC == SensorSample::TOPIC {
+            self.newest_sensor = self.newest_sensor.max(seq);
+        }
+        if let Some(row) = self.slot(seq, emit) {
+            set(row, s);
+        }
+    }
+
     fn emit_next(&mut self, emit: &mut dyn FnMut(Row)) {
         let Some(next) = self.next else { return };
         let i = (next % RING as u64) as usize;
@@ -142,9 +154,9 @@ impl Joiner {
     /// Emits, in order, every row that is complete or has waited `JOIN_WINDOW` ticks; with
     /// `all`, every row there is.
     ///
-    /// A complete row also waits for the next tick's sensor sample: the station publishes truth
-    /// and status of tick n (a trip, say) after command n and before sensor n + 1, and both are
-    /// drained after sensor in a pass, so once sensor n + 1 is seen neither is in flight.
+    /// A complete row also waits for the next tick's sensor sample: the station sends the
+    /// status of tick n (a trip, say) before the block that holds sensor n + 1, and status is
+    /// drained after sensor in a pass, so once sensor n + 1 is seen it is not in flight.
     fn drain(&mut self, emit: &mut dyn FnMut(Row), all: bool) {
         while let Some(next) = self.next {
             if next > self.newest {
@@ -264,11 +276,11 @@ pub fn run(
     // every later topic of a tick whose sensor sample it gets, and starts at the first such
     // tick (the rows before it are dropped at the join, [`Sink::emit`]).
     let tuning = bus.subscriber(64, false, Reader::Every)?;
-    let status = bus.subscriber(BUFFER, false, Reader::Every)?;
-    let truth = bus.subscriber(BUFFER, false, Reader::Every)?;
-    let telemetry = bus.subscriber(BUFFER, false, Reader::Every)?;
-    let command = bus.subscriber(BUFFER, false, Reader::Every)?;
-    let sensor = bus.subscriber(BUFFER, false, Reader::Every)?;
+    let status = bus.subscriber(StatusSample::QUEUE, false, Reader::Every)?;
+    let truth = bus.block_reader(Reader::Every)?;
+    let telemetry = bus.block_reader(Reader::Every)?;
+    let command = bus.block_reader(Reader::Every)?;
+    let sensor = bus.block_reader(Reader::Every)?;
     let ports = Ports {
         sensor,
         command,
@@ -302,16 +314,16 @@ pub fn run(
         // After a shutdown request, one more pass takes what is still queued.
         let finishing = shutdown.requested();
         let mut emit = |row: Row| sink.emit(row);
-        let mut got = drain_topic(&ports.sensor, &mut joiner, &mut emit, |r, s| {
+        let mut got = drain_blocks(&ports.sensor, &mut joiner, &mut emit, |r, s| {
             r.sensor = Some(s)
         })?;
-        got += drain_topic(&ports.command, &mut joiner, &mut emit, |r, s| {
+        got += drain_blocks(&ports.command, &mut joiner, &mut emit, |r, s| {
             r.command = Some(s)
         })?;
-        got += drain_topic(&ports.telemetry, &mut joiner, &mut emit, |r, s| {
+        got += drain_blocks(&ports.telemetry, &mut joiner, &mut emit, |r, s| {
             r.telemetry = Some(s)
         })?;
-        let truths = drain_topic(&ports.truth, &mut joiner, &mut emit, |r, s| {
+        let truths = drain_blocks(&ports.truth, &mut joiner, &mut emit, |r, s| {
             r.truth = Some(s)
         })?;
         joiner.truth_seen |= truths > 0;
@@ -374,12 +386,23 @@ fn drain_topic<M: Message>(
     let mut n = 0;
     while let Some(s) = sub.try_recv()? {
         n += 1;
-        let seq = s.seq();
-        if M::TOPIC == SensorSample::TOPIC {
-            joiner.newest_sensor = joiner.newest_sensor.max(seq);
-        }
-        if let Some(row) = joiner.slot(seq, emit) {
-            set(row, s);
+        joiner.put(s, emit, &set);
+    }
+    Ok(n)
+}
+
+/// [`drain_topic`] for a topic that comes in blocks; returns how many rows there were.
+fn drain_blocks<M: Message>(
+    sub: &Subscriber<Block<M>>,
+    joiner: &mut Joiner,
+    emit: &mut dyn FnMut(Row),
+    set: impl Fn(&mut Row, M),
+) -> Result<usize, BusError> {
+    let mut n = 0;
+    while let Some(block) = sub.try_recv()? {
+        for s in block.rows() {
+            n += 1;
+            joiner.put(*s, emit, &set);
         }
     }
     Ok(n)

@@ -20,7 +20,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 
-use crate::msg::{Message, TuneReply, TuneRequest};
+use crate::msg::{Block, Message, Payload, TuneReply, TuneRequest};
 
 pub type Ipc = ipc::Service;
 
@@ -28,9 +28,9 @@ pub type Ipc = ipc::Service;
 /// so that test runs (or rigs) cannot meet at the iceoryx2 level either.
 pub const PREFIX_ENV: &str = "EHA_IOX2_PREFIX";
 
-/// Capacity of every subscriber's queue, samples (3.3 s at 5 kHz). Publishers preallocate it for
-/// each of [`MAX_SUBSCRIBERS`], so it is the memory price of never blocking a publisher.
-pub const BUFFER: usize = 16_384;
+// Every subscriber's queue holds at most [`Payload::QUEUE`] payloads (3.3 s at 5 kHz).
+// Publishers preallocate it for each of [`MAX_SUBSCRIBERS`]: the memory price of never
+// blocking a publisher.
 pub const MAX_SUBSCRIBERS: usize = 6;
 pub const MAX_PUBLISHERS: usize = 2;
 const MAX_NODES: usize = 16;
@@ -89,11 +89,13 @@ pub enum Delivery {
     /// Drop the sample for that subscriber (real time: the loop never waits for a logger).
     Lossy,
     /// Wait until a [`Reader::Every`] subscriber makes room (lockstep: the recorder loses no
-    /// sample). Past a shutdown request (a dead subscriber, a stop) the sample is dropped for
-    /// it. After [`LOSSLESS_PATIENCE`] without room the stage stops itself
+    /// sample). After [`LOSSLESS_PATIENCE`] without room the stage stops itself
     /// ([`Shutdown::fail`](crate::shutdown::Shutdown::fail)): a run that went on would either
-    /// crawl (each send waiting that long) or lose rows. [`Reader::BestEffort`] subscribers
-    /// (the viewer) are never waited for.
+    /// crawl (each send waiting that long) or lose rows; from then on samples are dropped for
+    /// a full queue. A stop waits for room for up to [`STOP_PATIENCE`] more (the launcher
+    /// continues a suspended recorder as it stops the rig, and the last rows of a run go out
+    /// as the loop stops), then drops. [`Reader::BestEffort`] subscribers (the viewer) are
+    /// never waited for.
     Lossless(crate::shutdown::Shutdown),
 }
 
@@ -127,6 +129,9 @@ impl Delivery {
 }
 
 pub const LOSSLESS_PATIENCE: Duration = Duration::from_secs(5);
+/// How long past a stop a lossless send still waits for room: well inside the 5 s the
+/// launcher gives a loop stage to stop.
+pub const STOP_PATIENCE: Duration = Duration::from_secs(1);
 
 /// The controller loop loans its next samples ([`Publisher::prepare`]) this long after its
 /// send, while it waits for the next sensor sample: by then the station has taken (and
@@ -172,7 +177,7 @@ impl Bus {
 
     /// The publish-subscribe service of `M`, opened or created with the rig's settings after a
     /// layout check.
-    fn service<M: Message>(&self) -> Result<PubSub<Ipc, M, ()>, BusError> {
+    fn service<M: Payload>(&self) -> Result<PubSub<Ipc, M, ()>, BusError> {
         let name = self.service_name(M::TOPIC);
         let sname = ServiceName::new(&name).map_err(|e| iox(format!("service name {name}"), e))?;
         let ours = layout_value::<M>();
@@ -200,7 +205,7 @@ impl Bus {
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .history_size(0)
-            .subscriber_max_buffer_size(BUFFER)
+            .subscriber_max_buffer_size(M::QUEUE)
             .subscriber_max_borrowed_samples(2)
             // A full queue is handled by each publisher's [`Delivery`], never by overwriting.
             .enable_safe_overflow(false)
@@ -210,7 +215,7 @@ impl Bus {
 
     /// Publishers of `M` connected now, without a port of this process on the topic (a
     /// reader of `command` would sit in the loop's round trip).
-    pub fn publishers_of<M: Message>(&self) -> Result<usize, BusError> {
+    pub fn publishers_of<M: Payload>(&self) -> Result<usize, BusError> {
         Ok(self.service::<M>()?.dynamic_config().number_of_publishers())
     }
 
@@ -264,7 +269,7 @@ impl Bus {
 
     /// A publisher of `M`. With `wake`, every send also notifies the topic's event so that a
     /// blocked reader wakes up.
-    pub fn publisher<M: Message>(
+    pub fn publisher<M: Payload>(
         &self,
         wake: bool,
         delivery: &Delivery,
@@ -276,9 +281,19 @@ impl Bus {
             Delivery::Lossless(shutdown) => {
                 let shutdown = shutdown.clone();
                 let readers = Readers::new(service.clone());
+                // When this stage first saw the stop while waiting for room.
+                let stopping = std::sync::OnceLock::new();
                 builder.set_backpressure_handler(move |info: &BackpressureInfo| {
-                    if shutdown.requested() || readers.best_effort(info.receiver_port_id) {
+                    let stop_overdue = shutdown.requested()
+                        && stopping.get_or_init(std::time::Instant::now).elapsed() > STOP_PATIENCE;
+                    if shutdown.failure().is_some()
+                        || stop_overdue
+                        || readers.best_effort(info.receiver_port_id)
+                    {
                         BackpressureAction::DiscardData
+                    } else if shutdown.requested() {
+                        std::thread::yield_now();
+                        BackpressureAction::Retry
                     } else if info.elapsed_time > LOSSLESS_PATIENCE {
                         let reader = readers
                             .node_of(info.receiver_port_id)
@@ -316,9 +331,9 @@ impl Bus {
         })
     }
 
-    /// A subscriber of `M` with a queue of `buffer` samples (at most [`BUFFER`]). With `wake`, it
+    /// A subscriber of `M` with a queue of `buffer` samples (at most [`Payload::QUEUE`]). With `wake`, it
     /// can block until the publisher notifies.
-    pub fn subscriber<M: Message>(
+    pub fn subscriber<M: Payload>(
         &self,
         buffer: usize,
         wake: bool,
@@ -331,7 +346,7 @@ impl Bus {
             .map_err(|e| iox("port name", e))?;
         let port = service
             .subscriber_builder()
-            .buffer_size(buffer.clamp(1, BUFFER))
+            .buffer_size(buffer.clamp(1, M::QUEUE))
             .name(&name)
             .create()
             .map_err(|e| iox(format!("subscriber on {}", M::TOPIC), e))?;
@@ -353,12 +368,82 @@ impl Bus {
     }
 }
 
+impl Bus {
+    /// A reader of the log's blocks of `M` (the recorder's, the viewer's), with the longest
+    /// queue the topic has.
+    pub fn block_reader<M: Message>(
+        &self,
+        reader: Reader,
+    ) -> Result<Subscriber<Block<M>>, BusError> {
+        self.subscriber(Block::<M>::QUEUE, false, reader)
+    }
+
+    /// A writer of `M`'s blocks for the log's readers.
+    pub fn block_writer<M: Message>(
+        &self,
+        delivery: &Delivery,
+    ) -> Result<BlockWriter<M>, BusError> {
+        Ok(BlockWriter {
+            block: Box::default(),
+            publisher: self.publisher(false, delivery)?,
+        })
+    }
+}
+
+/// Collects the samples of one topic and publishes them [`crate::msg::BLOCK`] at a time
+/// ([`Block`]) for the log's readers. What it holds when it is dropped is sent then, so a
+/// stage that ends, by a stop or by an error, leaves its last rows in the log.
+pub struct BlockWriter<M: Message> {
+    block: Box<Block<M>>,
+    publisher: Publisher<Block<M>>,
+}
+
+impl<M: Message> BlockWriter<M> {
+    /// Adds `row`; a block that is full goes out now. Returns whether one went.
+    pub fn push(&mut self, row: &M) -> Result<bool, BusError> {
+        self.block.push(*row);
+        let full = self.block.is_full();
+        if full {
+            self.flush()?;
+        }
+        Ok(full)
+    }
+
+    /// Rows held.
+    pub fn len(&self) -> usize {
+        self.block.len as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.block.len == 0
+    }
+
+    /// Sends the rows held, if any.
+    pub fn flush(&mut self) -> Result<(), BusError> {
+        if self.block.len > 0 {
+            let sent = self.publisher.send(&self.block);
+            self.block.len = 0;
+            sent?;
+        }
+        Ok(())
+    }
+}
+
+impl<M: Message> Drop for BlockWriter<M> {
+    fn drop(&mut self) {
+        let rows = self.block.len;
+        if let Err(e) = self.flush() {
+            tracing::warn!("the last {rows} rows of `{}` were not sent: {e}", M::TOPIC);
+        }
+    }
+}
+
 /// `eha/<rig-id>/<topic>`.
 pub fn service_name(rig_id: &str, topic: &str) -> String {
     format!("eha/{rig_id}/{topic}")
 }
 
-fn layout_value<M: Message>() -> String {
+fn layout_value<M: Payload>() -> String {
     format!(
         "{} size={} align={} fp={:016x}",
         M::TYPE_NAME,
@@ -368,7 +453,7 @@ fn layout_value<M: Message>() -> String {
     )
 }
 
-pub struct Publisher<M: Message> {
+pub struct Publisher<M: Payload> {
     /// A sample loaned ahead by [`Publisher::prepare`] (dropped before the port).
     ready: std::cell::RefCell<Option<Loan<M>>>,
     port: IoxPublisher<Ipc, M, ()>,
@@ -382,13 +467,13 @@ type Loan<M> = iceoryx2::sample_mut_uninit::SampleMutUninit<Ipc, std::mem::Maybe
 /// [`Reader::BestEffort`], and whose node a stalled one is. Looked up when a queue is first
 /// found full, not on every send: counting the subscribers was a third of a lockstep
 /// station's sensor send.
-struct Readers<M: Message> {
+struct Readers<M: Payload> {
     service: Arc<PubSub<Ipc, M, ()>>,
     /// Receiver port id and whether it is best effort, for every port seen full so far.
     known: Mutex<Vec<(u128, bool)>>,
 }
 
-impl<M: Message> Readers<M> {
+impl<M: Payload> Readers<M> {
     fn new(service: Arc<PubSub<Ipc, M, ()>>) -> Self {
         Self {
             service,
@@ -447,7 +532,7 @@ impl<M: Message> Readers<M> {
     }
 }
 
-impl<M: Message> Publisher<M> {
+impl<M: Payload> Publisher<M> {
     /// Loans the next sample's memory now, for a process that is waiting anyway: a loan first
     /// takes back the samples that readers released, reading queues that another core wrote,
     /// which [`Publisher::send`] would otherwise do on the loop's critical path.
@@ -482,13 +567,13 @@ impl<M: Message> Publisher<M> {
     }
 }
 
-pub struct Subscriber<M: Message> {
+pub struct Subscriber<M: Payload> {
     port: IoxSubscriber<Ipc, M, ()>,
     listener: Option<IoxListener<Ipc>>,
     service: PubSub<Ipc, M, ()>,
 }
 
-impl<M: Message> Subscriber<M> {
+impl<M: Payload> Subscriber<M> {
     /// The oldest queued sample, if any.
     pub fn try_recv(&self) -> Result<Option<M>, BusError> {
         match self.port.receive() {
@@ -531,7 +616,7 @@ impl<M: Message> Subscriber<M> {
     }
 }
 
-impl<M: Message> Publisher<M> {
+impl<M: Payload> Publisher<M> {
     /// Number of subscribers connected to the topic.
     pub fn subscribers(&self) -> usize {
         self.service.dynamic_config().number_of_subscribers()
@@ -945,6 +1030,37 @@ mod tests {
         publisher.prepare().unwrap();
         drop(publisher);
         assert_eq!(seqs(&reader), [2, 3]);
+    }
+
+    /// A block writer sends its rows when a block is full, the rest when flushed, and what it
+    /// still holds when it goes away; a reader gets every row once, in order.
+    #[test]
+    fn a_block_writer_sends_full_blocks_and_what_is_left() {
+        use crate::msg::BLOCK;
+        let bus = test_bus("blocks");
+        let reader = bus.block_reader::<StatusSample>(Reader::Every).unwrap();
+        let mut writer = bus.block_writer::<StatusSample>(&Delivery::Lossy).unwrap();
+        let rows = |reader: &Subscriber<Block<StatusSample>>| {
+            let mut blocks = Vec::new();
+            while let Some(b) = reader.try_recv().unwrap() {
+                blocks.push(b.rows().iter().map(|r| r.seq).collect::<Vec<_>>());
+            }
+            blocks
+        };
+        let sent: Vec<bool> = (0..BLOCK as u64 + 3)
+            .map(|seq| writer.push(&status(seq)).unwrap())
+            .collect();
+        assert_eq!(sent.iter().filter(|s| **s).count(), 1);
+        assert!(sent[BLOCK - 1]);
+        assert_eq!(rows(&reader), [(0..BLOCK as u64).collect::<Vec<_>>()]);
+        assert_eq!(writer.len(), 3);
+        writer.flush().unwrap();
+        writer.flush().unwrap();
+        let end = BLOCK as u64;
+        assert_eq!(rows(&reader), [vec![end, end + 1, end + 2]]);
+        writer.push(&status(end + 3)).unwrap();
+        drop(writer);
+        assert_eq!(rows(&reader), [vec![end + 3]]);
     }
 
     /// The viewer's full queue does not hold up a lossless send; the recorder still gets every

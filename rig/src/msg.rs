@@ -42,13 +42,42 @@ pub enum Value {
     F64(f64),
 }
 
-/// What every sample type offers besides its fields.
-pub trait Message: Copy + Default + ZeroCopySend + std::fmt::Debug + 'static {
-    /// The topic in service names and log columns (`sensor`, `command`, ...).
+/// What the bus needs of a payload: its topic, its iceoryx2 type name, and a layout
+/// fingerprint checked at connect.
+pub trait Payload: Copy + ZeroCopySend + std::fmt::Debug + 'static {
+    /// The topic in service names (`sensor`, `sensor/block`, ...).
     const TOPIC: &'static str;
     /// iceoryx2 type name with its layout version (`eha::SensorSample/1`).
     const TYPE_NAME: &'static str;
+    /// Room in each reader's queue, payloads: 16 384 ticks (3.3 s at 5 kHz) of whatever one
+    /// payload holds.
+    const QUEUE: usize;
+
+    /// Size, alignment and field list folded into one number (FNV-1a), so that two builds with
+    /// different layouts can tell at connect time.
+    fn fingerprint() -> u64;
+
+    /// A readable description of the layout for mismatch messages.
+    fn layout() -> String {
+        format!(
+            "{} ({} bytes, fingerprint {:016x})",
+            Self::TYPE_NAME,
+            std::mem::size_of::<Self>(),
+            Self::fingerprint()
+        )
+    }
+}
+
+/// Ticks of queue each reader has on a topic.
+pub const QUEUE_TICKS: usize = 16_384;
+
+/// What every per-tick sample type offers besides its fields.
+pub trait Message: Payload + Default {
     const FIELDS: &'static [Field];
+    /// The topic of this type's [`Block`]s (`sensor/block`).
+    const BLOCK_TOPIC: &'static str;
+    /// The iceoryx2 type name of this type's [`Block`]s.
+    const BLOCK_TYPE_NAME: &'static str;
     /// The tick this sample belongs to.
     fn seq(&self) -> u64;
     /// Calls `f` with every field's value, in the order of [`Message::FIELDS`].
@@ -67,31 +96,89 @@ pub trait Message: Copy + Default + ZeroCopySend + std::fmt::Debug + 'static {
         });
         out
     }
+}
 
-    /// Size, alignment and field list folded into one number (FNV-1a), so that two builds with
-    /// different layouts can tell at connect time.
+/// The fingerprint of a message type's layout.
+fn message_fingerprint<M: Message>() -> u64 {
+    let mut h = Fnv::new();
+    h.write(M::TYPE_NAME.as_bytes());
+    h.write(&(std::mem::size_of::<M>() as u64).to_le_bytes());
+    h.write(&(std::mem::align_of::<M>() as u64).to_le_bytes());
+    for f in M::FIELDS {
+        h.write(f.name.as_bytes());
+        h.write(f.kind.tag().as_bytes());
+        h.write(&(f.offset as u64).to_le_bytes());
+    }
+    h.finish()
+}
+
+/// Rows per [`Block`]: 12.8 ms at 5 kHz.
+pub const BLOCK: usize = 64;
+
+/// Up to [`BLOCK`] consecutive samples of one topic, in the order they were published: what
+/// the readers of the log (recorder, viewer) take off the bus instead of one sample per tick.
+/// A reader's receive costs the same for a block as for a sample, and on two cores every µs a
+/// reader spends is taken from the loop (BENCHMARKS.md, issue 3): a block of 64 makes the
+/// readers' bus cost per row 64 times smaller. The loop's own topics (`sensor` to the
+/// controller, `command` back) stay per tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct Block<M: Message> {
+    /// Rows in use, from the first.
+    pub len: u64,
+    pub rows: [M; BLOCK],
+}
+
+impl<M: Message> Default for Block<M> {
+    fn default() -> Self {
+        Self {
+            len: 0,
+            rows: [M::default(); BLOCK],
+        }
+    }
+}
+
+impl<M: Message> Block<M> {
+    /// The rows in use.
+    pub fn rows(&self) -> &[M] {
+        &self.rows[..(self.len as usize).min(BLOCK)]
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.len as usize >= BLOCK
+    }
+
+    /// Appends `row`; the caller sends a full block before it pushes again.
+    pub fn push(&mut self, row: M) {
+        debug_assert!(!self.is_full());
+        if let Some(slot) = self.rows.get_mut(self.len as usize) {
+            *slot = row;
+            self.len += 1;
+        }
+    }
+}
+
+// SAFETY: #[repr(C)] of a u64 and an array of a `message!` type, which is itself #[repr(C)]
+// plain data without pointers: the same layout in every process of one build, and the
+// fingerprint tells builds apart.
+unsafe impl<M: Message> ZeroCopySend for Block<M> {
+    unsafe fn type_name() -> &'static str {
+        M::BLOCK_TYPE_NAME
+    }
+}
+
+impl<M: Message> Payload for Block<M> {
+    const TOPIC: &'static str = M::BLOCK_TOPIC;
+    const TYPE_NAME: &'static str = M::BLOCK_TYPE_NAME;
+    const QUEUE: usize = QUEUE_TICKS / BLOCK;
+
     fn fingerprint() -> u64 {
         let mut h = Fnv::new();
         h.write(Self::TYPE_NAME.as_bytes());
+        h.write(&M::fingerprint().to_le_bytes());
         h.write(&(std::mem::size_of::<Self>() as u64).to_le_bytes());
-        h.write(&(std::mem::align_of::<Self>() as u64).to_le_bytes());
-        for f in Self::FIELDS {
-            h.write(f.name.as_bytes());
-            h.write(f.kind.tag().as_bytes());
-            h.write(&(f.offset as u64).to_le_bytes());
-        }
+        h.write(&(BLOCK as u64).to_le_bytes());
         h.finish()
-    }
-
-    /// A readable description of the layout for mismatch messages.
-    fn layout() -> String {
-        format!(
-            "{} ({} bytes, {} fields, fingerprint {:016x})",
-            Self::TYPE_NAME,
-            std::mem::size_of::<Self>(),
-            Self::FIELDS.len(),
-            Self::fingerprint()
-        )
     }
 }
 
@@ -155,9 +242,18 @@ macro_rules! message {
             $( $(#[$fmeta])* pub $field: $ty, )*
         }
 
-        impl Message for $name {
+        impl Payload for $name {
             const TOPIC: &'static str = $topic;
             const TYPE_NAME: &'static str = $tn;
+            const QUEUE: usize = QUEUE_TICKS;
+            fn fingerprint() -> u64 {
+                message_fingerprint::<Self>()
+            }
+        }
+
+        impl Message for $name {
+            const BLOCK_TOPIC: &'static str = concat!($topic, "/block");
+            const BLOCK_TYPE_NAME: &'static str = concat!("eha::Block<", $tn, ">/1");
             const FIELDS: &'static [Field] = &[
                 $( Field {
                     name: stringify!($field),

@@ -73,7 +73,8 @@ pub fn run(
     let _shield = crate::shutdown::shield().ok();
     let sensor = bus.subscriber::<SensorSample>(4, true, Reader::Every)?;
     let command = bus.publisher::<CommandSample>(false, delivery)?;
-    let telemetry = bus.publisher::<TelemetrySample>(false, delivery)?;
+    // The controller's inside view is for the log's readers only: it goes out in blocks.
+    let mut telemetry = bus.block_writer::<TelemetrySample>(delivery)?;
     let tuning = bus.publisher::<TuningSample>(false, delivery)?;
     let server = bus.tune_server()?;
     let (_, mut settings) = task.settings();
@@ -103,7 +104,7 @@ pub fn run(
             let dt = now_ns() - t0;
             telem.compute_ns = dt;
             command.send(&cmd)?;
-            telemetry.send(&telem)?;
+            telemetry.push(&telem)?;
             sent_at = now_ns();
             prepared = false;
             compute.record(dt);
@@ -134,7 +135,6 @@ pub fn run(
         // The station takes the command within a µs; loaning after that takes it back here.
         if !prepared && now_ns() >= sent_at + PREPARE_AFTER_NS {
             command.prepare()?;
-            telemetry.prepare()?;
             prepared = true;
         }
         match wait {
@@ -167,6 +167,7 @@ pub fn run(
             }
         }
     }
+    telemetry.flush()?;
     report.compute_ns = compute.quantiles();
     report.cpu_s = crate::clock::cpu_time_s();
     report.guard_ns = guard;

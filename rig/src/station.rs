@@ -2,15 +2,16 @@
 //! actuator.
 //!
 //! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n, waits for
-//! `command` n until the deadline, writes the command for [t_n, t_n+1), and then publishes
-//! `truth` n for an emulator (in lockstep, while it waits for the command). A missed deadline
+//! `command` n until the deadline, and writes the command for [t_n, t_n+1). For the log's
+//! readers it keeps blocks of what it sampled, the commands it took and an emulator's `truth`
+//! (in lockstep while it waits for the command, in real time after the write). A missed deadline
 //! holds the last command; `watchdog_misses` misses in a row, a fault reported by the backend,
 //! a non-finite command or a safe request from the controller trip the station: the valve goes
 //! to its safe state and stays there (the trip latches).
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{Bus, BusError, Delivery, Publisher, Reader, Subscriber};
+use crate::bus::{BlockWriter, Bus, BusError, Delivery, Publisher, Reader, Subscriber};
 use crate::clock::{PhaseGuard, now_ns, wait_until_ns};
 use crate::config::{RigFile, StationConfig};
 use crate::msg::{
@@ -117,24 +118,76 @@ pub struct StationReport {
 
 struct Ports {
     sensor: Publisher<SensorSample>,
-    truth: Option<Publisher<TruthSample>>,
     status: Publisher<StatusSample>,
     command: Subscriber<CommandSample>,
     control: Subscriber<ControlSample>,
+    log: StationLog,
+}
+
+/// The log's blocks of the station: every sample it sent, every command it took (late ones
+/// too) and an emulator's truth. A block of commands never goes out before the block of the
+/// samples they answer, so a log cut short (a killed station) has the sample of every command
+/// in it; the sample's block goes out as soon as it is full, and the others follow off the
+/// loop's path.
+struct StationLog {
+    sensor: BlockWriter<SensorSample>,
+    command: BlockWriter<CommandSample>,
+    truth: Option<BlockWriter<TruthSample>>,
+    /// The sensor block went out; the others are to follow.
+    due: bool,
+}
+
+impl StationLog {
+    fn sensor(&mut self, s: &SensorSample) -> Result<(), BusError> {
+        self.due |= self.sensor.push(s)?;
+        Ok(())
+    }
+
+    fn command(&mut self, c: &CommandSample) -> Result<(), BusError> {
+        if self.command.len() + 1 == crate::msg::BLOCK {
+            self.sensor.flush()?;
+        }
+        self.command.push(c)?;
+        Ok(())
+    }
+
+    fn truth(&mut self, t: &TruthSample) -> Result<(), BusError> {
+        if let Some(log) = &mut self.truth {
+            log.push(t)?;
+        }
+        Ok(())
+    }
+
+    /// Sends what followed a sensor block out.
+    fn catch_up(&mut self) -> Result<(), BusError> {
+        if std::mem::take(&mut self.due) {
+            self.command.flush()?;
+            if let Some(log) = &mut self.truth {
+                log.flush()?;
+            }
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), BusError> {
+        self.sensor.flush()?;
+        self.due = true;
+        self.catch_up()
+    }
 }
 
 impl Ports {
-    /// The tick's work that the controller does not wait for: `truth` (for the log and the
-    /// viewer only) and the loans of the next tick's samples ([`Publisher::prepare`], which
-    /// take back the samples readers released). Lockstep does it while the controller
-    /// computes, since the next tick follows the answer at once (2.7 → 2.4 µs a tick without
-    /// readers); real time after the answer, which would otherwise wait for it.
-    fn off_path(&self, truth: Option<&TruthSample>) -> Result<(), BusError> {
-        if let (Some(p), Some(truth)) = (&self.truth, truth) {
-            p.send(truth)?;
+    /// The tick's work that the controller does not wait for: the log's truth and the loan of
+    /// the next tick's sample ([`Publisher::prepare`], which takes back the samples the
+    /// controller released). Lockstep does it while the controller computes, since the next
+    /// tick follows the answer at once (2.7 → 2.4 µs a tick without readers); real time after
+    /// the answer, which would otherwise wait for it.
+    fn off_path(&mut self, truth: Option<&TruthSample>) -> Result<(), BusError> {
+        if let Some(truth) = truth {
+            self.log.truth(truth)?;
         }
-        self.sensor.prepare()?;
-        self.truth.as_ref().map_or(Ok(()), |p| p.prepare())
+        self.log.catch_up()?;
+        self.sensor.prepare()
     }
 }
 
@@ -163,16 +216,21 @@ fn run_inner(
 ) -> Result<StationReport, BusError> {
     let _shield = crate::shutdown::shield().ok();
     let delivery = Delivery::for_mode(opts.lockstep, shutdown);
-    let ports = Ports {
+    let mut ports = Ports {
         sensor: bus.publisher::<SensorSample>(true, &delivery)?,
-        truth: if backend.has_truth() {
-            Some(bus.publisher::<TruthSample>(false, &delivery)?)
-        } else {
-            None
-        },
         status: bus.publisher::<StatusSample>(false, &delivery)?,
         command: bus.subscriber::<CommandSample>(64, false, Reader::Every)?,
         control: bus.subscriber::<ControlSample>(16, false, Reader::BestEffort)?,
+        log: StationLog {
+            sensor: bus.block_writer(&delivery)?,
+            command: bus.block_writer(&delivery)?,
+            truth: if backend.has_truth() {
+                Some(bus.block_writer(&delivery)?)
+            } else {
+                None
+            },
+            due: false,
+        },
     };
     let cfg = &opts.cfg;
     let ts = opts.ts_ns;
@@ -327,6 +385,10 @@ fn run_inner(
         // controller cannot answer before the send has delivered the sample.
         let t_pub = now_ns();
         ports.sensor.send(&reading.sensor)?;
+        // Before the controller's answer, so that a block of sensor samples always goes out
+        // before the blocks of commands and telemetry of its ticks: a recorder that joins a
+        // running loop (subscribing to `sensor` last) then has them all for its first row.
+        ports.log.sensor(&reading.sensor)?;
         // A lockstep round trip counts this too when the answer comes sooner.
         if opts.lockstep {
             ports.off_path(reading.truth.as_ref())?;
@@ -347,6 +409,7 @@ fn run_inner(
         if tripped == 0 {
             answer = wait_for_command(
                 &ports.command,
+                &mut ports.log,
                 seq,
                 give_up,
                 &mut report.late_commands,
@@ -356,11 +419,14 @@ fn run_inner(
         } else {
             // Tripped, the answers are not used but still taken off the queue: in lockstep a
             // full queue makes the controller wait to send, and then the station wait for it.
-            while ports.command.try_recv()?.is_some() {}
+            while let Some(c) = ports.command.try_recv()? {
+                ports.log.command(&c)?;
+            }
         }
         match answer {
             Some((cmd, t_rx)) => {
                 answered_once = true;
+                ports.log.command(&cmd)?;
                 let rtt = t_rx.saturating_sub(t_pub);
                 hist.record(rtt);
                 window.record(rtt);
@@ -436,6 +502,7 @@ fn run_inner(
     }
     status.deadline_misses = report.deadline_misses;
     status.trips = report.trips;
+    ports.log.flush()?;
     // The last tick's final state; a run without a tick has no tick to describe.
     if seq > 0 {
         ports.status.send(&status)?;
@@ -454,6 +521,7 @@ fn run_inner(
 /// In lockstep (`yielding`) it does, after 20 µs, so that a controller sharing the core runs.
 fn wait_for_command(
     sub: &Subscriber<CommandSample>,
+    log: &mut StationLog,
     seq: u64,
     give_up: u64,
     late: &mut u64,
@@ -470,6 +538,7 @@ fn wait_for_command(
             if cmd.seq < seq {
                 *late += 1;
             }
+            log.command(&cmd)?;
         }
         let now = now_ns();
         if now >= give_up {
@@ -578,6 +647,47 @@ mod tests {
         fn has_truth(&self) -> bool {
             false
         }
+    }
+
+    /// A block of commands never goes out before the block of the samples they answer: when
+    /// late answers fill one early, the samples held so far go out first.
+    #[test]
+    fn the_log_sends_samples_before_the_commands_that_answer_them() {
+        let id = format!("log-{}", std::process::id());
+        let bus = Bus::open(&id, "station").unwrap();
+        let sensors = bus.block_reader::<SensorSample>(Reader::Every).unwrap();
+        let commands = bus.block_reader::<CommandSample>(Reader::Every).unwrap();
+        let mut log = StationLog {
+            sensor: bus.block_writer(&Delivery::Lossy).unwrap(),
+            command: bus.block_writer(&Delivery::Lossy).unwrap(),
+            truth: None,
+            due: false,
+        };
+        for seq in 0..10 {
+            log.sensor(&SensorSample {
+                seq,
+                ..Default::default()
+            })
+            .unwrap();
+        }
+        // Every answer twice (the second one late): the command block fills at tick 31.
+        for seq in 0..crate::msg::BLOCK as u64 {
+            log.command(&CommandSample {
+                seq: seq / 2,
+                ..Default::default()
+            })
+            .unwrap();
+            if seq < crate::msg::BLOCK as u64 - 1 {
+                assert!(commands.try_recv().unwrap().is_none());
+            }
+        }
+        let c = commands.try_recv().unwrap().expect("a full command block");
+        let s = sensors.try_recv().unwrap().expect("the samples before it");
+        assert_eq!(c.rows().len(), crate::msg::BLOCK);
+        assert_eq!(
+            s.rows().iter().map(|r| r.seq).collect::<Vec<_>>(),
+            (0..10).collect::<Vec<_>>()
+        );
     }
 
     /// A station held up for 5 ms in real time reports the ticks it then started late and how

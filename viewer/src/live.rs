@@ -5,8 +5,8 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use eha_rig::bus::{BUFFER, Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::{StationState, fault};
+use eha_rig::bus::{Bus, BusError, Reader, Subscriber};
+use eha_rig::msg::{Block, Message, Payload, StationState, fault};
 use eha_rig::shutdown::Shutdown;
 use eha_rig::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
@@ -202,12 +202,11 @@ pub fn entity_paths() -> Vec<&'static str> {
     SERIES.iter().map(|s| s.0).chain(["station/log"]).collect()
 }
 
-/// No `command`: telemetry carries the current, and a reader of the command would hand its
-/// released samples back to the controller's send, inside the loop's round trip.
+/// The log's blocks of the per-tick topics; no `command`: telemetry carries the current.
 struct Ports {
-    sensor: Subscriber<SensorSample>,
-    telemetry: Subscriber<TelemetrySample>,
-    truth: Subscriber<TruthSample>,
+    sensor: Subscriber<Block<SensorSample>>,
+    telemetry: Subscriber<Block<TelemetrySample>>,
+    truth: Subscriber<Block<TruthSample>>,
     status: Subscriber<StatusSample>,
 }
 
@@ -273,17 +272,11 @@ pub fn run(
     }
     let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
     let ports = Ports {
-        sensor: bus
-            .subscriber(BUFFER, false, Reader::BestEffort)
-            .map_err(bus_err)?,
-        telemetry: bus
-            .subscriber(BUFFER, false, Reader::BestEffort)
-            .map_err(bus_err)?,
-        truth: bus
-            .subscriber(BUFFER, false, Reader::BestEffort)
-            .map_err(bus_err)?,
+        sensor: bus.block_reader(Reader::BestEffort).map_err(bus_err)?,
+        telemetry: bus.block_reader(Reader::BestEffort).map_err(bus_err)?,
+        truth: bus.block_reader(Reader::BestEffort).map_err(bus_err)?,
         status: bus
-            .subscriber(BUFFER, false, Reader::BestEffort)
+            .subscriber(StatusSample::QUEUE, false, Reader::BestEffort)
             .map_err(bus_err)?,
     };
     let rec = open(&opts.sink)?;
@@ -332,7 +325,7 @@ pub fn run(
     loop {
         let finishing = shutdown.requested();
         let mut got = 0u64;
-        while let Some(s) = ports.sensor.try_recv().map_err(bus_err)? {
+        for s in blocks(&ports.sensor).map_err(bus_err)? {
             got += 1;
             gaps[0].see(s.seq);
             series[i_x].push(s.seq, s.x, ts);
@@ -340,7 +333,7 @@ pub fn run(
             series[i_pt].push(s.seq, s.p_t, ts);
             series[i_pl].push(s.seq, s.p_b - s.p_t, ts);
         }
-        while let Some(t) = ports.telemetry.try_recv().map_err(bus_err)? {
+        for t in blocks(&ports.telemetry).map_err(bus_err)? {
             got += 1;
             gaps[1].see(t.seq);
             series[i_xd].push(t.seq, t.x_d, ts);
@@ -351,7 +344,7 @@ pub fn run(
             series[i_vhat].push(t.seq, t.v_hat, ts);
             series[i_comp].push(t.seq, t.compute_ns as f64 * 1e-9, ts);
         }
-        while let Some(t) = ports.truth.try_recv().map_err(bus_err)? {
+        for t in blocks(&ports.truth).map_err(bus_err)? {
             got += 1;
             gaps[2].see(t.seq);
             series[i_f].push(t.seq, t.f_friction, ts);
@@ -393,6 +386,15 @@ pub fn run(
     rec.flush_blocking().map_err(rr)?;
     report.cpu_s = eha_rig::clock::cpu_time_s();
     Ok(report)
+}
+
+/// The rows of every queued block, oldest first.
+fn blocks<M: Message>(sub: &Subscriber<Block<M>>) -> Result<Vec<M>, BusError> {
+    let mut rows = Vec::new();
+    while let Some(block) = sub.try_recv()? {
+        rows.extend_from_slice(block.rows());
+    }
+    Ok(rows)
 }
 
 fn log_state(rec: &RecordingStream, s: &StatusSample, ts: f64) -> Result<(), ViewerError> {
