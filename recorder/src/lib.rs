@@ -92,8 +92,21 @@ struct Joiner {
     /// The highest `seq` seen on any topic, and on `sensor`.
     newest: u64,
     newest_sensor: u64,
-    truth_seen: bool,
+    /// For each topic that comes in blocks ([`BLOCK_TOPICS`]): the tick from which this
+    /// recorder has all of it ([`Block::from`] of the first block it got).
+    first: [Option<u64>; 4],
+    /// Whether the log has started ([`Joiner::starts_log`]).
+    started: bool,
 }
+
+/// The topics whose first `seq` a [`Joiner`] keeps, in the order of [`Joiner::first`].
+const BLOCK_TOPICS: [&str; 4] = [
+    SensorSample::TOPIC,
+    CommandSample::TOPIC,
+    TelemetrySample::TOPIC,
+    TruthSample::TOPIC,
+];
+const TRUTH: usize = 3;
 
 impl Joiner {
     fn new() -> Self {
@@ -102,12 +115,13 @@ impl Joiner {
             next: None,
             newest: 0,
             newest_sensor: 0,
-            truth_seen: false,
+            first: [None; 4],
+            started: false,
         }
     }
 
     /// The row for `seq`, unless it was emitted already (a sample too late to join).
-    fn slot(&mut self, seq: u64, emit: &mut dyn FnMut(Row)) -> Option<&mut Row> {
+    fn slot(&mut self, seq: u64, emit: &mut dyn FnMut(&Row)) -> Option<&mut Row> {
         let next = *self.next.get_or_insert(seq);
         if seq < next {
             return None;
@@ -125,7 +139,7 @@ impl Joiner {
     }
 
     /// Puts sample `s` of topic `M` into its row with `set`.
-    fn put<M: Message>(&mut self, s: M, emit: &mut dyn FnMut(Row), set: &impl Fn(&mut Row, M)) {
+    fn put<M: Message>(&mut self, s: M, emit: &mut dyn FnMut(&Row), set: &impl Fn(&mut Row, M)) {
         let seq = s.seq();
         if M::TOPIC == SensorSample::TOPIC {
             self.newest_sensor = self.newest_sensor.max(seq);
@@ -135,11 +149,31 @@ impl Joiner {
         }
     }
 
-    fn emit_next(&mut self, emit: &mut dyn FnMut(Row)) {
+    /// Puts every row of `block` into its row with `set`; returns how many there were.
+    fn take_block<M: Message>(
+        &mut self,
+        block: &Block<M>,
+        emit: &mut dyn FnMut(&Row),
+        set: &impl Fn(&mut Row, M),
+    ) -> usize {
+        if let Some(t) = BLOCK_TOPICS.iter().position(|t| *t == M::TOPIC) {
+            self.first[t].get_or_insert(block.from);
+        }
+        for s in block.rows() {
+            self.put(*s, emit, set);
+        }
+        block.rows().len()
+    }
+
+    fn emit_next(&mut self, emit: &mut dyn FnMut(&Row)) {
         let Some(next) = self.next else { return };
         let i = (next % RING as u64) as usize;
-        if let Some(row) = self.ring[i].take() {
-            emit(row);
+        if let Some(row) = &self.ring[i] {
+            self.started = self.started || self.starts_log(row);
+            if self.started {
+                emit(row);
+            }
+            self.ring[i] = None;
         }
         self.next = Some(next + 1);
     }
@@ -148,7 +182,25 @@ impl Joiner {
         row.sensor.is_some()
             && row.command.is_some()
             && row.telemetry.is_some()
-            && (row.truth.is_some() || !self.truth_seen)
+            && (row.truth.is_some() || self.first[TRUTH].is_none())
+    }
+
+    /// Whether `row` can be the log's first: a recorder that joins a running loop (restarted)
+    /// subscribes while each topic's blocks are part way through, so its first rows lack the
+    /// topics whose first block it got begins later. The log starts at the first tick it has
+    /// from every topic: a row with a sensor sample and nothing that went by before.
+    fn starts_log(&self, row: &Row) -> bool {
+        let has = [
+            row.sensor.is_some(),
+            row.command.is_some(),
+            row.telemetry.is_some(),
+            row.truth.is_some(),
+        ];
+        row.sensor.is_some()
+            && has
+                .iter()
+                .zip(&self.first)
+                .all(|(has, first)| *has || first.is_none_or(|f| f <= row.seq))
     }
 
     /// Emits, in order, every row that is complete or has waited `JOIN_WINDOW` ticks; with
@@ -157,7 +209,7 @@ impl Joiner {
     /// A complete row also waits for the next tick's sensor sample: the station sends the
     /// status of tick n (a trip, say) before the block that holds sensor n + 1, and status is
     /// drained after sensor in a pass, so once sensor n + 1 is seen it is not in flight.
-    fn drain(&mut self, emit: &mut dyn FnMut(Row), all: bool) {
+    fn drain(&mut self, emit: &mut dyn FnMut(&Row), all: bool) {
         while let Some(next) = self.next {
             if next > self.newest {
                 return;
@@ -187,13 +239,8 @@ struct Sink {
 }
 
 impl Sink {
-    fn emit(&mut self, row: Row) {
+    fn emit(&mut self, row: &Row) {
         let r = &mut self.report;
-        // Ticks whose sensor sample went by before this recorder subscribed: a row keyed by
-        // `sensor.seq` starts the log.
-        if r.first_seq.is_none() && row.sensor.is_none() {
-            return;
-        }
         if self.failure.is_some() {
             r.rows_not_written += 1;
             return;
@@ -223,7 +270,7 @@ impl Sink {
         if let Some(c) = row.command.as_ref().filter(|_| closed) {
             r.peak_current_a = r.peak_current_a.max(c.i_v.abs());
         }
-        self.batch.push(&row);
+        self.batch.push(row);
         if self.batch.is_full() {
             self.flush();
         }
@@ -272,9 +319,10 @@ pub fn run(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<RecorderReport, RecorderError> {
-    // `sensor` last: a recorder that joins a running loop (restarted in real time) then has
-    // every later topic of a tick whose sensor sample it gets, and starts at the first such
-    // tick (the rows before it are dropped at the join, [`Sink::emit`]).
+    // `sensor` last, and the station sends a block of samples before the truth and the
+    // commands of its ticks: a recorder that joins a running loop (restarted) then has those
+    // of every sample it gets. The controller's telemetry blocks have boundaries of their own,
+    // so the log starts at the first tick it has whole ([`Joiner::starts_log`]).
     let tuning = bus.subscriber(64, false, Reader::Every)?;
     let status = bus.subscriber(StatusSample::QUEUE, false, Reader::Every)?;
     let truth = bus.block_reader(Reader::Every)?;
@@ -313,7 +361,7 @@ pub fn run(
     loop {
         // After a shutdown request, one more pass takes what is still queued.
         let finishing = shutdown.requested();
-        let mut emit = |row: Row| sink.emit(row);
+        let mut emit = |row: &Row| sink.emit(row);
         let mut got = drain_blocks(&ports.sensor, &mut joiner, &mut emit, |r, s| {
             r.sensor = Some(s)
         })?;
@@ -323,11 +371,9 @@ pub fn run(
         got += drain_blocks(&ports.telemetry, &mut joiner, &mut emit, |r, s| {
             r.telemetry = Some(s)
         })?;
-        let truths = drain_blocks(&ports.truth, &mut joiner, &mut emit, |r, s| {
+        got += drain_blocks(&ports.truth, &mut joiner, &mut emit, |r, s| {
             r.truth = Some(s)
         })?;
-        joiner.truth_seen |= truths > 0;
-        got += truths;
         got += drain_topic(&ports.status, &mut joiner, &mut emit, |r, s| {
             r.status = Some(s)
         })?;
@@ -380,7 +426,7 @@ pub fn run(
 fn drain_topic<M: Message>(
     sub: &Subscriber<M>,
     joiner: &mut Joiner,
-    emit: &mut dyn FnMut(Row),
+    emit: &mut dyn FnMut(&Row),
     set: impl Fn(&mut Row, M),
 ) -> Result<usize, BusError> {
     let mut n = 0;
@@ -395,15 +441,12 @@ fn drain_topic<M: Message>(
 fn drain_blocks<M: Message>(
     sub: &Subscriber<Block<M>>,
     joiner: &mut Joiner,
-    emit: &mut dyn FnMut(Row),
+    emit: &mut dyn FnMut(&Row),
     set: impl Fn(&mut Row, M),
 ) -> Result<usize, BusError> {
     let mut n = 0;
-    while let Some(block) = sub.try_recv()? {
-        for s in block.rows() {
-            n += 1;
-            joiner.put(*s, emit, &set);
-        }
+    while let Some(rows) = sub.recv_with(|block| joiner.take_block(block, emit, &set))? {
+        n += rows;
     }
     Ok(n)
 }
@@ -481,7 +524,7 @@ mod tests {
     use super::*;
 
     fn put(j: &mut Joiner, rows: &mut Vec<Row>, seq: u64, set: impl Fn(&mut Row)) {
-        let mut emit = |r: Row| rows.push(r);
+        let mut emit = |r: &Row| rows.push(*r);
         set(j.slot(seq, &mut emit).unwrap());
     }
 
@@ -503,7 +546,7 @@ mod tests {
             (2, 0, -3e-5, -0.012),
         ];
         for (seq, flags, e, i_v) in rows {
-            sink.emit(Row {
+            sink.emit(&Row {
                 seq,
                 sensor: Some(SensorSample {
                     seq,
@@ -530,6 +573,51 @@ mod tests {
         assert_eq!((sink.sum_e2, sink.report.closed_rows), (1e-10 + 9e-10, 2));
     }
 
+    /// A recorder that joins a running loop gets each topic from a block boundary of its
+    /// own: the log starts at the first tick it has from every topic, and a sample lost after
+    /// that leaves its row in the log, without it.
+    #[test]
+    fn a_joining_recorder_starts_at_its_first_whole_tick() {
+        fn block<M: Message>(rows: impl Iterator<Item = M>, from: u64) -> Block<M> {
+            let mut b = Block::default();
+            for r in rows {
+                b.push(r, from);
+            }
+            b.from = from;
+            b
+        }
+        let mut j = Joiner::new();
+        let mut rows = Vec::new();
+        let mut emit = |r: &Row| rows.push(*r);
+        let sensor = |seq| SensorSample {
+            seq,
+            ..Default::default()
+        };
+        let command = |seq| CommandSample {
+            seq,
+            ..Default::default()
+        };
+        let telemetry = |seq| TelemetrySample {
+            seq,
+            ..Default::default()
+        };
+        j.take_block(&block((10..40).map(sensor), 10), &mut emit, &|r, s| {
+            r.sensor = Some(s)
+        });
+        // The first command block holds a late answer to tick 5, taken at tick 12.
+        let late = [5].into_iter().chain(12..40);
+        j.take_block(&block(late.map(command), 12), &mut emit, &|r, s| {
+            r.command = Some(s)
+        });
+        // Telemetry from tick 10 on; tick 30's sample was lost.
+        let tel = (10..40).filter(|s| *s != 30).map(telemetry);
+        j.take_block(&block(tel, 10), &mut emit, &|r, s| r.telemetry = Some(s));
+        j.drain(&mut emit, true);
+        let seqs: Vec<u64> = rows.iter().map(|r| r.seq).collect();
+        assert_eq!(seqs, (12..40).collect::<Vec<_>>());
+        assert!(rows[18].telemetry.is_none() && rows[19].telemetry.is_some());
+    }
+
     /// The trip status of tick n comes after command and telemetry n: the row waits for it.
     #[test]
     fn a_status_after_a_complete_row_still_joins_it() {
@@ -545,7 +633,7 @@ mod tests {
         put(&mut j, &mut rows, 0, |r| {
             r.telemetry = Some(TelemetrySample::default())
         });
-        j.drain(&mut |r| rows.push(r), false);
+        j.drain(&mut |r| rows.push(*r), false);
         assert!(rows.is_empty(), "row 0 waits for sensor 1");
         put(&mut j, &mut rows, 0, |r| {
             r.status = Some(StatusSample::default())
@@ -557,10 +645,10 @@ mod tests {
             })
         });
         j.newest_sensor = 1;
-        j.drain(&mut |r| rows.push(r), false);
+        j.drain(&mut |r| rows.push(*r), false);
         assert_eq!(rows.len(), 1);
         assert!(rows[0].status.is_some());
-        j.drain(&mut |r| rows.push(r), true);
+        j.drain(&mut |r| rows.push(*r), true);
         assert_eq!(rows.len(), 2);
     }
 }

@@ -399,9 +399,16 @@ pub struct BlockWriter<M: Message> {
 }
 
 impl<M: Message> BlockWriter<M> {
-    /// Adds `row`; a block that is full goes out now. Returns whether one went.
+    /// Adds `row`, which belongs to the tick it answers or samples; a block that is full goes
+    /// out now. Returns whether one went.
     pub fn push(&mut self, row: &M) -> Result<bool, BusError> {
-        self.block.push(*row);
+        self.push_at(row, row.seq())
+    }
+
+    /// [`BlockWriter::push`] of a row published at tick `tick` (a late answer to an earlier
+    /// tick, say).
+    pub fn push_at(&mut self, row: &M, tick: u64) -> Result<bool, BusError> {
+        self.block.push(*row, tick);
         let full = self.block.is_full();
         if full {
             self.flush()?;
@@ -576,8 +583,14 @@ pub struct Subscriber<M: Payload> {
 impl<M: Payload> Subscriber<M> {
     /// The oldest queued sample, if any.
     pub fn try_recv(&self) -> Result<Option<M>, BusError> {
+        self.recv_with(|m| *m)
+    }
+
+    /// `f` of the oldest queued sample, read where it lies in shared memory (a block is
+    /// kilobytes, which [`Subscriber::try_recv`] would copy first).
+    pub fn recv_with<R>(&self, f: impl FnOnce(&M) -> R) -> Result<Option<R>, BusError> {
         match self.port.receive() {
-            Ok(Some(sample)) => Ok(Some(*sample)),
+            Ok(Some(sample)) => Ok(Some(f(&sample))),
             Ok(None) => Ok(None),
             Err(e) => Err(iox(format!("receive on {}", M::TOPIC), e)),
         }

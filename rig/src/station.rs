@@ -125,10 +125,11 @@ struct Ports {
 }
 
 /// The log's blocks of the station: every sample it sent, every command it took (late ones
-/// too) and an emulator's truth. A block of commands never goes out before the block of the
-/// samples they answer, so a log cut short (a killed station) has the sample of every command
-/// in it; the sample's block goes out as soon as it is full, and the others follow off the
-/// loop's path.
+/// too) and an emulator's truth. The three go out together, samples first, then truth, then
+/// commands: a log cut short (a killed station) has the sample of every command in it, and a
+/// recorder that subscribed to them in the opposite order has the truth and the commands of
+/// every sample it gets. The samples' block goes out as soon as it is full, the others follow
+/// off the loop's path.
 struct StationLog {
     sensor: BlockWriter<SensorSample>,
     command: BlockWriter<CommandSample>,
@@ -143,12 +144,19 @@ impl StationLog {
         Ok(())
     }
 
-    fn command(&mut self, c: &CommandSample) -> Result<(), BusError> {
+    /// A command taken at tick `tick`.
+    fn command(&mut self, c: &CommandSample, tick: u64) -> Result<(), BusError> {
+        // Late answers filled this block before the samples' one.
         if self.command.len() + 1 == crate::msg::BLOCK {
             self.sensor.flush()?;
+            self.flush_truth()?;
         }
-        self.command.push(c)?;
+        self.command.push_at(c, tick)?;
         Ok(())
+    }
+
+    fn flush_truth(&mut self) -> Result<(), BusError> {
+        self.truth.as_mut().map_or(Ok(()), BlockWriter::flush)
     }
 
     fn truth(&mut self, t: &TruthSample) -> Result<(), BusError> {
@@ -161,10 +169,8 @@ impl StationLog {
     /// Sends what followed a sensor block out.
     fn catch_up(&mut self) -> Result<(), BusError> {
         if std::mem::take(&mut self.due) {
+            self.flush_truth()?;
             self.command.flush()?;
-            if let Some(log) = &mut self.truth {
-                log.flush()?;
-            }
         }
         Ok(())
     }
@@ -420,13 +426,13 @@ fn run_inner(
             // Tripped, the answers are not used but still taken off the queue: in lockstep a
             // full queue makes the controller wait to send, and then the station wait for it.
             while let Some(c) = ports.command.try_recv()? {
-                ports.log.command(&c)?;
+                ports.log.command(&c, seq)?;
             }
         }
         match answer {
             Some((cmd, t_rx)) => {
                 answered_once = true;
-                ports.log.command(&cmd)?;
+                ports.log.command(&cmd, seq)?;
                 let rtt = t_rx.saturating_sub(t_pub);
                 hist.record(rtt);
                 window.record(rtt);
@@ -538,7 +544,7 @@ fn wait_for_command(
             if cmd.seq < seq {
                 *late += 1;
             }
-            log.command(&cmd)?;
+            log.command(&cmd, seq)?;
         }
         let now = now_ns();
         if now >= give_up {
@@ -672,10 +678,13 @@ mod tests {
         }
         // Every answer twice (the second one late): the command block fills at tick 31.
         for seq in 0..crate::msg::BLOCK as u64 {
-            log.command(&CommandSample {
-                seq: seq / 2,
-                ..Default::default()
-            })
+            log.command(
+                &CommandSample {
+                    seq: seq / 2,
+                    ..Default::default()
+                },
+                seq,
+            )
             .unwrap();
             if seq < crate::msg::BLOCK as u64 - 1 {
                 assert!(commands.try_recv().unwrap().is_none());
