@@ -391,9 +391,9 @@ fn run_inner(
         // controller cannot answer before the send has delivered the sample.
         let t_pub = now_ns();
         ports.sensor.send(&reading.sensor)?;
-        // Before the controller's answer, so that a block of sensor samples always goes out
-        // before the blocks of commands and telemetry of its ticks: a recorder that joins a
-        // running loop (subscribing to `sensor` last) then has them all for its first row.
+        // Before the controller's answer: a block of samples goes out before the controller's
+        // telemetry of its ticks, as before the station's other blocks ([`StationLog`]), so a
+        // log cut short has the sample of every tick it holds anything of.
         ports.log.sensor(&reading.sensor)?;
         // A lockstep round trip counts this too when the answer comes sooner.
         if opts.lockstep {
