@@ -392,7 +392,7 @@ fn run_inner(
         let t_pub = now_ns();
         ports.sensor.send(&reading.sensor)?;
         // Before the controller's answer: a block of samples goes out before the controller's
-        // telemetry of its ticks, as before the station's other blocks ([`StationLog`]), so a
+        // telemetry of its ticks and before the station's other blocks ([`StationLog`]), so a
         // log cut short has the sample of every tick it holds anything of.
         ports.log.sensor(&reading.sensor)?;
         // A lockstep round trip counts this too when the answer comes sooner.
