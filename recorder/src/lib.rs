@@ -92,14 +92,13 @@ struct Joiner {
     /// The highest `seq` seen on any topic, and on `sensor`.
     newest: u64,
     newest_sensor: u64,
-    /// For each topic that comes in blocks ([`BLOCK_TOPICS`]): the tick from which this
-    /// recorder has all of it ([`Block::from`] of the first block it got).
-    first: [Option<u64>; 4],
+    /// Which of the topics that come in blocks ([`BLOCK_TOPICS`]) this recorder has had.
+    seen: [bool; 4],
     /// Whether the log has started ([`Joiner::starts_log`]).
     started: bool,
 }
 
-/// The topics whose first `seq` a [`Joiner`] keeps, in the order of [`Joiner::first`].
+/// The topics of [`Joiner::seen`], in its order.
 const BLOCK_TOPICS: [&str; 4] = [
     SensorSample::TOPIC,
     CommandSample::TOPIC,
@@ -115,7 +114,7 @@ impl Joiner {
             next: None,
             newest: 0,
             newest_sensor: 0,
-            first: [None; 4],
+            seen: [false; 4],
             started: false,
         }
     }
@@ -157,7 +156,7 @@ impl Joiner {
         set: &impl Fn(&mut Row, M),
     ) -> usize {
         if let Some(t) = BLOCK_TOPICS.iter().position(|t| *t == M::TOPIC) {
-            self.first[t].get_or_insert(block.from);
+            self.seen[t] = true;
         }
         for s in block.rows() {
             self.put(*s, emit, set);
@@ -182,13 +181,16 @@ impl Joiner {
         row.sensor.is_some()
             && row.command.is_some()
             && row.telemetry.is_some()
-            && (row.truth.is_some() || self.first[TRUTH].is_none())
+            && (row.truth.is_some() || !self.seen[TRUTH])
     }
 
     /// Whether `row` can be the log's first: a recorder that joins a running loop (restarted)
-    /// subscribes while each topic's blocks are part way through, so its first rows lack the
-    /// topics whose first block it got begins later. The log starts at the first tick it has
-    /// from every topic: a row with a sensor sample and nothing that went by before.
+    /// subscribes while each topic's blocks are part way through, each at a boundary of its
+    /// own (the controller's telemetry, a command block that late answers filled early), so
+    /// its first rows lack the topics whose first block it got begins later. The log starts at
+    /// the first tick it has whole: a sensor sample and every topic it has had. (A row is
+    /// emitted when it is complete or too old to wait for, so by then the topics that exist
+    /// have come.)
     fn starts_log(&self, row: &Row) -> bool {
         let has = [
             row.sensor.is_some(),
@@ -196,11 +198,7 @@ impl Joiner {
             row.telemetry.is_some(),
             row.truth.is_some(),
         ];
-        row.sensor.is_some()
-            && has
-                .iter()
-                .zip(&self.first)
-                .all(|(has, first)| *has || first.is_none_or(|f| f <= row.seq))
+        row.sensor.is_some() && has.iter().zip(&self.seen).all(|(has, seen)| *has || !seen)
     }
 
     /// Emits, in order, every row that is complete or has waited `JOIN_WINDOW` ticks; with
@@ -322,7 +320,8 @@ pub fn run(
     // `sensor` last, and the station sends a block of samples before the truth and the
     // commands of its ticks: a recorder that joins a running loop (restarted) then has those
     // of every sample it gets. The controller's telemetry blocks have boundaries of their own,
-    // so the log starts at the first tick it has whole ([`Joiner::starts_log`]).
+    // and the controller may have skipped the first ticks it gets, so the log starts at the
+    // first tick it has whole ([`Joiner::starts_log`]).
     let tuning = bus.subscriber(64, false, Reader::Every)?;
     let status = bus.subscriber(StatusSample::QUEUE, false, Reader::Every)?;
     let truth = bus.block_reader(Reader::Every)?;
@@ -578,12 +577,9 @@ mod tests {
     /// that leaves its row in the log, without it.
     #[test]
     fn a_joining_recorder_starts_at_its_first_whole_tick() {
-        fn block<M: Message>(rows: impl Iterator<Item = M>, from: u64) -> Block<M> {
+        fn block<M: Message>(rows: impl Iterator<Item = M>) -> Block<M> {
             let mut b = Block::default();
-            for r in rows {
-                b.push(r, from);
-            }
-            b.from = from;
+            rows.for_each(|r| b.push(r));
             b
         }
         let mut j = Joiner::new();
@@ -601,21 +597,24 @@ mod tests {
             seq,
             ..Default::default()
         };
-        j.take_block(&block((10..40).map(sensor), 10), &mut emit, &|r, s| {
+        j.take_block(&block((10..40).map(sensor)), &mut emit, &|r, s| {
             r.sensor = Some(s)
         });
-        // The first command block holds a late answer to tick 5, taken at tick 12.
-        let late = [5].into_iter().chain(12..40);
-        j.take_block(&block(late.map(command), 12), &mut emit, &|r, s| {
+        // The first command block holds a late answer to tick 5; the controller skipped
+        // tick 12, whose sample came while it was held up.
+        let commands = [5, 10, 11].into_iter().chain(13..40);
+        j.take_block(&block(commands.map(command)), &mut emit, &|r, s| {
             r.command = Some(s)
         });
-        // Telemetry from tick 10 on; tick 30's sample was lost.
-        let tel = (10..40).filter(|s| *s != 30).map(telemetry);
-        j.take_block(&block(tel, 10), &mut emit, &|r, s| r.telemetry = Some(s));
+        // The first telemetry block starts at 11; tick 30's was lost.
+        let tel = (11..40).filter(|s| *s != 12 && *s != 30).map(telemetry);
+        j.take_block(&block(tel), &mut emit, &|r, s| r.telemetry = Some(s));
         j.drain(&mut emit, true);
         let seqs: Vec<u64> = rows.iter().map(|r| r.seq).collect();
-        assert_eq!(seqs, (12..40).collect::<Vec<_>>());
-        assert!(rows[18].telemetry.is_none() && rows[19].telemetry.is_some());
+        assert_eq!(seqs, (11..40).collect::<Vec<_>>());
+        // After the start, a row that lacks a topic is still a row of the log.
+        assert!(rows[1].command.is_none() && rows[2].command.is_some());
+        assert!(rows[19].telemetry.is_none() && rows[20].telemetry.is_some());
     }
 
     /// The trip status of tick n comes after command and telemetry n: the row waits for it.

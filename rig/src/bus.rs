@@ -399,16 +399,9 @@ pub struct BlockWriter<M: Message> {
 }
 
 impl<M: Message> BlockWriter<M> {
-    /// Adds `row`, which belongs to the tick it answers or samples; a block that is full goes
-    /// out now. Returns whether one went.
+    /// Adds `row`; a block that is full goes out now. Returns whether one went.
     pub fn push(&mut self, row: &M) -> Result<bool, BusError> {
-        self.push_at(row, row.seq())
-    }
-
-    /// [`BlockWriter::push`] of a row published at tick `tick` (a late answer to an earlier
-    /// tick, say).
-    pub fn push_at(&mut self, row: &M, tick: u64) -> Result<bool, BusError> {
-        self.block.push(*row, tick);
+        self.block.push(*row);
         let full = self.block.is_full();
         if full {
             self.flush()?;

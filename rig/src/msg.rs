@@ -126,10 +126,6 @@ pub const BLOCK: usize = 64;
 pub struct Block<M: Message> {
     /// Rows in use, from the first.
     pub len: u64,
-    /// Every sample of a tick from this one on that its publisher sends is in this block or
-    /// a later one (a reader that starts part way through knows from where it has a topic;
-    /// a station's block of commands may also hold late answers to earlier ticks).
-    pub from: u64,
     pub rows: [M; BLOCK],
 }
 
@@ -137,7 +133,6 @@ impl<M: Message> Default for Block<M> {
     fn default() -> Self {
         Self {
             len: 0,
-            from: 0,
             rows: [M::default(); BLOCK],
         }
     }
@@ -153,13 +148,9 @@ impl<M: Message> Block<M> {
         self.len as usize >= BLOCK
     }
 
-    /// Appends `row`, published at tick `tick`; the caller sends a full block before it
-    /// pushes again.
-    pub fn push(&mut self, row: M, tick: u64) {
+    /// Appends `row`; the caller sends a full block before it pushes again.
+    pub fn push(&mut self, row: M) {
         debug_assert!(!self.is_full());
-        if self.len == 0 {
-            self.from = tick;
-        }
         if let Some(slot) = self.rows.get_mut(self.len as usize) {
             *slot = row;
             self.len += 1;

@@ -144,14 +144,13 @@ impl StationLog {
         Ok(())
     }
 
-    /// A command taken at tick `tick`.
-    fn command(&mut self, c: &CommandSample, tick: u64) -> Result<(), BusError> {
+    fn command(&mut self, c: &CommandSample) -> Result<(), BusError> {
         // Late answers filled this block before the samples' one.
         if self.command.len() + 1 == crate::msg::BLOCK {
             self.sensor.flush()?;
             self.flush_truth()?;
         }
-        self.command.push_at(c, tick)?;
+        self.command.push(c)?;
         Ok(())
     }
 
@@ -426,13 +425,13 @@ fn run_inner(
             // Tripped, the answers are not used but still taken off the queue: in lockstep a
             // full queue makes the controller wait to send, and then the station wait for it.
             while let Some(c) = ports.command.try_recv()? {
-                ports.log.command(&c, seq)?;
+                ports.log.command(&c)?;
             }
         }
         match answer {
             Some((cmd, t_rx)) => {
                 answered_once = true;
-                ports.log.command(&cmd, seq)?;
+                ports.log.command(&cmd)?;
                 let rtt = t_rx.saturating_sub(t_pub);
                 hist.record(rtt);
                 window.record(rtt);
@@ -544,7 +543,7 @@ fn wait_for_command(
             if cmd.seq < seq {
                 *late += 1;
             }
-            log.command(&cmd, seq)?;
+            log.command(&cmd)?;
         }
         let now = now_ns();
         if now >= give_up {
@@ -678,13 +677,10 @@ mod tests {
         }
         // Every answer twice (the second one late): the command block fills at tick 31.
         for seq in 0..crate::msg::BLOCK as u64 {
-            log.command(
-                &CommandSample {
-                    seq: seq / 2,
-                    ..Default::default()
-                },
-                seq,
-            )
+            log.command(&CommandSample {
+                seq: seq / 2,
+                ..Default::default()
+            })
             .unwrap();
             if seq < crate::msg::BLOCK as u64 - 1 {
                 assert!(commands.try_recv().unwrap().is_none());
