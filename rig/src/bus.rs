@@ -28,9 +28,9 @@ pub type Ipc = ipc::Service;
 /// so that test runs (or rigs) cannot meet at the iceoryx2 level either.
 pub const PREFIX_ENV: &str = "EHA_IOX2_PREFIX";
 
-// Every subscriber's queue holds at most [`Payload::QUEUE`] payloads (3.3 s at 5 kHz).
-// Publishers preallocate it for each of [`MAX_SUBSCRIBERS`]: the memory price of never
-// blocking a publisher.
+/// Readers a topic may have. Every reader's queue holds at most [`Payload::QUEUE`] payloads
+/// (3.3 s at 5 kHz), which publishers preallocate for each: the memory price of never
+/// blocking a publisher.
 pub const MAX_SUBSCRIBERS: usize = 6;
 pub const MAX_PUBLISHERS: usize = 2;
 const MAX_NODES: usize = 16;
@@ -281,11 +281,10 @@ impl Bus {
             Delivery::Lossless(shutdown) => {
                 let shutdown = shutdown.clone();
                 let readers = Readers::new(service.clone());
-                // When this stage first saw the stop while waiting for room.
-                let stopping = std::sync::OnceLock::new();
                 builder.set_backpressure_handler(move |info: &BackpressureInfo| {
-                    let stop_overdue = shutdown.requested()
-                        && stopping.get_or_init(std::time::Instant::now).elapsed() > STOP_PATIENCE;
+                    // One patience for all the process's ports: a hung reader must not hold
+                    // each of a station's five publishers for a second in turn.
+                    let stop_overdue = shutdown.since_stop().is_some_and(|t| t > STOP_PATIENCE);
                     if shutdown.failure().is_some()
                         || stop_overdue
                         || readers.best_effort(info.receiver_port_id)
@@ -331,8 +330,8 @@ impl Bus {
         })
     }
 
-    /// A subscriber of `M` with a queue of `buffer` samples (at most [`Payload::QUEUE`]). With `wake`, it
-    /// can block until the publisher notifies.
+    /// A subscriber of `M` with a queue of `buffer` samples (at most [`Payload::QUEUE`]). With
+    /// `wake`, it can block until the publisher notifies.
     pub fn subscriber<M: Payload>(
         &self,
         buffer: usize,

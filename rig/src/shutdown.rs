@@ -13,6 +13,8 @@ pub const PARENT_GONE: std::ffi::c_int = signal_hook::consts::SIGHUP;
 pub struct Shutdown {
     flag: Arc<AtomicBool>,
     failure: Arc<std::sync::OnceLock<String>>,
+    /// When this process first asked how long ago the stop came ([`Shutdown::since_stop`]).
+    stopping: Arc<std::sync::OnceLock<std::time::Instant>>,
 }
 
 impl Shutdown {
@@ -66,6 +68,7 @@ impl Shutdown {
         Self {
             flag,
             failure: Default::default(),
+            stopping: Default::default(),
         }
     }
 
@@ -89,6 +92,14 @@ impl Shutdown {
     }
 
     /// Why the stage stopped itself, if it did ([`Shutdown::fail`]).
+    /// How long this process has been stopping: from the first call after the request, on
+    /// any clone (a signal sets only a flag), so that every port of the process shares one
+    /// patience; `None` before a request.
+    pub fn since_stop(&self) -> Option<std::time::Duration> {
+        self.requested()
+            .then(|| self.stopping.get_or_init(std::time::Instant::now).elapsed())
+    }
+
     pub fn failure(&self) -> Option<&str> {
         self.failure.get().map(String::as_str)
     }
@@ -135,6 +146,18 @@ fn mask_stop_signals(how: libc::c_int) -> std::io::Result<libc::sigset_t> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every clone of a shutdown counts the stop from one instant.
+    #[test]
+    fn clones_share_the_time_since_the_stop() {
+        let a = Shutdown::never();
+        let b = a.clone();
+        assert!(a.since_stop().is_none());
+        a.request();
+        let first = a.since_stop().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        assert!(b.since_stop().unwrap() >= first + std::time::Duration::from_millis(20));
+    }
 
     #[test]
     fn on_signal_runs_its_action_when_sigterm_arrives() {
