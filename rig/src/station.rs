@@ -488,6 +488,11 @@ fn run_inner(
             status.rtt_max_ns = max;
             ports.status.send(&status)?;
         }
+        if just_tripped {
+            // The ticks up to a trip are what a lab looks at first: out now, not after up to
+            // 63 more ticks, and kept if the station dies later.
+            ports.log.flush()?;
+        }
         if seq == 0 && !opts.lockstep {
             // A slow first answer moves the schedule instead of making the next ticks late.
             t0 = t0.max(now_ns().saturating_sub(ts / 2));
@@ -693,6 +698,59 @@ mod tests {
             s.rows().iter().map(|r| r.seq).collect::<Vec<_>>(),
             (0..10).collect::<Vec<_>>()
         );
+    }
+
+    /// The log's blocks go out at a trip, not a block later.
+    #[test]
+    fn a_trip_sends_the_log_at_once() {
+        struct Watch {
+            log: crate::bus::Subscriber<crate::msg::Block<SensorSample>>,
+            seen_at_20: Option<u64>,
+        }
+        impl Backend for Watch {
+            fn read(&mut self, seq: u64, _t_ns: u64) -> Reading {
+                if seq == 20 {
+                    let mut newest = None;
+                    while let Some(b) = self.log.try_recv().unwrap() {
+                        newest = b.rows().last().map(|r| r.seq).max(newest);
+                    }
+                    self.seen_at_20 = newest;
+                }
+                Reading {
+                    sensor: SensorSample {
+                        seq,
+                        ..Default::default()
+                    },
+                    fault: if seq == 10 { fault::BAD_READING } else { 0 },
+                    ..Default::default()
+                }
+            }
+            fn write(&mut self, _i_v: f64) {}
+            fn safe(&mut self) {}
+            fn has_truth(&self) -> bool {
+                false
+            }
+        }
+        let id = format!("tripflush-{}", std::process::id());
+        let bus = Bus::open(&id, "station").unwrap();
+        let done = Arc::new(AtomicBool::new(false));
+        let controller = controller(id.clone(), Delivery::Lossy, usize::MAX, done.clone());
+        let mut backend = Watch {
+            log: bus.block_reader(Reader::Every).unwrap(),
+            seen_at_20: None,
+        };
+        let report = run(
+            &bus,
+            &mut backend,
+            &at_5_khz(30, true, 1_000),
+            &Shutdown::never(),
+            || {},
+        )
+        .unwrap();
+        done.store(true, Ordering::Relaxed);
+        controller.join().unwrap();
+        assert_eq!(report.trip_seq, Some(10));
+        assert_eq!(backend.seen_at_20, Some(10));
     }
 
     /// A station held up for 5 ms in real time reports the ticks it then started late and how
