@@ -79,9 +79,43 @@ struct Report {
     ratio_p99: f64,
     lockstep_realtime_factor: f64,
     lockstep_realtime_factor_without_recorder: f64,
+    /// Neither the recorder nor the viewer: the loop's two processes alone.
+    lockstep_realtime_factor_without_readers: f64,
+    /// CPU time per tick of the readers in the lockstep default rig, µs: on a machine with
+    /// fewer free cores than busy processes, what the loop waits for on top of its own tick.
+    lockstep_recorder_cpu_us_per_tick: f64,
+    lockstep_viewer_cpu_us_per_tick: f64,
+    /// Each lockstep run's factor; the factors above are their medians.
+    lockstep_runs: LockstepRuns,
     /// The same rig's plant and law stepped in one process, without a bus: the ceiling of any
     /// lockstep run on this machine.
     in_process_realtime_factor: f64,
+}
+
+/// Lockstep runs of each kind, interleaved: a run of 20 s simulated is half a second of wall
+/// time, which a VM that holds a process up for milliseconds can cut by half.
+const LOCKSTEP_ROUNDS: usize = 3;
+
+/// The lockstep factors of each run, by which readers ran.
+#[derive(Debug, Default, Serialize)]
+struct LockstepRuns {
+    default: Vec<f64>,
+    without_recorder: Vec<f64>,
+    without_readers: Vec<f64>,
+}
+
+/// The middle value (the upper one of an even count); the default of none.
+fn median<T: Copy + PartialOrd + Default>(values: &[T]) -> T {
+    let mut v = values.to_vec();
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    v.get(v.len() / 2).copied().unwrap_or_default()
+}
+
+/// `min-max`, for a line of the report.
+fn range(values: &[f64]) -> String {
+    let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    format!("{lo:.0}-{hi:.0}x")
 }
 
 fn machine() -> String {
@@ -328,29 +362,53 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
         let (uds, uds_phase_moves) = uds_round_trip(&args.rig, args.rate, args.seconds)?;
         eprintln!(
-            "lockstep real-time factor: 20 s of the default rig, with and without recorder, and in one process ..."
+            "lockstep real-time factor: 20 s of the default rig, with and without recorder and viewer, and in one process ..."
         );
-        let lock = run_rig(
-            &args.rig,
-            &tmp.join("lockstep"),
-            &["--lockstep", "--duration", "20"],
-        )?;
-        let lock_bare = run_rig(
-            &args.rig,
-            &tmp.join("lockstep-bare"),
-            &[
-                "--lockstep",
-                "--duration",
-                "20",
-                "--set",
-                "recorder.enabled=false",
-            ],
-        )?;
-        let in_process = eha_controller::closed_loop::realtime_factor(&rig, 20.0, 3)?;
         let factor = |v: &serde_json::Value| {
             let ticks = v["ticks"].as_f64().unwrap_or(0.0);
             ticks * rig.rig.ts / v["loop_wall_s"].as_f64().unwrap_or(f64::INFINITY)
         };
+        // CPU time of a reader over the run (its start, some 20 ms, included), per tick.
+        let cpu_per_tick = |dir: &Path, stage: &str, station: &serde_json::Value| -> f64 {
+            let report = std::fs::read_to_string(dir.join(format!("{stage}.json")))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+            let cpu = report.and_then(|r| r["cpu_s"].as_f64()).unwrap_or(f64::NAN);
+            cpu / station["ticks"].as_f64().unwrap_or(f64::NAN) * 1e6
+        };
+        let mut lockstep = LockstepRuns::default();
+        let (mut recorder_cpu, mut viewer_cpu) = (Vec::new(), Vec::new());
+        for round in 0..LOCKSTEP_ROUNDS {
+            for (name, extra, runs) in [
+                ("default", &[][..], &mut lockstep.default),
+                (
+                    "without-recorder",
+                    &["--set", "recorder.enabled=false"][..],
+                    &mut lockstep.without_recorder,
+                ),
+                (
+                    "without-readers",
+                    &[
+                        "--set",
+                        "recorder.enabled=false",
+                        "--set",
+                        "viewer.mode=off",
+                    ][..],
+                    &mut lockstep.without_readers,
+                ),
+            ] {
+                let dir = tmp.join(&format!("lockstep-{name}-{round}"));
+                let mut up = vec!["--lockstep", "--duration", "20"];
+                up.extend_from_slice(extra);
+                let station = run_rig(&args.rig, &dir, &up)?;
+                runs.push(factor(&station));
+                if name == "default" {
+                    recorder_cpu.push(cpu_per_tick(&dir, "recorder", &station));
+                    viewer_cpu.push(cpu_per_tick(&dir, "viewer", &station));
+                }
+            }
+        }
+        let in_process = eha_controller::closed_loop::realtime_factor(&rig, 20.0, 3)?;
         let iox = quantiles_of(&rt);
         Ok(Report {
             machine: machine(),
@@ -363,8 +421,12 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             ratio_p99: uds.p99 as f64 / iox.p99.max(1) as f64,
             iceoryx2: iox.into(),
             uds: uds.into(),
-            lockstep_realtime_factor: factor(&lock),
-            lockstep_realtime_factor_without_recorder: factor(&lock_bare),
+            lockstep_realtime_factor: median(&lockstep.default),
+            lockstep_realtime_factor_without_recorder: median(&lockstep.without_recorder),
+            lockstep_realtime_factor_without_readers: median(&lockstep.without_readers),
+            lockstep_recorder_cpu_us_per_tick: median(&recorder_cpu),
+            lockstep_viewer_cpu_us_per_tick: median(&viewer_cpu),
+            lockstep_runs: lockstep,
             in_process_realtime_factor: in_process,
         })
     };
@@ -396,11 +458,20 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             report.iceoryx2.samples
         );
     }
+    let runs = &report.lockstep_runs;
     println!(
-        "lockstep default rig: {:.0}x real time ({:.0}x without the recorder; {:.0}x in one process, no bus)",
+        "lockstep default rig, median of {LOCKSTEP_ROUNDS} runs each: {:.0}x real time ({}); without the recorder {:.0}x ({}); without recorder and viewer {:.0}x ({}); in one process, no bus, {:.0}x",
         report.lockstep_realtime_factor,
+        range(&runs.default),
         report.lockstep_realtime_factor_without_recorder,
+        range(&runs.without_recorder),
+        report.lockstep_realtime_factor_without_readers,
+        range(&runs.without_readers),
         report.in_process_realtime_factor
+    );
+    println!(
+        "  the readers' CPU per tick in the default rig, start-up included: recorder {:.2} µs, viewer {:.2} µs (with two cores and two polling loop processes, the loop waits about that long on top of its own tick)",
+        report.lockstep_recorder_cpu_us_per_tick, report.lockstep_viewer_cpu_us_per_tick
     );
     write_json(args.json.as_deref(), &report)
 }
@@ -440,11 +511,6 @@ struct ViewerBench {
     /// (s since start, bytes) of the viewer of the last run.
     viewer_rss_bytes: Vec<(f64, u64)>,
     viewer_dropped: u64,
-}
-
-fn median(mut v: Vec<u64>) -> u64 {
-    v.sort_unstable();
-    v.get(v.len() / 2).copied().unwrap_or(0)
 }
 
 pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
@@ -517,8 +583,8 @@ pub fn bench_viewer(args: &BenchViewerArgs) -> Result<(), Failure> {
             bench.viewer_rss_bytes = rss;
             bench.viewer_dropped = viewer["dropped"].as_u64().unwrap_or(0);
         }
-        let a = median(bench.without_viewer.iter().map(|l| l.p99_ns).collect());
-        let b = median(bench.with_viewer.iter().map(|l| l.p99_ns).collect());
+        let p99 = |runs: &[Latency]| median(&runs.iter().map(|l| l.p99_ns).collect::<Vec<_>>());
+        let (a, b) = (p99(&bench.without_viewer), p99(&bench.with_viewer));
         bench.ratio_p99 = b as f64 / a.max(1) as f64;
         Ok(bench)
     };
