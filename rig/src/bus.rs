@@ -621,6 +621,22 @@ impl<M: Payload> Subscriber<M> {
     }
 }
 
+impl<M: Message> Subscriber<Block<M>> {
+    /// Calls `f` on every row of every queued block, oldest first, where the rows lie in
+    /// shared memory; returns how many rows there were. (A reader that gathered them first
+    /// allocated a fresh buffer of up to megabytes per poll, and paid for its pages.)
+    pub fn drain_rows(&self, mut f: impl FnMut(&M)) -> Result<usize, BusError> {
+        let mut n = 0;
+        while let Some(rows) = self.recv_with(|block| {
+            block.rows().iter().for_each(&mut f);
+            block.rows().len()
+        })? {
+            n += rows;
+        }
+        Ok(n)
+    }
+}
+
 impl<M: Payload> Publisher<M> {
     /// Number of subscribers connected to the topic.
     pub fn subscribers(&self) -> usize {
@@ -1052,6 +1068,12 @@ mod tests {
             }
             blocks
         };
+        let drained = |reader: &Subscriber<Block<StatusSample>>| {
+            let mut seqs = Vec::new();
+            let n = reader.drain_rows(|r| seqs.push(r.seq)).unwrap();
+            assert_eq!(n, seqs.len());
+            seqs
+        };
         let sent: Vec<bool> = (0..BLOCK as u64 + 3)
             .map(|seq| writer.push(&status(seq)).unwrap())
             .collect();
@@ -1066,6 +1088,18 @@ mod tests {
         writer.push(&status(end + 3)).unwrap();
         drop(writer);
         assert_eq!(rows(&reader), [vec![end + 3]]);
+        // Two blocks drained at once, in order, as rows.
+        let mut writer = bus.block_writer::<StatusSample>(&Delivery::Lossy).unwrap();
+        let next = end + 4;
+        for seq in next..next + BLOCK as u64 + 2 {
+            writer.push(&status(seq)).unwrap();
+        }
+        writer.flush().unwrap();
+        assert_eq!(
+            drained(&reader),
+            (next..next + BLOCK as u64 + 2).collect::<Vec<_>>()
+        );
+        assert_eq!(drained(&reader), Vec::<u64>::new());
     }
 
     /// The viewer's full queue does not hold up a lossless send; the recorder still gets every

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use eha_rig::bus::{Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::{Block, Message, Payload, StationState, fault};
+use eha_rig::msg::{Block, Payload, StationState, fault};
 use eha_rig::shutdown::Shutdown;
 use eha_rig::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
@@ -325,31 +325,37 @@ pub fn run(
     loop {
         let finishing = shutdown.requested();
         let mut got = 0u64;
-        for s in blocks(&ports.sensor).map_err(bus_err)? {
-            got += 1;
-            gaps[0].see(s.seq);
-            series[i_x].push(s.seq, s.x, ts);
-            series[i_pb].push(s.seq, s.p_b, ts);
-            series[i_pt].push(s.seq, s.p_t, ts);
-            series[i_pl].push(s.seq, s.p_b - s.p_t, ts);
-        }
-        for t in blocks(&ports.telemetry).map_err(bus_err)? {
-            got += 1;
-            gaps[1].see(t.seq);
-            series[i_xd].push(t.seq, t.x_d, ts);
-            series[i_e].push(t.seq, t.e, ts);
-            series[i_iv].push(t.seq, t.i_v, ts);
-            series[i_sat].push(t.seq, t.saturated as f64, ts);
-            series[i_fhat].push(t.seq, t.f_hat, ts);
-            series[i_vhat].push(t.seq, t.v_hat, ts);
-            series[i_comp].push(t.seq, t.compute_ns as f64 * 1e-9, ts);
-        }
-        for t in blocks(&ports.truth).map_err(bus_err)? {
-            got += 1;
-            gaps[2].see(t.seq);
-            series[i_f].push(t.seq, t.f_friction, ts);
-            series[i_v].push(t.seq, t.v, ts);
-        }
+        got += ports
+            .sensor
+            .drain_rows(|s| {
+                gaps[0].see(s.seq);
+                series[i_x].push(s.seq, s.x, ts);
+                series[i_pb].push(s.seq, s.p_b, ts);
+                series[i_pt].push(s.seq, s.p_t, ts);
+                series[i_pl].push(s.seq, s.p_b - s.p_t, ts);
+            })
+            .map_err(bus_err)? as u64;
+        got += ports
+            .telemetry
+            .drain_rows(|t| {
+                gaps[1].see(t.seq);
+                series[i_xd].push(t.seq, t.x_d, ts);
+                series[i_e].push(t.seq, t.e, ts);
+                series[i_iv].push(t.seq, t.i_v, ts);
+                series[i_sat].push(t.seq, t.saturated as f64, ts);
+                series[i_fhat].push(t.seq, t.f_hat, ts);
+                series[i_vhat].push(t.seq, t.v_hat, ts);
+                series[i_comp].push(t.seq, t.compute_ns as f64 * 1e-9, ts);
+            })
+            .map_err(bus_err)? as u64;
+        got += ports
+            .truth
+            .drain_rows(|t| {
+                gaps[2].see(t.seq);
+                series[i_f].push(t.seq, t.f_friction, ts);
+                series[i_v].push(t.seq, t.v, ts);
+            })
+            .map_err(bus_err)? as u64;
         while let Some(s) = ports.status.try_recv().map_err(bus_err)? {
             got += 1;
             series[i_p50].push(s.seq, s.rtt_p50_ns as f64 * 1e-9, ts);
@@ -386,15 +392,6 @@ pub fn run(
     rec.flush_blocking().map_err(rr)?;
     report.cpu_s = eha_rig::clock::cpu_time_s();
     Ok(report)
-}
-
-/// The rows of every queued block, oldest first.
-fn blocks<M: Message>(sub: &Subscriber<Block<M>>) -> Result<Vec<M>, BusError> {
-    let mut rows = Vec::new();
-    while let Some(block) = sub.try_recv()? {
-        rows.extend_from_slice(block.rows());
-    }
-    Ok(rows)
 }
 
 fn log_state(rec: &RecordingStream, s: &StatusSample, ts: f64) -> Result<(), ViewerError> {
