@@ -973,7 +973,9 @@ pub struct RecorderConfig {
     /// ... or past this much sample time, s: a Parquet file is readable only once closed (its
     /// footer), so this bounds what a recorder killed with SIGKILL or a power cut can lose.
     pub max_file_seconds: f64,
-    /// Rows per Parquet row group (and per write).
+    /// Rows per Parquet row group (and per write). 2048 rows of samples and their columns
+    /// stay in a core's L2 cache from the join to the write: 8192 cost the recorder ~10 %
+    /// more CPU in a lockstep rig, 1024 more again (BENCHMARKS.md, 2026-12-18).
     pub batch_rows: usize,
     /// When the log cannot be written (the disk is full): `stop` the rig (the station goes
     /// safe first), or `continue` the run without a log. Either way the fault is reported and
@@ -994,7 +996,7 @@ impl Default for RecorderConfig {
             enabled: true,
             max_file_bytes: 256 << 20,
             max_file_seconds: 10.0,
-            batch_rows: 8192,
+            batch_rows: 2048,
             on_error: RecorderOnError::Stop,
         }
     }
