@@ -83,8 +83,9 @@ struct Report {
     lockstep_realtime_factor_without_readers: f64,
     /// CPU time per tick of the readers in the lockstep default rig, µs: on a machine with
     /// fewer free cores than busy processes, what the loop waits for on top of its own tick.
-    lockstep_recorder_cpu_us_per_tick: f64,
-    lockstep_viewer_cpu_us_per_tick: f64,
+    /// `null` for a reader the rig file does not run.
+    lockstep_recorder_cpu_us_per_tick: Option<f64>,
+    lockstep_viewer_cpu_us_per_tick: Option<f64>,
     /// Each lockstep run's factor; the factors above are their medians.
     lockstep_runs: LockstepRuns,
     /// The same rig's plant and law stepped in one process, without a bus: the ceiling of any
@@ -368,14 +369,29 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             let ticks = v["ticks"].as_f64().unwrap_or(0.0);
             ticks * rig.rig.ts / v["loop_wall_s"].as_f64().unwrap_or(f64::INFINITY)
         };
-        // CPU time of a reader over the run (its start, some 20 ms, included), per tick.
-        let cpu_per_tick = |dir: &Path, stage: &str, station: &serde_json::Value| -> f64 {
-            let report = std::fs::read_to_string(dir.join(format!("{stage}.json")))
-                .ok()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
-            let cpu = report.and_then(|r| r["cpu_s"].as_f64()).unwrap_or(f64::NAN);
-            cpu / station["ticks"].as_f64().unwrap_or(f64::NAN) * 1e6
+        // CPU time of a reader over the run (its start, some 20 ms, included), per tick; none
+        // for a reader the rig file does not run.
+        let cpu_per_tick = |dir: &Path,
+                            stage: &str,
+                            runs: bool,
+                            station: &serde_json::Value|
+         -> anyhow::Result<Option<f64>> {
+            if !runs {
+                return Ok(None);
+            }
+            let path = dir.join(format!("{stage}.json"));
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("the lockstep run's {stage} wrote no report"))?;
+            let report: serde_json::Value =
+                serde_json::from_str(&text).with_context(|| path.display().to_string())?;
+            let cpu = report["cpu_s"]
+                .as_f64()
+                .with_context(|| format!("{}: no cpu_s", path.display()))?;
+            let ticks = station["ticks"].as_f64().unwrap_or(0.0).max(1.0);
+            Ok(Some(cpu / ticks * 1e6))
         };
+        let records = rig.recorder.enabled;
+        let views = rig.viewer.mode != eha_rig::config::ViewerMode::Off;
         let mut lockstep = LockstepRuns::default();
         let (mut recorder_cpu, mut viewer_cpu) = (Vec::new(), Vec::new());
         for round in 0..LOCKSTEP_ROUNDS {
@@ -403,8 +419,8 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
                 let station = run_rig(&args.rig, &dir, &up)?;
                 runs.push(factor(&station));
                 if name == "default" {
-                    recorder_cpu.push(cpu_per_tick(&dir, "recorder", &station));
-                    viewer_cpu.push(cpu_per_tick(&dir, "viewer", &station));
+                    recorder_cpu.extend(cpu_per_tick(&dir, "recorder", records, &station)?);
+                    viewer_cpu.extend(cpu_per_tick(&dir, "viewer", views, &station)?);
                 }
             }
         }
@@ -424,8 +440,9 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
             lockstep_realtime_factor: median(&lockstep.default),
             lockstep_realtime_factor_without_recorder: median(&lockstep.without_recorder),
             lockstep_realtime_factor_without_readers: median(&lockstep.without_readers),
-            lockstep_recorder_cpu_us_per_tick: median(&recorder_cpu),
-            lockstep_viewer_cpu_us_per_tick: median(&viewer_cpu),
+            lockstep_recorder_cpu_us_per_tick: (!recorder_cpu.is_empty())
+                .then(|| median(&recorder_cpu)),
+            lockstep_viewer_cpu_us_per_tick: (!viewer_cpu.is_empty()).then(|| median(&viewer_cpu)),
             lockstep_runs: lockstep,
             in_process_realtime_factor: in_process,
         })
@@ -469,9 +486,11 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         range(&runs.without_readers),
         report.in_process_realtime_factor
     );
+    let us = |v: Option<f64>| v.map_or("not run".into(), |v| format!("{v:.2} µs"));
     println!(
-        "  the readers' CPU per tick in the default rig, start-up included: recorder {:.2} µs, viewer {:.2} µs (with two cores and two polling loop processes, the loop waits about that long on top of its own tick)",
-        report.lockstep_recorder_cpu_us_per_tick, report.lockstep_viewer_cpu_us_per_tick
+        "  the readers' CPU per tick in the default rig, start-up included: recorder {}, viewer {} (with two cores and two polling loop processes, the loop waits about that long on top of its own tick)",
+        us(report.lockstep_recorder_cpu_us_per_tick),
+        us(report.lockstep_viewer_cpu_us_per_tick)
     );
     write_json(args.json.as_deref(), &report)
 }

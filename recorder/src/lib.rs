@@ -148,20 +148,19 @@ impl Joiner {
         }
     }
 
-    /// Puts every row of `block` into its row with `set`; returns how many there were.
-    fn take_block<M: Message>(
+    /// Puts row `s` of a topic that comes in blocks into its row with `set`, and notes that
+    /// this recorder has had the topic ([`Joiner::starts_log`]).
+    fn take_row<M: Message>(
         &mut self,
-        block: &Block<M>,
+        s: M,
         emit: &mut dyn FnMut(&Row),
         set: &impl Fn(&mut Row, M),
-    ) -> usize {
-        if let Some(t) = BLOCK_TOPICS.iter().position(|t| *t == M::TOPIC) {
+    ) {
+        let topic = BLOCK_TOPICS.iter().position(|t| *t == M::TOPIC);
+        if let Some(t) = topic {
             self.seen[t] = true;
         }
-        for s in block.rows() {
-            self.put(*s, emit, set);
-        }
-        block.rows().len()
+        self.put(s, emit, set);
     }
 
     fn emit_next(&mut self, emit: &mut dyn FnMut(&Row)) {
@@ -443,11 +442,7 @@ fn drain_blocks<M: Message>(
     emit: &mut dyn FnMut(&Row),
     set: impl Fn(&mut Row, M),
 ) -> Result<usize, BusError> {
-    let mut n = 0;
-    while let Some(rows) = sub.recv_with(|block| joiner.take_block(block, emit, &set))? {
-        n += rows;
-    }
-    Ok(n)
+    sub.drain_rows(|s| joiner.take_row(*s, emit, &set))
 }
 
 /// `run.toml` beside the logs: the resolved rig file, versions, layouts and start time.
@@ -577,11 +572,6 @@ mod tests {
     /// that leaves its row in the log, without it.
     #[test]
     fn a_joining_recorder_starts_at_its_first_whole_tick() {
-        fn block<M: Message>(rows: impl Iterator<Item = M>) -> Block<M> {
-            let mut b = Block::default();
-            rows.for_each(|r| b.push(r));
-            b
-        }
         let mut j = Joiner::new();
         let mut rows = Vec::new();
         let mut emit = |r: &Row| rows.push(*r);
@@ -597,18 +587,20 @@ mod tests {
             seq,
             ..Default::default()
         };
-        j.take_block(&block((10..40).map(sensor)), &mut emit, &|r, s| {
-            r.sensor = Some(s)
-        });
+        for s in (10..40).map(sensor) {
+            j.take_row(s, &mut emit, &|r, s| r.sensor = Some(s));
+        }
         // The first command block holds a late answer to tick 5; the controller skipped
         // tick 12, whose sample came while it was held up.
         let commands = [5, 10, 11].into_iter().chain(13..40);
-        j.take_block(&block(commands.map(command)), &mut emit, &|r, s| {
-            r.command = Some(s)
-        });
+        for c in commands.map(command) {
+            j.take_row(c, &mut emit, &|r, c| r.command = Some(c));
+        }
         // The first telemetry block starts at 11; tick 30's was lost.
         let tel = (11..40).filter(|s| *s != 12 && *s != 30).map(telemetry);
-        j.take_block(&block(tel), &mut emit, &|r, s| r.telemetry = Some(s));
+        for t in tel {
+            j.take_row(t, &mut emit, &|r, t| r.telemetry = Some(t));
+        }
         j.drain(&mut emit, true);
         let seqs: Vec<u64> = rows.iter().map(|r| r.seq).collect();
         assert_eq!(seqs, (11..40).collect::<Vec<_>>());

@@ -580,7 +580,7 @@ impl<M: Payload> Subscriber<M> {
 
     /// `f` of the oldest queued sample, read where it lies in shared memory (a block is
     /// kilobytes, which [`Subscriber::try_recv`] would copy first).
-    pub fn recv_with<R>(&self, f: impl FnOnce(&M) -> R) -> Result<Option<R>, BusError> {
+    fn recv_with<R>(&self, f: impl FnOnce(&M) -> R) -> Result<Option<R>, BusError> {
         match self.port.receive() {
             Ok(Some(sample)) => Ok(Some(f(&sample))),
             Ok(None) => Ok(None),

@@ -91,7 +91,6 @@ impl Shutdown {
         self.request();
     }
 
-    /// Why the stage stopped itself, if it did ([`Shutdown::fail`]).
     /// How long this process has been stopping: from the first call after the request, on
     /// any clone (a signal sets only a flag), so that every port of the process shares one
     /// patience; `None` before a request.
@@ -100,6 +99,7 @@ impl Shutdown {
             .then(|| self.stopping.get_or_init(std::time::Instant::now).elapsed())
     }
 
+    /// Why the stage stopped itself, if it did ([`Shutdown::fail`]).
     pub fn failure(&self) -> Option<&str> {
         self.failure.get().map(String::as_str)
     }
