@@ -34,6 +34,8 @@ pub const PREFIX_ENV: &str = "EHA_IOX2_PREFIX";
 pub const MAX_SUBSCRIBERS: usize = 6;
 pub const MAX_PUBLISHERS: usize = 2;
 const MAX_NODES: usize = 16;
+/// Publishers gone with samples still queued that a subscriber keeps reading from.
+const EXPIRED_PUBLISHERS: usize = 2 * MAX_PUBLISHERS;
 const LAYOUT_KEY: &str = "eha.layout";
 
 #[derive(Debug, thiserror::Error)]
@@ -76,6 +78,14 @@ fn iox(what: impl Into<String>, e: impl std::fmt::Debug) -> BusError {
 /// The iceoryx2 configuration of this process (its prefix from [`PREFIX_ENV`]).
 pub fn iox_config() -> Result<Config, BusError> {
     let mut config = Config::global_config().clone();
+    // A subscriber scans every slot of its connection table on each receive, the slots kept
+    // for expired publishers included: iceoryx2's default of 128 of them was more than half of
+    // the recorder's CPU in lockstep. A rig's topics have at most two publishers, so a
+    // restarted stage's leftover samples fit in a few.
+    config
+        .defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = EXPIRED_PUBLISHERS;
     if let Ok(prefix) = std::env::var(PREFIX_ENV) {
         config.global.prefix = FileName::new(prefix.as_bytes())
             .map_err(|e| iox(format!("prefix `{prefix}` from {PREFIX_ENV}"), e))?;
