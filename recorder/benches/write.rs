@@ -1,10 +1,11 @@
-//! What the recorder spends per row after the join: a row into the batch, the batch into
-//! columns, the columns into Parquet and the file, for rows of the default rig's closed loop.
+//! What the recorder spends per row besides reading its queues: the samples into the join's
+//! lanes, the lanes into columns, the columns into Parquet and the file, for rows of the
+//! default rig's closed loop.
 //!
 //! `cargo bench -p eha-recorder --bench write`
 
 use eha_recorder::log::RotatingWriter;
-use eha_recorder::table::{Batch, Row, schema};
+use eha_recorder::table::{Lanes, schema};
 use eha_rig::{RigFile, StatusSample};
 
 const TICKS: u64 = 300_000;
@@ -12,39 +13,39 @@ const RUNS: usize = 5;
 
 fn main() {
     let rig = RigFile::default();
-    let rows: Vec<Row> = eha_controller::closed_loop::run(&rig, TICKS)
-        .expect("the default rig runs")
-        .into_iter()
-        .map(|r| Row {
-            seq: r.sensor.seq,
-            sensor: Some(r.sensor),
-            command: Some(r.command),
-            telemetry: Some(r.telemetry),
-            truth: Some(r.truth),
-            // The station's status at 100 Hz.
-            status: r.sensor.seq.is_multiple_of(50).then(|| StatusSample {
-                seq: r.sensor.seq,
-                ..Default::default()
-            }),
-            tuning: None,
-        })
-        .collect();
+    let rows = eha_controller::closed_loop::run(&rig, TICKS).expect("the default rig runs");
     let dir = std::env::temp_dir().join(format!("eha-recorder-bench-{}", std::process::id()));
     let batch_rows = eha_rig::config::RecorderConfig::default().batch_rows;
     let (mut best_cpu, mut best_wall, mut bytes) = (f64::INFINITY, f64::INFINITY, 0);
     for _ in 0..RUNS {
         let _ = std::fs::remove_dir_all(&dir);
         let mut writer = RotatingWriter::new(&dir, schema(), u64::MAX, u64::MAX).unwrap();
-        let mut batch = Batch::new(batch_rows);
+        let mut lanes = Lanes::new(batch_rows);
+        let keep = vec![true; batch_rows];
         let (cpu0, wall0) = (eha_rig::clock::cpu_time_s(), std::time::Instant::now());
-        for row in &rows {
-            batch.push(row);
-            if batch.is_full() {
-                writer.write(&batch.take().unwrap()).unwrap();
+        for chunk in rows.chunks(batch_rows) {
+            for (i, r) in chunk.iter().enumerate() {
+                lanes.put(i, r.sensor);
+                lanes.put(i, r.command);
+                lanes.put(i, r.telemetry);
+                lanes.put(i, r.truth);
+                // The station's status at 100 Hz.
+                if r.sensor.seq.is_multiple_of(50) {
+                    let seq = r.sensor.seq;
+                    lanes.put(
+                        i,
+                        StatusSample {
+                            seq,
+                            ..Default::default()
+                        },
+                    );
+                }
             }
-        }
-        if !batch.is_empty() {
-            writer.write(&batch.take().unwrap()).unwrap();
+            let n = chunk.len();
+            writer
+                .write(&lanes.take(0..n, &keep[..n]).unwrap())
+                .unwrap();
+            lanes.clear(0..n);
         }
         let writer = writer.close().unwrap();
         best_cpu = best_cpu.min(eha_rig::clock::cpu_time_s() - cpu0);

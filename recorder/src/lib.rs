@@ -9,11 +9,12 @@
 pub mod log;
 pub mod table;
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use eha_rig::bus::{Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::{Block, Message, Payload, sensor_flags};
+use eha_rig::msg::{Block, Payload, sensor_flags};
 use eha_rig::shutdown::Shutdown;
 use eha_rig::{
     CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
@@ -21,7 +22,7 @@ use eha_rig::{
 use serde::{Deserialize, Serialize};
 
 pub use log::{LogError, column_f64, column_u32, column_u64, export_csv, read_log};
-use table::{Batch, Row};
+use table::{Lanes, Logged, RowView};
 
 /// Rows are written in `seq` order; a row waits at most this many ticks behind the newest
 /// sensor sample for its other topics before it is written as it is.
@@ -84,150 +85,175 @@ struct Ports {
     tuning: Subscriber<TuningSample>,
 }
 
-/// Joins samples of one tick; emits rows in `seq` order.
+/// Joins samples of one tick in the slots of [`Lanes`]; hands rows on in `seq` order, and the
+/// columns of each batch of them.
 struct Joiner {
-    ring: Vec<Option<Row>>,
+    lanes: Lanes,
     /// The lowest `seq` not yet emitted.
     next: Option<u64>,
+    /// The first `seq` of the batch: the rows from here to `next` are emitted, not yet
+    /// written, and hold their slots.
+    first: u64,
+    /// For each tick of the batch: whether it is a row of the log.
+    keep: Vec<bool>,
+    batch_rows: usize,
     /// The highest `seq` seen on any topic, and on `sensor`.
     newest: u64,
     newest_sensor: u64,
-    /// Which of the topics that come in blocks ([`BLOCK_TOPICS`]) this recorder has had.
-    seen: [bool; 4],
+    /// The topics that come in blocks ([`BLOCK_TOPICS`]) this recorder has had.
+    seen: u8,
     /// Whether the log has started ([`Joiner::starts_log`]).
     started: bool,
 }
 
-/// The topics of [`Joiner::seen`], in its order.
-const BLOCK_TOPICS: [&str; 4] = [
-    SensorSample::TOPIC,
-    CommandSample::TOPIC,
-    TelemetrySample::TOPIC,
-    TruthSample::TOPIC,
-];
-const TRUTH: usize = 3;
+/// Where the joiner's rows go.
+trait Out {
+    /// A row of the log, in `seq` order.
+    fn row(&mut self, row: &RowView);
+    /// The rows `keep` selects from `slots` of `lanes`, as one batch.
+    fn batch(&mut self, lanes: &Lanes, slots: Range<usize>, keep: &[bool]);
+}
+
+/// The topics that come in blocks, by [`Logged::BIT`].
+const BLOCK_TOPICS: u8 =
+    SensorSample::BIT | CommandSample::BIT | TelemetrySample::BIT | TruthSample::BIT;
+/// What a row needs to be complete (and truth, if this recorder has had it).
+const WHOLE: u8 = SensorSample::BIT | CommandSample::BIT | TelemetrySample::BIT;
 
 impl Joiner {
-    fn new() -> Self {
+    fn new(batch_rows: usize) -> Self {
         Self {
-            ring: vec![None; RING],
+            lanes: Lanes::new(RING),
             next: None,
+            first: 0,
+            keep: Vec::with_capacity(batch_rows),
+            batch_rows: batch_rows.clamp(1, RING / 2),
             newest: 0,
             newest_sensor: 0,
-            seen: [false; 4],
+            seen: 0,
             started: false,
         }
     }
 
-    /// The row for `seq`, unless it was emitted already (a sample too late to join).
-    fn slot(&mut self, seq: u64, emit: &mut dyn FnMut(&Row)) -> Option<&mut Row> {
-        let next = *self.next.get_or_insert(seq);
+    fn slot_of(seq: u64) -> usize {
+        (seq % RING as u64) as usize
+    }
+
+    /// The slot for `seq`, unless its row was emitted already (a sample too late to join).
+    fn slot(&mut self, seq: u64, out: &mut dyn Out) -> Option<usize> {
+        let next = *self.next.get_or_insert_with(|| {
+            self.first = seq;
+            seq
+        });
         if seq < next {
             return None;
         }
         self.newest = self.newest.max(seq);
-        // The ring holds [next, next + RING): emit the oldest rows to make room.
+        // The ring holds [first, first + RING): emit and write the oldest rows to make room.
         while seq >= self.next.unwrap_or(0) + RING as u64 {
-            self.emit_next(emit);
+            self.emit_next(out);
         }
-        let i = (seq % RING as u64) as usize;
-        Some(self.ring[i].get_or_insert(Row {
-            seq,
-            ..Default::default()
-        }))
+        if seq >= self.first + RING as u64 {
+            self.write(out);
+        }
+        Some(Self::slot_of(seq))
     }
 
-    /// Puts sample `s` of topic `M` into its row with `set`.
-    fn put<M: Message>(&mut self, s: M, emit: &mut dyn FnMut(&Row), set: &impl Fn(&mut Row, M)) {
+    /// Puts sample `s` into its tick's slot.
+    fn put<M: Logged>(&mut self, s: M, out: &mut dyn Out) {
         let seq = s.seq();
-        if M::TOPIC == SensorSample::TOPIC {
+        if M::BIT == SensorSample::BIT {
             self.newest_sensor = self.newest_sensor.max(seq);
         }
-        if let Some(row) = self.slot(seq, emit) {
-            set(row, s);
+        if let Some(i) = self.slot(seq, out) {
+            self.lanes.put(i, s);
         }
     }
 
-    /// Puts row `s` of a topic that comes in blocks into its row with `set`, and notes that
-    /// this recorder has had the topic ([`Joiner::starts_log`]).
-    fn take_row<M: Message>(
-        &mut self,
-        s: M,
-        emit: &mut dyn FnMut(&Row),
-        set: &impl Fn(&mut Row, M),
-    ) {
-        let topic = BLOCK_TOPICS.iter().position(|t| *t == M::TOPIC);
-        if let Some(t) = topic {
-            self.seen[t] = true;
-        }
-        self.put(s, emit, set);
+    /// [`Joiner::put`] for a topic that comes in blocks, noting that this recorder has had
+    /// it ([`Joiner::starts_log`]).
+    fn take_row<M: Logged>(&mut self, s: M, out: &mut dyn Out) {
+        self.seen |= M::BIT & BLOCK_TOPICS;
+        self.put(s, out);
     }
 
-    fn emit_next(&mut self, emit: &mut dyn FnMut(&Row)) {
+    fn emit_next(&mut self, out: &mut dyn Out) {
         let Some(next) = self.next else { return };
-        let i = (next % RING as u64) as usize;
-        if let Some(row) = &self.ring[i] {
-            self.started = self.started || self.starts_log(row);
-            if self.started {
-                emit(row);
-            }
-            self.ring[i] = None;
+        let i = Self::slot_of(next);
+        let has = self.lanes.has(i);
+        self.started = self.started || self.starts_log(has);
+        let row = has != 0 && self.started;
+        if row {
+            out.row(&self.lanes.row(i, next));
         }
+        self.keep.push(row);
         self.next = Some(next + 1);
+        // A batch never wraps around the ring: its slots are one range.
+        if self.keep.len() >= self.batch_rows || Self::slot_of(next + 1) == 0 {
+            self.write(out);
+        }
     }
 
-    fn complete(&self, row: &Row) -> bool {
-        row.sensor.is_some()
-            && row.command.is_some()
-            && row.telemetry.is_some()
-            && (row.truth.is_some() || !self.seen[TRUTH])
+    /// Hands on the batch (if it has a row) and frees its slots.
+    fn write(&mut self, out: &mut dyn Out) {
+        if self.keep.is_empty() {
+            return;
+        }
+        let start = Self::slot_of(self.first);
+        let slots = start..start + self.keep.len();
+        if self.keep.iter().any(|k| *k) {
+            out.batch(&self.lanes, slots.clone(), &self.keep);
+        }
+        self.lanes.clear(slots);
+        self.first += self.keep.len() as u64;
+        self.keep.clear();
     }
 
-    /// Whether `row` can be the log's first: a recorder that joins a running loop (restarted)
-    /// subscribes while each topic's blocks are part way through, each at a boundary of its
-    /// own (the controller's telemetry, a command block that late answers filled early), so
-    /// its first rows lack the topics whose first block it got begins later. The log starts at
-    /// the first tick it has whole: a sensor sample and every topic it has had. (A row is
-    /// emitted when it is complete or too old to wait for, so by then the topics that exist
-    /// have come.)
-    fn starts_log(&self, row: &Row) -> bool {
-        let has = [
-            row.sensor.is_some(),
-            row.command.is_some(),
-            row.telemetry.is_some(),
-            row.truth.is_some(),
-        ];
-        row.sensor.is_some() && has.iter().zip(&self.seen).all(|(has, seen)| *has || !seen)
+    fn complete(&self, has: u8) -> bool {
+        let truth = TruthSample::BIT & self.seen;
+        has & (WHOLE | truth) == WHOLE | truth
+    }
+
+    /// Whether a row that has topics `has` can be the log's first: a recorder that joins a
+    /// running loop (restarted) subscribes while each topic's blocks are part way through,
+    /// each at a boundary of its own (the controller's telemetry, a command block that late
+    /// answers filled early), so its first rows lack the topics whose first block it got
+    /// begins later. The log starts at the first tick it has whole: a sensor sample and every
+    /// topic it has had. (A row is emitted when it is complete or too old to wait for, so by
+    /// then the topics that exist have come.)
+    fn starts_log(&self, has: u8) -> bool {
+        has & SensorSample::BIT != 0 && self.seen & !has == 0
     }
 
     /// Emits, in order, every row that is complete or has waited `JOIN_WINDOW` ticks; with
-    /// `all`, every row there is.
+    /// `all`, every row there is, and writes the last batch.
     ///
     /// A complete row also waits for the next tick's sensor sample: the station sends the
     /// status of tick n (a trip, say) before the block that holds sensor n + 1, and status is
     /// drained after sensor in a pass, so once sensor n + 1 is seen it is not in flight.
-    fn drain(&mut self, emit: &mut dyn FnMut(&Row), all: bool) {
+    fn drain(&mut self, out: &mut dyn Out, all: bool) {
         while let Some(next) = self.next {
             if next > self.newest {
-                return;
+                break;
             }
             let stale = self.newest_sensor >= next + JOIN_WINDOW;
-            let i = (next % RING as u64) as usize;
             let ready = all
                 || stale
                 || (self.newest_sensor > next
-                    && self.ring[i].as_ref().is_some_and(|row| self.complete(row)));
+                    && self.complete(self.lanes.has(Self::slot_of(next))));
             if !ready {
-                return;
+                break;
             }
-            self.emit_next(emit);
+            self.emit_next(out);
+        }
+        if all {
+            self.write(out);
         }
     }
 }
 
-/// Where rows go: the batch, the files, and the running statistics.
+/// Where rows go: the files, and the running statistics.
 struct Sink {
-    batch: Batch,
     writer: log::RotatingWriter,
     report: RecorderReport,
     /// Σe² over the report's `closed_rows`.
@@ -235,8 +261,8 @@ struct Sink {
     failure: Option<RecorderError>,
 }
 
-impl Sink {
-    fn emit(&mut self, row: &Row) {
+impl Out for Sink {
+    fn row(&mut self, row: &RowView) {
         let r = &mut self.report;
         if self.failure.is_some() {
             r.rows_not_written += 1;
@@ -259,33 +285,28 @@ impl Sink {
         let closed = row
             .sensor
             .is_some_and(|s| s.flags & sensor_flags::SAFE == 0);
-        if let Some(t) = row.telemetry.as_ref().filter(|_| closed) {
+        if let Some(t) = row.telemetry.filter(|_| closed) {
             r.peak_error_m = r.peak_error_m.max(t.e.abs());
             self.sum_e2 += t.e * t.e;
             r.closed_rows += 1;
         }
-        if let Some(c) = row.command.as_ref().filter(|_| closed) {
+        if let Some(c) = row.command.filter(|_| closed) {
             r.peak_current_a = r.peak_current_a.max(c.i_v.abs());
-        }
-        self.batch.push(row);
-        if self.batch.is_full() {
-            self.flush();
         }
     }
 
-    fn flush(&mut self) {
-        if self.failure.is_some() || self.batch.is_empty() {
+    fn batch(&mut self, lanes: &Lanes, slots: Range<usize>, keep: &[bool]) {
+        if self.failure.is_some() {
             return;
         }
-        let rows = self.batch.len() as u64;
-        let result = self
-            .batch
-            .take()
+        let result = lanes
+            .take(slots, keep)
             .map_err(|e| RecorderError::Arrow(e.to_string()))
             .and_then(|rb| self.writer.write(&rb).map_err(RecorderError::from));
         if let Err(e) = result {
             tracing::error!("recorder: {e}; no further rows are written");
             // The rows of the batch that failed are not in the log.
+            let rows = keep.iter().filter(|k| **k).count() as u64;
             self.report.rows_not_written += rows;
             self.report.rows -= rows;
             self.report.partial_file = self
@@ -342,7 +363,6 @@ pub fn run(
             .unwrap_or_default(),
     )?;
     let mut sink = Sink {
-        batch: Batch::new(opts.batch_rows),
         writer: log::RotatingWriter::new(
             &opts.out,
             table::schema(),
@@ -353,32 +373,19 @@ pub fn run(
         sum_e2: 0.0,
         failure: None,
     };
-    let mut joiner = Joiner::new();
+    let mut joiner = Joiner::new(opts.batch_rows);
     on_ready();
 
     loop {
         // After a shutdown request, one more pass takes what is still queued.
         let finishing = shutdown.requested();
-        let mut emit = |row: &Row| sink.emit(row);
-        let mut got = drain_blocks(&ports.sensor, &mut joiner, &mut emit, |r, s| {
-            r.sensor = Some(s)
-        })?;
-        got += drain_blocks(&ports.command, &mut joiner, &mut emit, |r, s| {
-            r.command = Some(s)
-        })?;
-        got += drain_blocks(&ports.telemetry, &mut joiner, &mut emit, |r, s| {
-            r.telemetry = Some(s)
-        })?;
-        got += drain_blocks(&ports.truth, &mut joiner, &mut emit, |r, s| {
-            r.truth = Some(s)
-        })?;
-        got += drain_topic(&ports.status, &mut joiner, &mut emit, |r, s| {
-            r.status = Some(s)
-        })?;
-        got += drain_topic(&ports.tuning, &mut joiner, &mut emit, |r, s| {
-            r.tuning = Some(s)
-        })?;
-        joiner.drain(&mut emit, finishing);
+        let mut got = drain_blocks(&ports.sensor, &mut joiner, &mut sink)?;
+        got += drain_blocks(&ports.command, &mut joiner, &mut sink)?;
+        got += drain_blocks(&ports.telemetry, &mut joiner, &mut sink)?;
+        got += drain_blocks(&ports.truth, &mut joiner, &mut sink)?;
+        got += drain_topic(&ports.status, &mut joiner, &mut sink)?;
+        got += drain_topic(&ports.tuning, &mut joiner, &mut sink)?;
+        joiner.drain(&mut sink, finishing);
         if finishing {
             break;
         }
@@ -391,7 +398,6 @@ pub fn run(
             std::thread::sleep(Duration::from_millis(2));
         }
     }
-    sink.flush();
     let Sink {
         writer,
         mut report,
@@ -420,29 +426,27 @@ pub fn run(
     Ok(report)
 }
 
-/// Moves every queued sample of one topic into its row; returns how many there were.
-fn drain_topic<M: Message>(
+/// Moves every queued sample of one topic into its slot; returns how many there were.
+fn drain_topic<M: Logged>(
     sub: &Subscriber<M>,
     joiner: &mut Joiner,
-    emit: &mut dyn FnMut(&Row),
-    set: impl Fn(&mut Row, M),
+    out: &mut dyn Out,
 ) -> Result<usize, BusError> {
     let mut n = 0;
     while let Some(s) = sub.try_recv()? {
         n += 1;
-        joiner.put(s, emit, &set);
+        joiner.put(s, out);
     }
     Ok(n)
 }
 
 /// [`drain_topic`] for a topic that comes in blocks; returns how many rows there were.
-fn drain_blocks<M: Message>(
+fn drain_blocks<M: Logged>(
     sub: &Subscriber<Block<M>>,
     joiner: &mut Joiner,
-    emit: &mut dyn FnMut(&Row),
-    set: impl Fn(&mut Row, M),
+    out: &mut dyn Out,
 ) -> Result<usize, BusError> {
-    sub.drain_rows(|s| joiner.take_row(*s, emit, &set))
+    sub.drain_rows(|s| joiner.take_row(*s, out))
 }
 
 /// `run.toml` beside the logs: the resolved rig file, versions, layouts and start time.
@@ -517,9 +521,28 @@ pub fn sidecar_rig(dir: &Path) -> Result<RigFile, String> {
 mod tests {
     use super::*;
 
-    fn put(j: &mut Joiner, rows: &mut Vec<Row>, seq: u64, set: impl Fn(&mut Row)) {
-        let mut emit = |r: &Row| rows.push(*r);
-        set(j.slot(seq, &mut emit).unwrap());
+    /// The rows a joiner hands on (seq and topics), and the batches' row counts.
+    #[derive(Default)]
+    struct Rows {
+        rows: Vec<(u64, u8)>,
+        batches: Vec<usize>,
+    }
+
+    impl Out for Rows {
+        fn row(&mut self, row: &RowView) {
+            self.rows.push((row.seq, row.has));
+        }
+        fn batch(&mut self, lanes: &Lanes, slots: Range<usize>, keep: &[bool]) {
+            self.batches
+                .push(lanes.take(slots, keep).unwrap().num_rows());
+        }
+    }
+
+    fn sensor(seq: u64) -> SensorSample {
+        SensorSample {
+            seq,
+            ..Default::default()
+        }
     }
 
     /// The run's error and current count the rows in which the station closed the loop: in
@@ -528,7 +551,6 @@ mod tests {
     fn the_error_and_current_leave_out_the_safe_state() {
         let dir = std::env::temp_dir().join(format!("eha-sink-{}", std::process::id()));
         let mut sink = Sink {
-            batch: Batch::new(16),
             writer: log::RotatingWriter::new(&dir, table::schema(), 1 << 20, 1 << 20).unwrap(),
             report: RecorderReport::default(),
             sum_e2: 0.0,
@@ -540,24 +562,25 @@ mod tests {
             (2, 0, -3e-5, -0.012),
         ];
         for (seq, flags, e, i_v) in rows {
-            sink.emit(&Row {
+            sink.row(&RowView {
                 seq,
-                sensor: Some(SensorSample {
+                has: WHOLE,
+                sensor: Some(&SensorSample {
                     seq,
                     flags,
                     ..Default::default()
                 }),
-                command: Some(CommandSample {
+                command: Some(&CommandSample {
                     seq,
                     i_v,
                     ..Default::default()
                 }),
-                telemetry: Some(TelemetrySample {
+                telemetry: Some(&TelemetrySample {
                     seq,
                     e,
                     ..Default::default()
                 }),
-                ..Default::default()
+                truth: None,
             });
         }
         let _ = std::fs::remove_dir_all(&dir);
@@ -572,13 +595,8 @@ mod tests {
     /// that leaves its row in the log, without it.
     #[test]
     fn a_joining_recorder_starts_at_its_first_whole_tick() {
-        let mut j = Joiner::new();
-        let mut rows = Vec::new();
-        let mut emit = |r: &Row| rows.push(*r);
-        let sensor = |seq| SensorSample {
-            seq,
-            ..Default::default()
-        };
+        let mut j = Joiner::new(8);
+        let mut out = Rows::default();
         let command = |seq| CommandSample {
             seq,
             ..Default::default()
@@ -588,58 +606,69 @@ mod tests {
             ..Default::default()
         };
         for s in (10..40).map(sensor) {
-            j.take_row(s, &mut emit, &|r, s| r.sensor = Some(s));
+            j.take_row(s, &mut out);
         }
         // The first command block holds a late answer to tick 5; the controller skipped
         // tick 12, whose sample came while it was held up.
         let commands = [5, 10, 11].into_iter().chain(13..40);
         for c in commands.map(command) {
-            j.take_row(c, &mut emit, &|r, c| r.command = Some(c));
+            j.take_row(c, &mut out);
         }
         // The first telemetry block starts at 11; tick 30's was lost.
         let tel = (11..40).filter(|s| *s != 12 && *s != 30).map(telemetry);
         for t in tel {
-            j.take_row(t, &mut emit, &|r, t| r.telemetry = Some(t));
+            j.take_row(t, &mut out);
         }
-        j.drain(&mut emit, true);
-        let seqs: Vec<u64> = rows.iter().map(|r| r.seq).collect();
+        j.drain(&mut out, true);
+        let seqs: Vec<u64> = out.rows.iter().map(|r| r.0).collect();
         assert_eq!(seqs, (11..40).collect::<Vec<_>>());
         // After the start, a row that lacks a topic is still a row of the log.
-        assert!(rows[1].command.is_none() && rows[2].command.is_some());
-        assert!(rows[19].telemetry.is_none() && rows[20].telemetry.is_some());
+        let has = |i: usize, m: u8| out.rows[i].1 & m != 0;
+        assert!(!has(1, CommandSample::BIT) && has(2, CommandSample::BIT));
+        assert!(!has(19, TelemetrySample::BIT) && has(20, TelemetrySample::BIT));
+        // Batches of 8 ticks from the first (10) hold every row once, tick 10 (before the
+        // start) left out.
+        assert_eq!(out.batches, [7, 8, 8, 6]);
     }
 
     /// The trip status of tick n comes after command and telemetry n: the row waits for it.
     #[test]
     fn a_status_after_a_complete_row_still_joins_it() {
-        let mut j = Joiner::new();
-        let mut rows = Vec::new();
-        put(&mut j, &mut rows, 0, |r| {
-            r.sensor = Some(SensorSample::default())
-        });
-        j.newest_sensor = 0;
-        put(&mut j, &mut rows, 0, |r| {
-            r.command = Some(CommandSample::default())
-        });
-        put(&mut j, &mut rows, 0, |r| {
-            r.telemetry = Some(TelemetrySample::default())
-        });
-        j.drain(&mut |r| rows.push(*r), false);
-        assert!(rows.is_empty(), "row 0 waits for sensor 1");
-        put(&mut j, &mut rows, 0, |r| {
-            r.status = Some(StatusSample::default())
-        });
-        put(&mut j, &mut rows, 1, |r| {
-            r.sensor = Some(SensorSample {
-                seq: 1,
-                ..Default::default()
-            })
-        });
-        j.newest_sensor = 1;
-        j.drain(&mut |r| rows.push(*r), false);
-        assert_eq!(rows.len(), 1);
-        assert!(rows[0].status.is_some());
-        j.drain(&mut |r| rows.push(*r), true);
-        assert_eq!(rows.len(), 2);
+        let mut j = Joiner::new(8);
+        let mut out = Rows::default();
+        j.put(sensor(0), &mut out);
+        j.put(CommandSample::default(), &mut out);
+        j.put(TelemetrySample::default(), &mut out);
+        j.drain(&mut out, false);
+        assert!(out.rows.is_empty(), "row 0 waits for sensor 1");
+        j.put(StatusSample::default(), &mut out);
+        j.put(sensor(1), &mut out);
+        j.drain(&mut out, false);
+        assert_eq!(out.rows.len(), 1);
+        assert!(out.rows[0].1 & StatusSample::BIT != 0);
+        j.drain(&mut out, true);
+        assert_eq!(out.rows.len(), 2);
+        assert_eq!(out.batches, [2]);
+    }
+
+    /// Ticks no sample came for are no rows; a sample far ahead writes the rows it pushes
+    /// out of the ring, and no batch crosses the ring's end.
+    #[test]
+    fn gaps_leave_no_rows_and_batches_stay_inside_the_ring() {
+        let mut j = Joiner::new(4096);
+        let mut out = Rows::default();
+        for seq in (0..5).chain(8..10) {
+            j.put(sensor(seq), &mut out);
+        }
+        let far = RING as u64 + 3;
+        j.put(sensor(far), &mut out);
+        // Its slot is tick 3's: ticks 0-3 are written to make room.
+        assert_eq!(out.rows.len(), 4);
+        assert_eq!(out.batches, [4]);
+        j.drain(&mut out, true);
+        let seqs: Vec<u64> = out.rows.iter().map(|r| r.0).collect();
+        assert_eq!(seqs, [0, 1, 2, 3, 4, 8, 9, far]);
+        // The batch from tick 4 ends at the ring's end; `far` is in the next.
+        assert_eq!(out.batches, [4, 3, 1]);
     }
 }

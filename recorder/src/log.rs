@@ -386,9 +386,9 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("eha-log-orphan-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let schema = crate::table::schema();
-        let mut batch = crate::table::Batch::new(64);
-        batch.push(&crate::table::Row::default());
-        let rb = batch.take().unwrap();
+        let mut lanes = crate::table::Lanes::new(64);
+        lanes.put(0, eha_rig::SensorSample::default());
+        let rb = lanes.take(0..1, &[true]).unwrap();
         let mut first = RotatingWriter::new(&dir, schema.clone(), 1 << 30, 1 << 30).unwrap();
         first.write(&rb).unwrap();
         drop(first); // killed: no footer
@@ -411,18 +411,16 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("eha-log-extent-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let rows = |seqs: std::ops::Range<u64>| {
-            let mut batch = crate::table::Batch::new(64);
-            for seq in seqs {
-                batch.push(&crate::table::Row {
+            let mut lanes = crate::table::Lanes::new(128);
+            let n = seqs.end - seqs.start;
+            for (i, seq) in seqs.enumerate() {
+                let sensor = eha_rig::SensorSample {
                     seq,
-                    sensor: Some(eha_rig::SensorSample {
-                        seq,
-                        ..Default::default()
-                    }),
                     ..Default::default()
-                });
+                };
+                lanes.put(i, sensor);
             }
-            batch.take().unwrap()
+            lanes.take(0..n as usize, &vec![true; n as usize]).unwrap()
         };
         // A file closes at 64 rows.
         let mut writer = RotatingWriter::new(&dir, crate::table::schema(), 1 << 30, 64).unwrap();
