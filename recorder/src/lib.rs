@@ -27,7 +27,9 @@ use table::{Lanes, Logged, RowView};
 /// Rows are written in `seq` order; a row waits at most this many ticks behind the newest
 /// sensor sample for its other topics before it is written as it is.
 const JOIN_WINDOW: u64 = 8192;
+/// The join's slots: the rows waiting to join and a batch being gathered.
 const RING: usize = 16_384;
+const _: () = assert!(RING >= 2 * eha_rig::config::MAX_BATCH_ROWS && RING as u64 > JOIN_WINDOW);
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
@@ -127,7 +129,7 @@ impl Joiner {
             next: None,
             first: 0,
             keep: Vec::with_capacity(batch_rows),
-            batch_rows: batch_rows.clamp(1, RING / 2),
+            batch_rows: batch_rows.max(1),
             newest: 0,
             newest_sensor: 0,
             seen: 0,

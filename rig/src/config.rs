@@ -963,6 +963,9 @@ impl StationConfig {
     }
 }
 
+/// The largest `recorder.batch_rows`: the recorder writes a batch from its join ring.
+pub const MAX_BATCH_ROWS: usize = 8192;
+
 /// The rig file's `[recorder]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -975,7 +978,8 @@ pub struct RecorderConfig {
     pub max_file_seconds: f64,
     /// Rows per Parquet row group (and per write). 2048 rows of samples and their columns
     /// stay in a core's L2 cache from the join to the write: 8192 cost the recorder ~10 %
-    /// more CPU in a lockstep rig, 1024 more again (BENCHMARKS.md, 2026-12-18).
+    /// more CPU in a lockstep rig, 1024 more again (BENCHMARKS.md, 2026-12-18). At most
+    /// [`MAX_BATCH_ROWS`]: a batch is written from the recorder's join window.
     pub batch_rows: usize,
     /// When the log cannot be written (the disk is full): `stop` the rig (the station goes
     /// safe first), or `continue` the run without a log. Either way the fault is reported and
@@ -1018,11 +1022,11 @@ impl RecorderConfig {
                 allowed: ">= 65536 bytes".into(),
             });
         }
-        if !(64..=1 << 20).contains(&self.batch_rows) {
+        if !(64..=MAX_BATCH_ROWS).contains(&self.batch_rows) {
             return Err(ParamError {
                 key: "recorder.batch_rows".into(),
                 value: self.batch_rows as f64,
-                allowed: "in [64, 1048576]".into(),
+                allowed: format!("in [64, {MAX_BATCH_ROWS}]"),
             });
         }
         Ok(())
