@@ -334,6 +334,11 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     }
     positive("--seconds", args.seconds, " s")?;
     let rig = crate::stages::load_rig_file(&args.rig, &[])?;
+    let rig_name = if args.rig == Path::new(crate::cli::DEFAULT_RIG) {
+        "the default rig".to_string()
+    } else {
+        format!("rig {}", args.rig.display())
+    };
     let run = || -> anyhow::Result<Report> {
         let tmp = Scratch::new("loop")?;
         let ts = format!("rig.ts={}", 1.0 / args.rate);
@@ -363,7 +368,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
         eprintln!("Unix-socket round trip: {secs} s at {} Hz ...", args.rate);
         let (uds, uds_phase_moves) = uds_round_trip(&args.rig, args.rate, args.seconds)?;
         eprintln!(
-            "lockstep real-time factor: 20 s of the default rig, with and without recorder and viewer, and in one process ..."
+            "lockstep real-time factor: 20 s of {rig_name}, with and without recorder and viewer, and in one process ..."
         );
         let factor = |v: &serde_json::Value| {
             let ticks = v["ticks"].as_f64().unwrap_or(0.0);
@@ -477,7 +482,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     }
     let runs = &report.lockstep_runs;
     println!(
-        "lockstep default rig, median of {LOCKSTEP_ROUNDS} runs each: {:.0}x real time ({}); without the recorder {:.0}x ({}); without recorder and viewer {:.0}x ({}); in one process, no bus, {:.0}x",
+        "lockstep, {rig_name}, median of {LOCKSTEP_ROUNDS} runs each: {:.0}x real time ({}); without the recorder {:.0}x ({}); without recorder and viewer {:.0}x ({}); in one process, no bus, {:.0}x",
         report.lockstep_realtime_factor,
         range(&runs.default),
         report.lockstep_realtime_factor_without_recorder,
@@ -488,7 +493,7 @@ pub fn bench_loop(args: &BenchLoopArgs) -> Result<(), Failure> {
     );
     let us = |v: Option<f64>| v.map_or("not run".into(), |v| format!("{v:.2} µs"));
     println!(
-        "  the readers' CPU per tick in the default rig, start-up included: recorder {}, viewer {} (with two cores and two polling loop processes, the loop waits about that long on top of its own tick)",
+        "  the readers' CPU per tick in {rig_name}, start-up included: recorder {}, viewer {} (with two cores and two polling loop processes, the loop waits about that long on top of its own tick)",
         us(report.lockstep_recorder_cpu_us_per_tick),
         us(report.lockstep_viewer_cpu_us_per_tick)
     );
