@@ -62,7 +62,8 @@ struct Series {
     entity: &'static str,
     reduce: Reduce,
     ticks: u64,
-    bin: Option<u64>,
+    /// The ticks of the open bin, if one is open.
+    bin: Option<std::ops::Range<u64>>,
     lo: (u64, f64),
     hi: (u64, f64),
     last: (u64, f64),
@@ -89,18 +90,28 @@ impl Series {
         if !value.is_finite() {
             return;
         }
-        let bin = seq / self.ticks;
-        if self.bin.is_some_and(|b| b != bin) {
+        // A division only when a bin changes: this runs for every series on every tick.
+        if !self.bin.as_ref().is_some_and(|b| b.contains(&seq)) {
             self.close_bin(ts);
+            let start = seq - seq % self.ticks;
+            self.bin = Some(start..start + self.ticks);
         }
-        self.bin = Some(bin);
-        if value < self.lo.1 {
-            self.lo = (seq, value);
+        match self.reduce {
+            Reduce::Last => self.last = (seq, value),
+            Reduce::Max => {
+                if value > self.hi.1 {
+                    self.hi = (seq, value);
+                }
+            }
+            Reduce::Extremes => {
+                if value < self.lo.1 {
+                    self.lo = (seq, value);
+                }
+                if value > self.hi.1 {
+                    self.hi = (seq, value);
+                }
+            }
         }
-        if value > self.hi.1 {
-            self.hi = (seq, value);
-        }
-        self.last = (seq, value);
     }
 
     fn close_bin(&mut self, ts: f64) {
