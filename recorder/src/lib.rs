@@ -190,8 +190,10 @@ impl Joiner {
         }
         self.keep.push(row);
         self.next = Some(next + 1);
-        // A batch never wraps around the ring: its slots are one range.
-        if self.keep.len() >= self.batch_rows || Self::slot_of(next + 1) == 0 {
+        // A batch ends at a slot that is a multiple of `batch_rows` (so a restarted
+        // recorder's row groups are whole after its first) and at the ring's end (so its
+        // slots are one range).
+        if Self::slot_of(next + 1).is_multiple_of(self.batch_rows) {
             self.write(out);
         }
     }
@@ -628,9 +630,9 @@ mod tests {
         let has = |i: usize, m: u8| out.rows[i].1 & m != 0;
         assert!(!has(1, CommandSample::BIT) && has(2, CommandSample::BIT));
         assert!(!has(19, TelemetrySample::BIT) && has(20, TelemetrySample::BIT));
-        // Batches of 8 ticks from the first (10) hold every row once, tick 10 (before the
+        // Batches end at multiples of 8 ticks and hold every row once, tick 10 (before the
         // start) left out.
-        assert_eq!(out.batches, [7, 8, 8, 6]);
+        assert_eq!(out.batches, [5, 8, 8, 8]);
     }
 
     /// The trip status of tick n comes after command and telemetry n: the row waits for it.
