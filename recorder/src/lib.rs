@@ -398,8 +398,11 @@ pub fn run(
         {
             return Err(e);
         }
+        // At 5 kHz a topic's block comes every 12.8 ms: waking every 2 ms to find nothing cost
+        // 4 µs of CPU a row in real time (a third of it now); the queues hold 3.3 s, and
+        // ~50 ms in the fastest lockstep run.
         if got == 0 {
-            std::thread::sleep(Duration::from_millis(2));
+            std::thread::sleep(Duration::from_millis(10));
         }
     }
     let Sink {
