@@ -79,9 +79,9 @@ fn iox(what: impl Into<String>, e: impl std::fmt::Debug) -> BusError {
 pub fn iox_config() -> Result<Config, BusError> {
     let mut config = Config::global_config().clone();
     // A subscriber scans every slot of its connection table on each receive, the slots kept
-    // for expired publishers included: iceoryx2's default of 128 of them was more than half of
-    // the recorder's CPU in lockstep. A rig's topics have at most two publishers, so a
-    // restarted stage's leftover samples fit in a few.
+    // for expired publishers included: with iceoryx2's default of 128, an empty poll (the
+    // loop's waits are made of them) walked 130 slots. A rig's topics have at most two
+    // publishers, so a restarted stage's leftover samples fit in a few.
     config
         .defaults
         .publish_subscribe

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use eha_rig::bus::{Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::{Block, Payload, StationState, fault};
+use eha_rig::msg::{Block, Message, Payload, StationState, fault};
 use eha_rig::shutdown::Shutdown;
 use eha_rig::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
@@ -154,59 +154,167 @@ impl Series {
     }
 }
 
-/// The series, their entity paths and legends. Values are SI (m, m/s, A, Pa, N, s).
-const SERIES: &[(&str, &str, Reduce)] = &[
-    ("tracking/x", "x, LVDT (m)", Reduce::Last),
-    ("tracking/x_d", "x_d, reference (m)", Reduce::Last),
-    (
-        "tracking/e",
-        "e = x − x_d (m), bin min/max",
-        Reduce::Extremes,
-    ),
-    (
-        "actuator/i_v",
-        "i_v, valve current (A), bin min/max",
-        Reduce::Extremes,
-    ),
-    ("actuator/saturated", "current saturated (1)", Reduce::Max),
-    ("actuator/p_b", "p_b, bottom chamber (Pa)", Reduce::Last),
-    ("actuator/p_t", "p_t, top chamber (Pa)", Reduce::Last),
-    ("actuator/p_l", "p_L = p_b − p_t (Pa)", Reduce::Last),
-    (
-        "friction/f_hat",
-        "F̂_f, controller estimate (N)",
-        Reduce::Last,
-    ),
-    (
-        "friction/f_friction",
-        "F_f, emulator truth (N)",
-        Reduce::Last,
-    ),
-    (
-        "friction/v_hat",
-        "v̂, estimated velocity (m/s)",
-        Reduce::Last,
-    ),
-    ("friction/v", "v, emulator truth (m/s)", Reduce::Last),
-    (
-        "timing/compute_s",
-        "controller compute time (s), bin max",
-        Reduce::Max,
-    ),
-    ("timing/rtt_p50_s", "loop round trip p50 (s)", Reduce::Last),
-    ("timing/rtt_p99_s", "loop round trip p99 (s)", Reduce::Last),
-    ("timing/rtt_max_s", "loop round trip max (s)", Reduce::Last),
-    (
-        "timing/deadline_misses",
-        "deadline misses (count)",
-        Reduce::Last,
-    ),
-    (
-        "timing/viewer_dropped",
-        "samples the viewer missed (count)",
-        Reduce::Last,
-    ),
-];
+/// A series' value in a sample of topic `M` (SI: m, m/s, A, Pa, N, s).
+type Value<M> = fn(&M) -> f64;
+
+/// Where a series' values come from.
+#[derive(Clone, Copy)]
+enum Source {
+    Sensor(Value<SensorSample>),
+    Telemetry(Value<TelemetrySample>),
+    Truth(Value<TruthSample>),
+    Status(Value<StatusSample>),
+    /// The samples this viewer missed so far, at each status.
+    Dropped,
+}
+
+/// The displayed series: entity path, legend, how a bin is reduced, and where the values come
+/// from.
+const SERIES: &[(&str, &str, Reduce, Source)] = {
+    use Reduce::{Extremes, Last, Max};
+    use Source::{Dropped, Sensor, Status, Telemetry, Truth};
+    &[
+        ("tracking/x", "x, LVDT (m)", Last, Sensor(|s| s.x)),
+        (
+            "tracking/x_d",
+            "x_d, reference (m)",
+            Last,
+            Telemetry(|t| t.x_d),
+        ),
+        (
+            "tracking/e",
+            "e = x − x_d (m), bin min/max",
+            Extremes,
+            Telemetry(|t| t.e),
+        ),
+        (
+            "actuator/i_v",
+            "i_v, valve current (A), bin min/max",
+            Extremes,
+            Telemetry(|t| t.i_v),
+        ),
+        (
+            "actuator/saturated",
+            "current saturated (1)",
+            Max,
+            Telemetry(|t| t.saturated as f64),
+        ),
+        (
+            "actuator/p_b",
+            "p_b, bottom chamber (Pa)",
+            Last,
+            Sensor(|s| s.p_b),
+        ),
+        (
+            "actuator/p_t",
+            "p_t, top chamber (Pa)",
+            Last,
+            Sensor(|s| s.p_t),
+        ),
+        (
+            "actuator/p_l",
+            "p_L = p_b − p_t (Pa)",
+            Last,
+            Sensor(|s| s.p_b - s.p_t),
+        ),
+        (
+            "friction/f_hat",
+            "F̂_f, controller estimate (N)",
+            Last,
+            Telemetry(|t| t.f_hat),
+        ),
+        (
+            "friction/f_friction",
+            "F_f, emulator truth (N)",
+            Last,
+            Truth(|t| t.f_friction),
+        ),
+        (
+            "friction/v_hat",
+            "v̂, estimated velocity (m/s)",
+            Last,
+            Telemetry(|t| t.v_hat),
+        ),
+        (
+            "friction/v",
+            "v, emulator truth (m/s)",
+            Last,
+            Truth(|t| t.v),
+        ),
+        (
+            "timing/compute_s",
+            "controller compute time (s), bin max",
+            Max,
+            Telemetry(|t| t.compute_ns as f64 * 1e-9),
+        ),
+        (
+            "timing/rtt_p50_s",
+            "loop round trip p50 (s)",
+            Last,
+            Status(|s| s.rtt_p50_ns as f64 * 1e-9),
+        ),
+        (
+            "timing/rtt_p99_s",
+            "loop round trip p99 (s)",
+            Last,
+            Status(|s| s.rtt_p99_ns as f64 * 1e-9),
+        ),
+        (
+            "timing/rtt_max_s",
+            "loop round trip max (s)",
+            Last,
+            Status(|s| s.rtt_max_ns as f64 * 1e-9),
+        ),
+        (
+            "timing/deadline_misses",
+            "deadline misses (count)",
+            Last,
+            Status(|s| s.deadline_misses as f64),
+        ),
+        (
+            "timing/viewer_dropped",
+            "samples the viewer missed (count)",
+            Last,
+            Dropped,
+        ),
+    ]
+};
+
+/// The series of one topic: their indices in [`SERIES`] and their values.
+struct Fields<M>(Vec<(usize, Value<M>)>);
+
+impl<M> Fields<M> {
+    fn of(pick: impl Fn(Source) -> Option<Value<M>>) -> Self {
+        Self(
+            SERIES
+                .iter()
+                .enumerate()
+                .filter_map(|(i, s)| pick(s.3).map(|f| (i, f)))
+                .collect(),
+        )
+    }
+
+    fn push(&self, series: &mut [Series], seq: u64, m: &M, ts: f64) {
+        for (i, f) in &self.0 {
+            series[*i].push(seq, f(m), ts);
+        }
+    }
+}
+
+/// Takes every row of a topic's queued blocks into its series; returns how many there were.
+fn take_rows<M: Message>(
+    sub: &Subscriber<Block<M>>,
+    fields: &Fields<M>,
+    gaps: &mut Gaps,
+    series: &mut [Series],
+    ts: f64,
+) -> Result<u64, BusError> {
+    let n = sub.drain_rows(|m| {
+        gaps.see(m.seq());
+        fields.push(series, m.seq(), m, ts);
+    })?;
+    Ok(n as u64)
+}
 
 /// The entity paths this stage logs (for tests and tools).
 pub fn entity_paths() -> Vec<&'static str> {
@@ -294,10 +402,10 @@ pub fn run(
     let ticks = ((1.0 / (opts.rate_hz * opts.ts)).round() as u64).max(1);
     let mut series: Vec<Series> = SERIES
         .iter()
-        .map(|(e, _, r)| Series::new(e, *r, ticks))
+        .map(|(entity, _, reduce, _)| Series::new(entity, *reduce, ticks))
         .collect();
-    for (entity, name, _) in SERIES {
-        name_series(&rec, entity, name)?;
+    for (entity, legend, _, _) in SERIES {
+        name_series(&rec, entity, legend)?;
     }
     let mut report = ViewerReport {
         sink: format!("{:?}", opts.sink),
@@ -308,73 +416,38 @@ pub fn run(
     let mut last_flush = Instant::now();
     let ts = opts.ts;
     on_ready();
-    let idx = |entity: &str| SERIES.iter().position(|s| s.0 == entity).unwrap_or(0);
-    let (i_x, i_xd, i_e, i_iv, i_sat) = (
-        idx("tracking/x"),
-        idx("tracking/x_d"),
-        idx("tracking/e"),
-        idx("actuator/i_v"),
-        idx("actuator/saturated"),
-    );
-    let (i_pb, i_pt, i_pl, i_fhat, i_f, i_vhat, i_v) = (
-        idx("actuator/p_b"),
-        idx("actuator/p_t"),
-        idx("actuator/p_l"),
-        idx("friction/f_hat"),
-        idx("friction/f_friction"),
-        idx("friction/v_hat"),
-        idx("friction/v"),
-    );
-    let (i_comp, i_p50, i_p99, i_max, i_miss, i_drop) = (
-        idx("timing/compute_s"),
-        idx("timing/rtt_p50_s"),
-        idx("timing/rtt_p99_s"),
-        idx("timing/rtt_max_s"),
-        idx("timing/deadline_misses"),
-        idx("timing/viewer_dropped"),
-    );
+    let sensor = Fields::of(|s| match s {
+        Source::Sensor(f) => Some(f),
+        _ => None,
+    });
+    let telemetry = Fields::of(|s| match s {
+        Source::Telemetry(f) => Some(f),
+        _ => None,
+    });
+    let truth = Fields::of(|s| match s {
+        Source::Truth(f) => Some(f),
+        _ => None,
+    });
+    let status = Fields::of(|s| match s {
+        Source::Status(f) => Some(f),
+        _ => None,
+    });
+    let dropped_series = SERIES.iter().position(|s| matches!(s.3, Source::Dropped));
     loop {
         let finishing = shutdown.requested();
         let mut got = 0u64;
-        got += ports
-            .sensor
-            .drain_rows(|s| {
-                gaps[0].see(s.seq);
-                series[i_x].push(s.seq, s.x, ts);
-                series[i_pb].push(s.seq, s.p_b, ts);
-                series[i_pt].push(s.seq, s.p_t, ts);
-                series[i_pl].push(s.seq, s.p_b - s.p_t, ts);
-            })
-            .map_err(bus_err)? as u64;
-        got += ports
-            .telemetry
-            .drain_rows(|t| {
-                gaps[1].see(t.seq);
-                series[i_xd].push(t.seq, t.x_d, ts);
-                series[i_e].push(t.seq, t.e, ts);
-                series[i_iv].push(t.seq, t.i_v, ts);
-                series[i_sat].push(t.seq, t.saturated as f64, ts);
-                series[i_fhat].push(t.seq, t.f_hat, ts);
-                series[i_vhat].push(t.seq, t.v_hat, ts);
-                series[i_comp].push(t.seq, t.compute_ns as f64 * 1e-9, ts);
-            })
-            .map_err(bus_err)? as u64;
-        got += ports
-            .truth
-            .drain_rows(|t| {
-                gaps[2].see(t.seq);
-                series[i_f].push(t.seq, t.f_friction, ts);
-                series[i_v].push(t.seq, t.v, ts);
-            })
-            .map_err(bus_err)? as u64;
+        let [g_sensor, g_telemetry, g_truth] = &mut gaps;
+        got += take_rows(&ports.sensor, &sensor, g_sensor, &mut series, ts).map_err(bus_err)?;
+        got += take_rows(&ports.telemetry, &telemetry, g_telemetry, &mut series, ts)
+            .map_err(bus_err)?;
+        got += take_rows(&ports.truth, &truth, g_truth, &mut series, ts).map_err(bus_err)?;
         while let Some(s) = ports.status.try_recv().map_err(bus_err)? {
             got += 1;
-            series[i_p50].push(s.seq, s.rtt_p50_ns as f64 * 1e-9, ts);
-            series[i_p99].push(s.seq, s.rtt_p99_ns as f64 * 1e-9, ts);
-            series[i_max].push(s.seq, s.rtt_max_ns as f64 * 1e-9, ts);
-            series[i_miss].push(s.seq, s.deadline_misses as f64, ts);
-            let dropped: u64 = gaps.iter().map(|g| g.missed).sum();
-            series[i_drop].push(s.seq, dropped as f64, ts);
+            status.push(&mut series, s.seq, &s, ts);
+            if let Some(i) = dropped_series {
+                let dropped: u64 = gaps.iter().map(|g| g.missed).sum();
+                series[i].push(s.seq, dropped as f64, ts);
+            }
             if last_state != Some((s.state, s.fault)) {
                 last_state = Some((s.state, s.fault));
                 log_state(&rec, &s, ts)?;
