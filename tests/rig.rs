@@ -67,6 +67,21 @@ fn lockstep_run_equals_the_in_process_loop() {
             );
         }
     }
+    // The sidecar: the resolved rig, the versions that wrote the log, every layout, the start.
+    let sidecar: toml::Table =
+        toml::from_str(&std::fs::read_to_string(dir.join("run.toml")).unwrap()).unwrap();
+    let run = sidecar["run"].as_table().unwrap();
+    for crate_name in ["eha", "iceoryx2", "parquet"] {
+        let version = run["versions"][crate_name].as_str().unwrap();
+        assert!(version.contains('.'), "{crate_name} version {version:?}");
+    }
+    let sensor_layout = run["layouts"]["sensor"].as_str().unwrap();
+    assert!(sensor_layout.contains("fingerprint"), "{sensor_layout}");
+    assert!(run["start_unix_s"].as_float().unwrap() > 1.7e9);
+    assert_eq!(
+        sidecar["rig"]["reference"]["amplitude"].as_float(),
+        Some(0.02)
+    );
     assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
 }
 

@@ -363,7 +363,9 @@ pub fn run(
     write_sidecar(
         &opts.out,
         &opts.rig_toml,
-        &bus.iceoryx2_version(SensorSample::TOPIC)
+        // Of a service this recorder has opened: it starts before the station creates the
+        // per-tick services.
+        &bus.iceoryx2_version(Block::<SensorSample>::TOPIC)
             .unwrap_or_default(),
     )?;
     let mut sink = Sink {
