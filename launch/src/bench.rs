@@ -137,32 +137,14 @@ fn exe() -> anyhow::Result<PathBuf> {
     std::env::current_exe().context("locating the eha binary")
 }
 
-/// A bench's scratch folder `eha-bench-KIND-PID` in the temp dir: removed when the bench
-/// returns, however it returns; those that interrupted benches left (their pid runs no more)
-/// go when the next bench starts.
+/// A bench's scratch folder `eha-bench-PID-KIND` in the temp dir: removed when the bench
+/// returns, however it returns; those that interrupted benches left go when the next bench
+/// starts.
 struct Scratch(PathBuf);
 
 impl Scratch {
     fn new(kind: &str) -> std::io::Result<Self> {
-        let tmp = std::env::temp_dir();
-        for entry in std::fs::read_dir(&tmp).into_iter().flatten().flatten() {
-            let name = entry.file_name();
-            let pid = name
-                .to_str()
-                .and_then(|n| n.strip_prefix("eha-bench-"))
-                .and_then(|n| n.rsplit('-').next())
-                .and_then(|p| p.parse::<u32>().ok());
-            if let Some(pid) = pid
-                && pid != std::process::id()
-                && !Path::new(&format!("/proc/{pid}")).exists()
-            {
-                let _ = std::fs::remove_dir_all(entry.path());
-            }
-        }
-        let dir = tmp.join(format!("eha-bench-{kind}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir)?;
-        Ok(Self(dir))
+        eha_rig::scratch::fresh("eha-bench-", kind).map(Self)
     }
 
     fn join(&self, name: &str) -> PathBuf {

@@ -5,7 +5,8 @@
 //! - [`bus`]: the iceoryx2 node, one builder per service, layout checks, dead-node cleanup;
 //! - [`station`]: the clock master's loop (pacing, deadline, watchdog, safe state, status);
 //! - [`reactor`]: the controller-side loop with its wait strategy;
-//! - [`clock`], [`stats`], [`shutdown`]: absolute sleeps, latency statistics, signals.
+//! - [`clock`], [`stats`], [`shutdown`]: absolute sleeps, latency statistics, signals;
+//! - [`scratch`]: temporary folders that outlive no process.
 
 pub mod bus;
 pub mod clock;
@@ -13,6 +14,7 @@ pub mod config;
 pub mod msg;
 pub mod reactor;
 pub mod rt;
+pub mod scratch;
 pub mod shutdown;
 pub mod station;
 pub mod stats;

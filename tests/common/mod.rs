@@ -39,10 +39,9 @@ pub struct World {
 
 impl World {
     pub fn new(name: &str) -> Self {
-        remove_dead_worlds();
-        let dir = std::env::temp_dir().join(format!("eha-test-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        // A failed test's folders (kept to look at) and those of worlds held in a static
+        // (never dropped) go once their process is gone.
+        let dir = eha_rig::scratch::fresh("eha-test-", name).unwrap();
         Self {
             name: name.to_string(),
             prefix: format!("ehat{}{}_", std::process::id(), name.replace('-', "")),
@@ -206,27 +205,6 @@ impl World {
                     }
                 }
             }
-        }
-    }
-}
-
-/// Removes the folders of earlier test runs whose process is gone: a failed test's (kept to
-/// look at until the next run) and those of worlds held in a static, which is never dropped.
-fn remove_dead_worlds() {
-    let Ok(d) = std::fs::read_dir(std::env::temp_dir()) else {
-        return;
-    };
-    for e in d.filter_map(|e| e.ok()) {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some(pid) = name
-            .strip_prefix("eha-test-")
-            .and_then(|rest| rest.split('-').next())
-            .and_then(|pid| pid.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        if !Path::new(&format!("/proc/{pid}")).exists() {
-            let _ = std::fs::remove_dir_all(e.path());
         }
     }
 }
