@@ -125,7 +125,7 @@ pub fn controller(args: &StageArgs) -> Result<(), Failure> {
         &bus,
         rig.rig.ts_ns(),
         rig.process("controller").wait,
-        &eha_rig::bus::Delivery::for_mode(args.lockstep, &shutdown),
+        args.lockstep,
         &shutdown,
         || announce_ready("controller"),
         &mut task,

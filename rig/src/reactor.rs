@@ -60,17 +60,19 @@ pub trait Task {
 
 /// Answers every sensor sample with `task.step` until shutdown; between two steps, answers
 /// `eha set` / `eha get` (a change takes effect at the next tick, and the new settings are
-/// published on `tuning` with that tick).
+/// published on `tuning` with that tick). In `lockstep` no sample is lost and none is waited
+/// for on the clock.
 pub fn run(
     bus: &Bus,
     ts_ns: u64,
     wait: WaitStrategy,
-    delivery: &Delivery,
+    lockstep: bool,
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
     task: &mut impl Task,
 ) -> Result<ReactorReport, BusError> {
     let _shield = crate::shutdown::shield().ok();
+    let delivery = &Delivery::for_mode(lockstep, shutdown);
     let sensor = bus.subscriber::<SensorSample>(4, true, Reader::Every)?;
     let command = bus.publisher::<CommandSample>(false, delivery)?;
     // The controller's inside view is for the log's readers only: it goes out in blocks.
@@ -87,7 +89,7 @@ pub fn run(
     let mut telem = TelemetrySample::default();
     let mut last_arrival: Option<u64> = None;
     // Consecutive samples that came faster than Ts/2: a sustained run of them is lockstep (a
-    // burst after a late tick is not).
+    // burst after a late tick is not), for a controller that was not told.
     let mut fast_streak = 0u32;
     let mut last_seq: Option<u64> = None;
     let started = now_ns();
@@ -145,8 +147,13 @@ pub fn run(
                 match last_arrival {
                     None if now - started < START_SPIN_NS => std::hint::spin_loop(),
                     // Samples come faster than Ts (lockstep): keep polling, and after a few µs
-                    // let another process on this core run between polls.
-                    Some(t) if fast_streak >= LOCKSTEP_STREAK && now < t + LATE_TICKS * ts_ns => {
+                    // let another process on this core run between polls. Told, from the first
+                    // sample: until a streak of fast ones, a controller sleeps on the clock for
+                    // most of Ts after each (the first ~2000 ticks of a lockstep run at 3-8×).
+                    Some(t)
+                        if (lockstep || fast_streak >= LOCKSTEP_STREAK)
+                            && now < t + LATE_TICKS * ts_ns =>
+                    {
                         crate::clock::poll_pause(now - t)
                     }
                     // Real time: sleep through most of the gap on the clock (a sample never
