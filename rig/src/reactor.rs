@@ -149,7 +149,8 @@ pub fn run(
                     // Samples come faster than Ts (lockstep): keep polling, and after a few µs
                     // let another process on this core run between polls. Told, from the first
                     // sample: until a streak of fast ones, a controller sleeps on the clock for
-                    // most of Ts after each (the first ~2000 ticks of a lockstep run at 3-8×).
+                    // most of Ts after each (the first 1000 ticks of a lockstep run took 15 ms
+                    // where 3 ms would do).
                     Some(t)
                         if (lockstep || fast_streak >= LOCKSTEP_STREAK)
                             && now < t + LATE_TICKS * ts_ns =>
