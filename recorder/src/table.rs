@@ -110,14 +110,6 @@ impl Lanes {
         }
     }
 
-    pub fn slots(&self) -> usize {
-        self.has.len()
-    }
-
-    pub fn schema(&self) -> SchemaRef {
-        self.schema.clone()
-    }
-
     pub fn put<M: Logged>(&mut self, slot: usize, sample: M) {
         M::lane_mut(self)[slot] = sample;
         self.has[slot] |= M::BIT;
