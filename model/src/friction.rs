@@ -104,15 +104,18 @@ impl StribeckSet {
         let ds = FRAC_2_PI * gamma / (1.0 + gv * gv);
         let a = v * s;
         let da = s + v * ds;
-        let r = a / self.c_s;
+        // The reciprocal does not wait for atan, so only a multiply is on the path from v to F̂
+        // (the plant evaluates this path 17 times a tick, one after the other).
+        let inv_c_s = 1.0 / self.c_s;
+        let r = a * inv_c_s;
         let (e, de) = if self.delta == 1.0 {
             let e = (-r).exp();
-            (e, -da / self.c_s * e)
+            (e, -da * inv_c_s * e)
         } else {
             let rd = r.powf(self.delta);
             let e = (-rd).exp();
             let drd = if r > 0.0 { self.delta * rd / r } else { 0.0 };
-            (e, -drd * da / self.c_s * e)
+            (e, -drd * da * inv_c_s * e)
         };
         let span = self.f_s - self.f_c;
         let level = self.f_c + span * e;
@@ -347,6 +350,7 @@ impl Friction {
     }
 
     /// Force and state rates at velocity v with bristle state z and lagged velocity v_l.
+    #[inline]
     pub fn evaluate(&self, v: f64, z: f64, v_l: f64) -> FrictionOutput {
         match self.law {
             FrictionLaw::None => FrictionOutput {

@@ -201,8 +201,9 @@ impl Rhs {
         let fr = self.friction.evaluate(v, y[Z], y[VL]);
         let f_load = self.load.force(x, v);
         let f_stop = self.end_stop.force(x, v, a.x_max);
-        // Eq (7) with the end-stop contact.
-        let acc = (a.a_p * p_l - f_load - fr.force - a.m_p * a.g + f_stop) / a.m_p;
+        // Eq (7) with the end-stop contact; a multiply by 1/m, which does not wait for the
+        // friction, instead of a division at the end of the path.
+        let acc = (a.a_p * p_l - f_load - fr.force - a.m_p * a.g + f_stop) * (1.0 / a.m_p);
         dy[X] = v;
         dy[V] = acc;
         dy[Z] = fr.z_dot;
