@@ -5,7 +5,7 @@
 //! `cargo bench -p eha-recorder --bench write`
 
 use eha_recorder::log::RotatingWriter;
-use eha_recorder::table::{Lanes, schema};
+use eha_recorder::table::{ColumnBuffers, Lanes, schema};
 use eha_rig::{RigFile, StatusSample};
 
 const TICKS: u64 = 300_000;
@@ -21,6 +21,7 @@ fn main() {
         let _ = std::fs::remove_dir_all(&dir);
         let mut writer = RotatingWriter::new(&dir, schema(), u64::MAX, u64::MAX).unwrap();
         let mut lanes = Lanes::new(batch_rows);
+        let mut columns = ColumnBuffers::default();
         let keep = vec![true; batch_rows];
         let (cpu0, wall0) = (eha_rig::clock::cpu_time_s(), std::time::Instant::now());
         for chunk in rows.chunks(batch_rows) {
@@ -43,7 +44,7 @@ fn main() {
             }
             let n = chunk.len();
             writer
-                .write(&lanes.take(0..n, &keep[..n]).unwrap())
+                .write_group(|g| lanes.write_group(0..n, &keep[..n], &mut columns, g))
                 .unwrap();
             lanes.clear(0..n);
         }

@@ -37,8 +37,8 @@ pub enum RecorderError {
     Bus(#[from] BusError),
     #[error(transparent)]
     Log(#[from] LogError),
-    #[error("{0}")]
-    Arrow(String),
+    #[error("run.toml: {0}")]
+    Sidecar(String),
 }
 
 /// What a recording holds; the stage writes it as `recorder.json`.
@@ -259,6 +259,7 @@ impl Joiner {
 /// Where rows go: the files, and the running statistics.
 struct Sink {
     writer: log::RotatingWriter,
+    columns: table::ColumnBuffers,
     report: RecorderReport,
     /// Σe² over the report's `closed_rows`.
     sum_e2: f64,
@@ -303,11 +304,11 @@ impl Out for Sink {
         if self.failure.is_some() {
             return;
         }
-        let result = lanes
-            .take(slots, keep)
-            .map_err(|e| RecorderError::Arrow(e.to_string()))
-            .and_then(|rb| self.writer.write(&rb).map_err(RecorderError::from));
-        if let Err(e) = result {
+        let columns = &mut self.columns;
+        let result = self
+            .writer
+            .write_group(|group| lanes.write_group(slots, keep, columns, group));
+        if let Err(e) = result.map_err(RecorderError::from) {
             tracing::error!("recorder: {e}; no further rows are written");
             // The rows of the batch that failed are not in the log.
             let rows = keep.iter().filter(|k| **k).count() as u64;
@@ -375,6 +376,7 @@ pub fn run(
             opts.max_file_bytes,
             opts.max_file_rows,
         )?,
+        columns: Default::default(),
         report: RecorderReport::default(),
         sum_e2: 0.0,
         failure: None,
@@ -505,7 +507,7 @@ fn write_sidecar(dir: &Path, rig_toml: &str, iceoryx2: &str) -> Result<(), Recor
     doc.insert("run".into(), toml::Value::Table(run));
     let rig: toml::Table = toml::from_str(rig_toml).unwrap_or_default();
     doc.insert("rig".into(), toml::Value::Table(rig));
-    let text = toml::to_string(&doc).map_err(|e| RecorderError::Arrow(e.to_string()))?;
+    let text = toml::to_string(&doc).map_err(|e| RecorderError::Sidecar(e.to_string()))?;
     std::fs::write(&path, text).map_err(|source| LogError::Io {
         path: path.display().to_string(),
         source,
@@ -541,9 +543,9 @@ mod tests {
         fn row(&mut self, row: &RowView) {
             self.rows.push((row.seq, row.has));
         }
-        fn batch(&mut self, lanes: &Lanes, slots: Range<usize>, keep: &[bool]) {
-            self.batches
-                .push(lanes.take(slots, keep).unwrap().num_rows());
+        fn batch(&mut self, _: &Lanes, slots: Range<usize>, keep: &[bool]) {
+            assert_eq!(slots.len(), keep.len());
+            self.batches.push(keep.iter().filter(|k| **k).count());
         }
     }
 
@@ -561,6 +563,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("eha-sink-{}", std::process::id()));
         let mut sink = Sink {
             writer: log::RotatingWriter::new(&dir, table::schema(), 1 << 20, 1 << 20).unwrap(),
+            columns: Default::default(),
             report: RecorderReport::default(),
             sum_e2: 0.0,
             failure: None,

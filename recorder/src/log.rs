@@ -2,17 +2,19 @@
 //! back (for export, friction identification, summaries and tests).
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use arrow::array::{Array, ArrowPrimitiveType, PrimitiveArray};
 use arrow::datatypes::SchemaRef;
 use arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
 use arrow::record_batch::RecordBatch;
-use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::{ArrowSchemaConverter, add_encoded_arrow_schema_to_metadata};
 use parquet::basic::Compression;
-use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::file::properties::{EnabledStatistics, WriterProperties, WriterPropertiesPtr};
+use parquet::file::writer::{SerializedFileWriter, SerializedRowGroupWriter};
+use parquet::schema::types::TypePtr;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
@@ -109,15 +111,21 @@ fn index_of(path: &Path) -> Option<u32> {
 /// Bytes gathered before a write call.
 const WRITE_BUFFER: usize = 1 << 20;
 
-/// Writes batches into `log-NNNNN.parquet`, starting a new file past `max_bytes`.
+/// The open log file's writer.
+pub type FileWriter = SerializedFileWriter<BufWriter<File>>;
+
+/// Writes row groups into `log-NNNNN.parquet`, starting a new file past `max_bytes`.
 pub struct RotatingWriter {
     dir: PathBuf,
-    schema: SchemaRef,
+    /// The Parquet schema of [`crate::table::schema`], whose Arrow form each file's metadata
+    /// carries (`ARROW:schema`), so readers see the unsigned columns as such.
+    schema: TypePtr,
+    props: WriterPropertiesPtr,
     max_bytes: u64,
     max_rows: u64,
     rows_in_current: u64,
     next_index: u32,
-    current: Option<(PathBuf, ArrowWriter<BufWriter<File>>)>,
+    current: Option<(PathBuf, FileWriter)>,
     pub files: Vec<PathBuf>,
     pub bytes: u64,
 }
@@ -145,9 +153,21 @@ impl RotatingWriter {
                 partial.display()
             );
         }
+        // Sensor and model floats rarely repeat: dictionaries cost time and save nothing.
+        let mut props = WriterProperties::builder()
+            .set_compression(Compression::SNAPPY)
+            .set_dictionary_enabled(false)
+            .set_statistics_enabled(EnabledStatistics::Chunk)
+            .build();
+        add_encoded_arrow_schema_to_metadata(&schema, &mut props);
+        let parquet_schema = ArrowSchemaConverter::new()
+            .convert(&schema)
+            .map_err(pq(dir))?
+            .root_schema_ptr();
         Ok(Self {
             dir: dir.to_path_buf(),
-            schema,
+            schema: parquet_schema,
+            props: std::sync::Arc::new(props),
             max_bytes,
             max_rows,
             rows_in_current: 0,
@@ -162,33 +182,35 @@ impl RotatingWriter {
         let path = self.dir.join(format!("log-{:05}.parquet", self.next_index));
         self.next_index += 1;
         let file = File::create(&path).map_err(io(&path))?;
-        // Sensor and model floats rarely repeat: dictionaries cost time and save nothing.
-        let props = WriterProperties::builder()
-            .set_compression(Compression::SNAPPY)
-            .set_dictionary_enabled(false)
-            .set_statistics_enabled(EnabledStatistics::Chunk)
-            .build();
         // Parquet hands its chunks to the file 8 KiB at a time; on ext4 the page cache's cost
         // per write call was a quarter of the writer's CPU, so they are gathered here first.
         let file = BufWriter::with_capacity(WRITE_BUFFER, file);
-        let writer =
-            ArrowWriter::try_new(file, self.schema.clone(), Some(props)).map_err(pq(&path))?;
+        let writer = SerializedFileWriter::new(file, self.schema.clone(), self.props.clone())
+            .map_err(pq(&path))?;
         self.files.push(path.clone());
         self.current = Some((path, writer));
         Ok(())
     }
 
-    pub fn write(&mut self, batch: &RecordBatch) -> Result<(), LogError> {
+    /// Writes one row group, whose columns `fill` writes in the schema's order and whose rows
+    /// it returns.
+    pub fn write_group(
+        &mut self,
+        fill: impl FnOnce(
+            &mut SerializedRowGroupWriter<'_, BufWriter<File>>,
+        ) -> parquet::errors::Result<usize>,
+    ) -> Result<(), LogError> {
         if self.current.is_none() {
             self.open_next()?;
         }
         let (path, writer) = self.current.as_mut().expect("opened above");
-        writer.write(batch).map_err(pq(path))?;
+        let mut group = writer.next_row_group().map_err(pq(path))?;
+        let rows = fill(&mut group).map_err(pq(path))?;
+        group.close().map_err(pq(path))?;
         // A row group per batch, handed to the kernel, keeps what a crash can lose to one
         // batch's worth.
-        writer.flush().map_err(pq(path))?;
-        writer.inner_mut().flush().map_err(io(path))?;
-        self.rows_in_current += batch.num_rows() as u64;
+        writer.flush().map_err(io(path))?;
+        self.rows_in_current += rows as u64;
         if writer.bytes_written() as u64 >= self.max_bytes || self.rows_in_current >= self.max_rows
         {
             self.close_current()?;
@@ -388,13 +410,17 @@ mod tests {
         let schema = crate::table::schema();
         let mut lanes = crate::table::Lanes::new(64);
         lanes.put(0, eha_rig::SensorSample::default());
-        let rb = lanes.take(0..1, &[true]).unwrap();
+        let mut columns = crate::table::ColumnBuffers::default();
         let mut first = RotatingWriter::new(&dir, schema.clone(), 1 << 30, 1 << 30).unwrap();
-        first.write(&rb).unwrap();
+        first
+            .write_group(|g| lanes.write_group(0..1, &[true], &mut columns, g))
+            .unwrap();
         drop(first); // killed: no footer
         let mut second = RotatingWriter::new(&dir, schema, 1 << 30, 1).unwrap();
         assert!(dir.join("log-00000.parquet.partial").exists());
-        second.write(&rb).unwrap();
+        second
+            .write_group(|g| lanes.write_group(0..1, &[true], &mut columns, g))
+            .unwrap();
         second.close().unwrap();
         assert_eq!(
             log_files(&dir).unwrap(),
@@ -410,9 +436,12 @@ mod tests {
     fn the_extent_counts_the_closed_files_only() {
         let dir = std::env::temp_dir().join(format!("eha-log-extent-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let rows = |seqs: std::ops::Range<u64>| {
+        // A file closes at 64 rows.
+        let mut writer = RotatingWriter::new(&dir, crate::table::schema(), 1 << 30, 64).unwrap();
+        let mut columns = crate::table::ColumnBuffers::default();
+        for seqs in [0..40, 40..64, 64..100] {
             let mut lanes = crate::table::Lanes::new(128);
-            let n = seqs.end - seqs.start;
+            let n = (seqs.end - seqs.start) as usize;
             for (i, seq) in seqs.enumerate() {
                 let sensor = eha_rig::SensorSample {
                     seq,
@@ -420,13 +449,11 @@ mod tests {
                 };
                 lanes.put(i, sensor);
             }
-            lanes.take(0..n as usize, &vec![true; n as usize]).unwrap()
-        };
-        // A file closes at 64 rows.
-        let mut writer = RotatingWriter::new(&dir, crate::table::schema(), 1 << 30, 64).unwrap();
-        writer.write(&rows(0..40)).unwrap();
-        writer.write(&rows(40..64)).unwrap();
-        writer.write(&rows(64..100)).unwrap();
+            let keep = vec![true; n];
+            writer
+                .write_group(|g| lanes.write_group(0..n, &keep, &mut columns, g))
+                .unwrap();
+        }
         drop(writer); // killed while the second file was open
         assert_eq!(log_files(&dir).unwrap().len(), 2);
         assert_eq!(

@@ -1,17 +1,18 @@
 //! The log's table: one row per tick, one column per message field, named `topic.field`.
 //! The columns come from the messages' own field lists ([`Message::FIELDS`]).
 
+use std::io::Write;
 use std::ops::Range;
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, BooleanArray, Float64Array, UInt32Array, UInt64Array};
-use arrow::buffer::NullBuffer;
 use arrow::datatypes::{DataType, Field as ArrowField, Schema, SchemaRef};
-use arrow::record_batch::RecordBatch;
-use eha_rig::msg::{FieldKind, Message, column, gather};
+use eha_rig::msg::{Field, FieldKind, Message, Scalar, column, gather};
 use eha_rig::{
     CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
 };
+use parquet::data_type::{DataType as ParquetType, DoubleType, Int32Type, Int64Type};
+use parquet::errors::{ParquetError, Result as ParquetResult};
+use parquet::file::writer::SerializedRowGroupWriter;
 
 fn arrow_type(kind: FieldKind) -> DataType {
     match kind {
@@ -86,7 +87,6 @@ pub struct RowView<'a> {
 /// from its block into its lane, and no row is assembled (assembling rows and copying them
 /// into a batch was a quarter of the recorder's time).
 pub struct Lanes {
-    schema: SchemaRef,
     sensor: Vec<SensorSample>,
     command: Vec<CommandSample>,
     telemetry: Vec<TelemetrySample>,
@@ -96,10 +96,22 @@ pub struct Lanes {
     has: Vec<u8>,
 }
 
+/// The buffers a row group's columns pass through, kept from one row group to the next.
+#[derive(Default)]
+pub struct ColumnBuffers {
+    kept: Vec<usize>,
+    present: Vec<usize>,
+    def_levels: Vec<i16>,
+    u64s: Vec<u64>,
+    u32s: Vec<u32>,
+    i64s: Vec<i64>,
+    i32s: Vec<i32>,
+    f64s: Vec<f64>,
+}
+
 impl Lanes {
     pub fn new(slots: usize) -> Self {
         Self {
-            schema: schema(),
             sensor: vec![Default::default(); slots],
             command: vec![Default::default(); slots],
             telemetry: vec![Default::default(); slots],
@@ -139,91 +151,170 @@ impl Lanes {
         }
     }
 
-    /// The rows of `slots` as one record batch in the column order of [`schema`], without the
-    /// slots that `keep` leaves out (a tick no sample came for, or before the log's start).
-    pub fn take(
+    /// Writes the rows of `slots` into `group`, one column chunk per field in the column order
+    /// of [`schema`], without the slots that `keep` leaves out (a tick no sample came for, or
+    /// before the log's start); returns the rows written. The columns go from the lanes
+    /// straight into Parquet's column writers: no Arrow arrays, null masks or filtered copies
+    /// are built on the way (they were a tenth of the writer's CPU).
+    pub fn write_group<W: Write + Send>(
         &self,
         slots: Range<usize>,
         keep: &[bool],
-    ) -> Result<RecordBatch, arrow::error::ArrowError> {
-        let mut arrays = Vec::with_capacity(self.schema.fields().len());
-        self.columns::<SensorSample>(slots.clone(), &mut arrays);
-        self.columns::<CommandSample>(slots.clone(), &mut arrays);
-        self.columns::<TelemetrySample>(slots.clone(), &mut arrays);
-        self.columns::<TruthSample>(slots.clone(), &mut arrays);
-        self.columns::<StatusSample>(slots.clone(), &mut arrays);
-        self.columns::<TuningSample>(slots, &mut arrays);
-        let batch = RecordBatch::try_new(self.schema.clone(), arrays)?;
-        if keep.iter().all(|k| *k) {
-            Ok(batch)
-        } else {
-            arrow::compute::filter_record_batch(&batch, &BooleanArray::from(keep.to_vec()))
-        }
+        bufs: &mut ColumnBuffers,
+        group: &mut SerializedRowGroupWriter<'_, W>,
+    ) -> ParquetResult<usize> {
+        bufs.kept.clear();
+        bufs.kept
+            .extend(slots.zip(keep).filter(|(_, k)| **k).map(|(slot, _)| slot));
+        self.write_topic::<SensorSample, W>(bufs, group)?;
+        self.write_topic::<CommandSample, W>(bufs, group)?;
+        self.write_topic::<TelemetrySample, W>(bufs, group)?;
+        self.write_topic::<TruthSample, W>(bufs, group)?;
+        self.write_topic::<StatusSample, W>(bufs, group)?;
+        self.write_topic::<TuningSample, W>(bufs, group)?;
+        Ok(bufs.kept.len())
     }
 
-    /// Appends one array per field of `M` over `slots` (null where the slot lacks `M`).
-    fn columns<M: Logged>(&self, slots: Range<usize>, arrays: &mut Vec<ArrayRef>) {
-        let has = &self.has[slots.clone()];
-        let nulls = (!has.iter().all(|h| h & M::BIT != 0))
-            .then(|| NullBuffer::from_iter(has.iter().map(|h| h & M::BIT != 0)));
-        let samples = &M::lane(self)[slots];
-        for f in M::FIELDS {
-            let array: ArrayRef = match f.kind {
-                FieldKind::U64 => Arc::new(UInt64Array::new(
-                    gather::<u64, M>(samples, f).into(),
-                    nulls.clone(),
-                )),
-                FieldKind::U32 => Arc::new(UInt32Array::new(
-                    gather::<u32, M>(samples, f).into(),
-                    nulls.clone(),
-                )),
-                FieldKind::F64 => Arc::new(Float64Array::new(
-                    gather::<f64, M>(samples, f).into(),
-                    nulls.clone(),
-                )),
-            };
-            arrays.push(array);
+    /// One column chunk per field of `M` over the kept slots: a definition level per row (1:
+    /// the slot has `M`, 0: null) and the values of the slots that have it.
+    fn write_topic<M: Logged, W: Write + Send>(
+        &self,
+        bufs: &mut ColumnBuffers,
+        group: &mut SerializedRowGroupWriter<'_, W>,
+    ) -> ParquetResult<()> {
+        let ColumnBuffers {
+            kept,
+            present,
+            def_levels,
+            ..
+        } = bufs;
+        def_levels.clear();
+        present.clear();
+        for &slot in kept.iter() {
+            let has = self.has[slot] & M::BIT != 0;
+            def_levels.push(has as i16);
+            if has {
+                present.push(slot);
+            }
         }
+        let lane = M::lane(self);
+        for f in M::FIELDS {
+            let present = bufs.present.iter().map(|&slot| &lane[slot]);
+            let def = bufs.def_levels.as_slice();
+            match f.kind {
+                FieldKind::U64 => {
+                    // Parquet stores an unsigned 64-bit column as INT64 bits.
+                    let values = cast(present, f, &mut bufs.u64s, &mut bufs.i64s, |v| v as i64);
+                    write_column::<Int64Type, W>(group, values, def)?
+                }
+                FieldKind::U32 => {
+                    let values = cast(present, f, &mut bufs.u32s, &mut bufs.i32s, |v| v as i32);
+                    write_column::<Int32Type, W>(group, values, def)?
+                }
+                FieldKind::F64 => {
+                    bufs.f64s.clear();
+                    gather(present, f, &mut bufs.f64s);
+                    write_column::<DoubleType, W>(group, &bufs.f64s, def)?
+                }
+            }
+        }
+        Ok(())
     }
+}
+
+/// Field `f` of the samples, as the physical type Parquet stores it.
+fn cast<'a, 'b, M: Message + 'a, T: Scalar, P>(
+    samples: impl Iterator<Item = &'a M>,
+    f: &Field,
+    natural: &mut Vec<T>,
+    stored: &'b mut Vec<P>,
+    to: impl Fn(T) -> P,
+) -> &'b [P] {
+    natural.clear();
+    gather(samples, f, natural);
+    stored.clear();
+    stored.extend(natural.iter().map(|v| to(*v)));
+    stored
+}
+
+fn write_column<P: ParquetType, W: Write + Send>(
+    group: &mut SerializedRowGroupWriter<'_, W>,
+    values: &[P::T],
+    def_levels: &[i16],
+) -> ParquetResult<()> {
+    let mut column = group
+        .next_column()?
+        .ok_or_else(|| ParquetError::General("the log's schema has fewer columns".into()))?;
+    column
+        .typed::<P>()
+        .write_batch(values, Some(def_levels), None)?;
+    column.close()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use arrow::array::Array;
+    use crate::log::{RotatingWriter, column_f64, column_u32, column_u64, read_log};
 
+    /// The lanes read back from their file as the Arrow schema says: a kept slot's topics in
+    /// their columns, nulls where a topic did not come, the slots `keep` leaves out absent.
     #[test]
     fn a_slot_fills_every_column_and_keep_leaves_slots_out() {
+        let dir = std::env::temp_dir().join(format!("eha-table-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
         let mut l = Lanes::new(4);
+        let sensor = |seq, x| SensorSample {
+            seq,
+            x,
+            flags: 3,
+            ..Default::default()
+        };
+        l.put(0, sensor(0, 0.25));
         l.put(
             0,
-            SensorSample {
+            CommandSample {
                 seq: 0,
-                x: 0.25,
+                i_v: -0.01,
                 ..Default::default()
             },
         );
-        l.put(0, CommandSample::default());
+        l.put(1, sensor(1, 9.0));
+        l.put(2, sensor(u64::MAX, 0.5));
         l.put(
             2,
-            SensorSample {
-                seq: 2,
-                x: 0.5,
+            StatusSample {
+                rtt_p99_ns: 7,
                 ..Default::default()
             },
         );
-        let batch = l.take(0..3, &[true, false, true]).unwrap();
-        assert_eq!(batch.num_rows(), 2);
-        let x = batch.column_by_name("sensor.x").unwrap();
-        let x = x.as_any().downcast_ref::<Float64Array>().unwrap();
-        assert_eq!((x.value(0), x.value(1)), (0.25, 0.5));
-        let i_v = batch.column_by_name("command.i_v").unwrap();
-        assert!(i_v.is_valid(0) && i_v.is_null(1));
-        assert!(batch.column_by_name("telemetry.e").unwrap().is_null(0));
-        assert!(batch.column_by_name("status.rtt_p99_ns").is_some());
+        let mut w = RotatingWriter::new(&dir, schema(), 1 << 30, 1 << 30).unwrap();
+        let mut bufs = ColumnBuffers::default();
+        w.write_group(|g| l.write_group(0..3, &[true, false, true], &mut bufs, g))
+            .unwrap();
+        w.close().unwrap();
+        let batches = read_log(&dir).unwrap();
+        assert_eq!(batches[0].schema(), schema());
+        let at = "test";
+        assert_eq!(column_f64(&batches, "sensor.x", at).unwrap(), [0.25, 0.5]);
+        assert_eq!(
+            column_u64(&batches, "sensor.seq", at).unwrap(),
+            [Some(0), Some(u64::MAX)]
+        );
+        assert_eq!(
+            column_u32(&batches, "sensor.flags", at).unwrap(),
+            [Some(3), Some(3)]
+        );
+        let i_v = column_f64(&batches, "command.i_v", at).unwrap();
+        assert!(i_v[0] == -0.01 && i_v[1].is_nan());
+        assert!(column_f64(&batches, "telemetry.e", at).unwrap()[0].is_nan());
+        assert_eq!(
+            column_u64(&batches, "status.rtt_p99_ns", at).unwrap(),
+            [None, Some(7)]
+        );
         let row = l.row(0, 0);
         assert!(row.sensor.is_some() && row.command.is_some() && row.telemetry.is_none());
         l.clear(0..3);
         assert_eq!(l.has(0) | l.has(2), 0);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -708,11 +708,15 @@ impl Scalar for f64 {
     const KIND: FieldKind = FieldKind::F64;
 }
 
-/// Field `field` of every sample: one column of the log, read at the field's offset (a tight
-/// loop per column instead of a call per field and row).
+/// Appends field `field` of each sample to `out`: one column of the log, read at the field's
+/// offset (a tight loop per column instead of a call per field and row).
 ///
 /// Panics if `field` is not a field of `M` of kind `T`.
-pub fn gather<T: Scalar, M: Message>(samples: &[M], field: &Field) -> Vec<T> {
+pub fn gather<'a, T: Scalar, M: Message>(
+    samples: impl IntoIterator<Item = &'a M>,
+    field: &Field,
+    out: &mut Vec<T>,
+) {
     assert!(
         field.kind == T::KIND && M::FIELDS.contains(field),
         "{} is not a {:?} field of {}",
@@ -720,17 +724,14 @@ pub fn gather<T: Scalar, M: Message>(samples: &[M], field: &Field) -> Vec<T> {
         T::KIND,
         M::TOPIC
     );
-    samples
-        .iter()
-        .map(|m| {
-            // SAFETY: `M` is #[repr(C)] plain data declared by `message!`, and `field` is one of
-            // its fields (checked above), of type `T`, at `offset_of!` bytes from its start: the
-            // read is in bounds, initialized and of the field's own type.
-            unsafe {
-                std::ptr::read_unaligned((m as *const M).cast::<u8>().add(field.offset).cast::<T>())
-            }
-        })
-        .collect()
+    out.extend(samples.into_iter().map(|m| {
+        // SAFETY: `M` is #[repr(C)] plain data declared by `message!`, and `field` is one of
+        // its fields (checked above), of type `T`, at `offset_of!` bytes from its start: the
+        // read is in bounds, initialized and of the field's own type.
+        unsafe {
+            std::ptr::read_unaligned((m as *const M).cast::<u8>().add(field.offset).cast::<T>())
+        }
+    }));
 }
 
 #[cfg(test)]
@@ -749,19 +750,15 @@ mod tests {
             .collect();
         for (i, f) in TelemetrySample::FIELDS.iter().enumerate() {
             let want: Vec<Value> = samples.iter().map(|s| s.value(i)).collect();
+            fn all<T: Scalar>(samples: &[TelemetrySample], f: &Field) -> Vec<T> {
+                let mut out = Vec::new();
+                gather(samples, f, &mut out);
+                out
+            }
             let got: Vec<Value> = match f.kind {
-                FieldKind::U64 => gather::<u64, _>(&samples, f)
-                    .into_iter()
-                    .map(Value::U64)
-                    .collect(),
-                FieldKind::U32 => gather::<u32, _>(&samples, f)
-                    .into_iter()
-                    .map(Value::U32)
-                    .collect(),
-                FieldKind::F64 => gather::<f64, _>(&samples, f)
-                    .into_iter()
-                    .map(Value::F64)
-                    .collect(),
+                FieldKind::U64 => all(&samples, f).into_iter().map(Value::U64).collect(),
+                FieldKind::U32 => all(&samples, f).into_iter().map(Value::U32).collect(),
+                FieldKind::F64 => all(&samples, f).into_iter().map(Value::F64).collect(),
             };
             assert_eq!(got, want, "{}", f.name);
         }
@@ -770,7 +767,11 @@ mod tests {
     #[test]
     #[should_panic(expected = "not a")]
     fn gather_refuses_a_field_of_another_kind() {
-        gather::<u64, _>(&[SensorSample::default()], &SensorSample::FIELDS[2]);
+        gather::<u64, _>(
+            &[SensorSample::default()],
+            &SensorSample::FIELDS[2],
+            &mut Vec::new(),
+        );
     }
 
     #[test]
