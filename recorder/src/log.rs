@@ -2,7 +2,7 @@
 //! back (for export, friction identification, summaries and tests).
 
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use arrow::array::{Array, ArrowPrimitiveType, PrimitiveArray};
@@ -112,7 +112,35 @@ fn index_of(path: &Path) -> Option<u32> {
 const WRITE_BUFFER: usize = 1 << 20;
 
 /// The open log file's writer.
-pub type FileWriter = SerializedFileWriter<BufWriter<File>>;
+pub type FileWriter = SerializedFileWriter<Gathered>;
+
+/// The log file behind a 1 MiB buffer that only [`Gathered::hand_over`] empties. Parquet
+/// hands its pages to the file 8 KiB at a time and flushes its sink after every column chunk
+/// (60 a row group); each such write call cost the kernel's page cache its per-call work,
+/// which was a quarter of the writer's CPU. So the bytes of a row group reach the kernel
+/// together, when the row group is done.
+pub struct Gathered(BufWriter<File>);
+
+impl Gathered {
+    fn hand_over(&mut self) -> std::io::Result<()> {
+        self.0.flush()
+    }
+}
+
+impl Write for Gathered {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.write(buf)
+    }
+
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        self.0.write_all(buf)
+    }
+
+    /// Parquet's flushes wait for the row group's end.
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
 
 /// Writes row groups into `log-NNNNN.parquet`, starting a new file past `max_bytes`.
 pub struct RotatingWriter {
@@ -182,9 +210,7 @@ impl RotatingWriter {
         let path = self.dir.join(format!("log-{:05}.parquet", self.next_index));
         self.next_index += 1;
         let file = File::create(&path).map_err(io(&path))?;
-        // Parquet hands its chunks to the file 8 KiB at a time; on ext4 the page cache's cost
-        // per write call was a quarter of the writer's CPU, so they are gathered here first.
-        let file = BufWriter::with_capacity(WRITE_BUFFER, file);
+        let file = Gathered(BufWriter::with_capacity(WRITE_BUFFER, file));
         let writer = SerializedFileWriter::new(file, self.schema.clone(), self.props.clone())
             .map_err(pq(&path))?;
         self.files.push(path.clone());
@@ -196,9 +222,7 @@ impl RotatingWriter {
     /// it returns.
     pub fn write_group(
         &mut self,
-        fill: impl FnOnce(
-            &mut SerializedRowGroupWriter<'_, BufWriter<File>>,
-        ) -> parquet::errors::Result<usize>,
+        fill: impl FnOnce(&mut SerializedRowGroupWriter<'_, Gathered>) -> parquet::errors::Result<usize>,
     ) -> Result<(), LogError> {
         if self.current.is_none() {
             self.open_next()?;
@@ -209,7 +233,7 @@ impl RotatingWriter {
         group.close().map_err(pq(path))?;
         // A row group per batch, handed to the kernel, keeps what a crash can lose to one
         // batch's worth.
-        writer.flush().map_err(io(path))?;
+        writer.inner_mut().hand_over().map_err(io(path))?;
         self.rows_in_current += rows as u64;
         if writer.bytes_written() as u64 >= self.max_bytes || self.rows_in_current >= self.max_rows
         {
@@ -222,7 +246,9 @@ impl RotatingWriter {
         self.rows_in_current = 0;
         if let Some((path, writer)) = self.current.take() {
             let written = writer.bytes_written() as u64;
-            writer.close().map_err(pq(&path))?;
+            // The footer, then the buffer's last bytes (a dropped buffer would lose the error).
+            let mut file = writer.into_inner().map_err(pq(&path))?;
+            file.hand_over().map_err(io(&path))?;
             self.bytes += written;
         }
         Ok(())
