@@ -112,7 +112,7 @@ fn index_of(path: &Path) -> Option<u32> {
 const WRITE_BUFFER: usize = 1 << 20;
 
 /// The open log file's writer.
-pub type FileWriter = SerializedFileWriter<Gathered>;
+type FileWriter = SerializedFileWriter<Gathered>;
 
 /// The log file behind a 1 MiB buffer that only [`Gathered::hand_over`] empties. Parquet
 /// hands its pages to the file 8 KiB at a time and flushes its sink after every column chunk
