@@ -44,7 +44,7 @@ fn main() {
             }
             let n = chunk.len();
             writer
-                .write_group(|g| lanes.write_group(0..n, &keep[..n], &mut columns, g))
+                .write_group(|g| lanes.write_columns(0..n, &keep[..n], &mut columns, g))
                 .unwrap();
             lanes.clear(0..n);
         }

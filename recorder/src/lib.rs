@@ -307,7 +307,7 @@ impl Out for Sink {
         let columns = &mut self.columns;
         let result = self
             .writer
-            .write_group(|group| lanes.write_group(slots, keep, columns, group));
+            .write_group(|group| lanes.write_columns(slots, keep, columns, group));
         if let Err(e) = result.map_err(RecorderError::from) {
             tracing::error!("recorder: {e}; no further rows are written");
             // The rows of the batch that failed are not in the log.

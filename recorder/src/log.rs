@@ -439,13 +439,13 @@ mod tests {
         let mut columns = crate::table::ColumnBuffers::default();
         let mut first = RotatingWriter::new(&dir, schema.clone(), 1 << 30, 1 << 30).unwrap();
         first
-            .write_group(|g| lanes.write_group(0..1, &[true], &mut columns, g))
+            .write_group(|g| lanes.write_columns(0..1, &[true], &mut columns, g))
             .unwrap();
         drop(first); // killed: no footer
         let mut second = RotatingWriter::new(&dir, schema, 1 << 30, 1).unwrap();
         assert!(dir.join("log-00000.parquet.partial").exists());
         second
-            .write_group(|g| lanes.write_group(0..1, &[true], &mut columns, g))
+            .write_group(|g| lanes.write_columns(0..1, &[true], &mut columns, g))
             .unwrap();
         second.close().unwrap();
         assert_eq!(
@@ -477,7 +477,7 @@ mod tests {
             }
             let keep = vec![true; n];
             writer
-                .write_group(|g| lanes.write_group(0..n, &keep, &mut columns, g))
+                .write_group(|g| lanes.write_columns(0..n, &keep, &mut columns, g))
                 .unwrap();
         }
         drop(writer); // killed while the second file was open

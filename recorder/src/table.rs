@@ -22,22 +22,28 @@ fn arrow_type(kind: FieldKind) -> DataType {
     }
 }
 
-fn fields_of<M: Message>(out: &mut Vec<ArrowField>) {
-    for f in M::FIELDS {
-        out.push(ArrowField::new(column::<M>(f), arrow_type(f.kind), true));
-    }
+/// What is done topic by topic, in the log's column order ([`for_each_topic`]).
+trait EachTopic {
+    type Error;
+    fn topic<M: Logged>(&mut self) -> Result<(), Self::Error>;
 }
 
 /// The log schema: sensor, command, telemetry, truth, status, tuning, in that order.
 pub fn schema() -> SchemaRef {
-    let mut fields = Vec::new();
-    fields_of::<SensorSample>(&mut fields);
-    fields_of::<CommandSample>(&mut fields);
-    fields_of::<TelemetrySample>(&mut fields);
-    fields_of::<TruthSample>(&mut fields);
-    fields_of::<StatusSample>(&mut fields);
-    fields_of::<TuningSample>(&mut fields);
-    Arc::new(Schema::new(fields))
+    struct Fields(Vec<ArrowField>);
+    impl EachTopic for Fields {
+        type Error = std::convert::Infallible;
+        fn topic<M: Logged>(&mut self) -> Result<(), Self::Error> {
+            for f in M::FIELDS {
+                self.0
+                    .push(ArrowField::new(column::<M>(f), arrow_type(f.kind), true));
+            }
+            Ok(())
+        }
+    }
+    let mut fields = Fields(Vec::new());
+    let Ok(()) = for_each_topic(&mut fields);
+    Arc::new(Schema::new(fields.0))
 }
 
 /// A topic of the log: its bit in [`Lanes::has`] and its lane.
@@ -47,6 +53,8 @@ pub trait Logged: Message {
     fn lane_mut(lanes: &mut Lanes) -> &mut [Self];
 }
 
+/// The topics in the log's column order, each with its lane and bit; the schema and the
+/// writing of a row group both follow this one list.
 macro_rules! logged {
     ($($m:ty => $lane:ident, $bit:expr;)*) => {
         $(impl Logged for $m {
@@ -58,6 +66,11 @@ macro_rules! logged {
                 &mut lanes.$lane
             }
         })*
+
+        fn for_each_topic<V: EachTopic>(v: &mut V) -> Result<(), V::Error> {
+            $(v.topic::<$m>()?;)*
+            Ok(())
+        }
     };
 }
 
@@ -156,7 +169,7 @@ impl Lanes {
     /// before the log's start); returns the rows written. The columns go from the lanes
     /// straight into Parquet's column writers: no Arrow arrays, null masks or filtered copies
     /// are built on the way (they were a tenth of the writer's CPU).
-    pub fn write_group<W: Write + Send>(
+    pub fn write_columns<W: Write + Send>(
         &self,
         slots: Range<usize>,
         keep: &[bool],
@@ -166,49 +179,53 @@ impl Lanes {
         bufs.kept.clear();
         bufs.kept
             .extend(slots.zip(keep).filter(|(_, k)| **k).map(|(slot, _)| slot));
-        self.write_topic::<SensorSample, W>(bufs, group)?;
-        self.write_topic::<CommandSample, W>(bufs, group)?;
-        self.write_topic::<TelemetrySample, W>(bufs, group)?;
-        self.write_topic::<TruthSample, W>(bufs, group)?;
-        self.write_topic::<StatusSample, W>(bufs, group)?;
-        self.write_topic::<TuningSample, W>(bufs, group)?;
-        Ok(bufs.kept.len())
+        let rows = bufs.kept.len();
+        for_each_topic(&mut Columns {
+            lanes: self,
+            bufs,
+            group,
+        })?;
+        Ok(rows)
     }
+}
+
+/// A row group's columns being written from the lanes, topic by topic.
+struct Columns<'a, 'g, W: Write + Send> {
+    lanes: &'a Lanes,
+    bufs: &'a mut ColumnBuffers,
+    group: &'a mut SerializedRowGroupWriter<'g, W>,
+}
+
+impl<W: Write + Send> EachTopic for Columns<'_, '_, W> {
+    type Error = ParquetError;
 
     /// One column chunk per field of `M` over the kept slots: a definition level per row (1:
     /// the slot has `M`, 0: null) and the values of the slots that have it.
-    fn write_topic<M: Logged, W: Write + Send>(
-        &self,
-        bufs: &mut ColumnBuffers,
-        group: &mut SerializedRowGroupWriter<'_, W>,
-    ) -> ParquetResult<()> {
-        let ColumnBuffers {
-            kept,
-            present,
-            def_levels,
-            ..
-        } = bufs;
-        def_levels.clear();
-        present.clear();
-        for &slot in kept.iter() {
-            let has = self.has[slot] & M::BIT != 0;
-            def_levels.push(has as i16);
+    fn topic<M: Logged>(&mut self) -> ParquetResult<()> {
+        let Self { lanes, bufs, group } = self;
+        bufs.def_levels.clear();
+        bufs.present.clear();
+        for &slot in &bufs.kept {
+            let has = lanes.has[slot] & M::BIT != 0;
+            bufs.def_levels.push(has as i16);
             if has {
-                present.push(slot);
+                bufs.present.push(slot);
             }
         }
-        let lane = M::lane(self);
+        let lane = M::lane(lanes);
         for f in M::FIELDS {
             let present = bufs.present.iter().map(|&slot| &lane[slot]);
             let def = bufs.def_levels.as_slice();
             match f.kind {
                 FieldKind::U64 => {
                     // Parquet stores an unsigned 64-bit column as INT64 bits.
-                    let values = cast(present, f, &mut bufs.u64s, &mut bufs.i64s, |v| v as i64);
+                    let values =
+                        gather_as(present, f, &mut bufs.u64s, &mut bufs.i64s, |v| v as i64);
                     write_column::<Int64Type, W>(group, values, def)?
                 }
                 FieldKind::U32 => {
-                    let values = cast(present, f, &mut bufs.u32s, &mut bufs.i32s, |v| v as i32);
+                    let values =
+                        gather_as(present, f, &mut bufs.u32s, &mut bufs.i32s, |v| v as i32);
                     write_column::<Int32Type, W>(group, values, def)?
                 }
                 FieldKind::F64 => {
@@ -223,7 +240,7 @@ impl Lanes {
 }
 
 /// Field `f` of the samples, as the physical type Parquet stores it.
-fn cast<'a, 'b, M: Message + 'a, T: Scalar, P>(
+fn gather_as<'a, 'b, M: Message + 'a, T: Scalar, P>(
     samples: impl Iterator<Item = &'a M>,
     f: &Field,
     natural: &mut Vec<T>,
@@ -289,7 +306,7 @@ mod tests {
         );
         let mut w = RotatingWriter::new(&dir, schema(), 1 << 30, 1 << 30).unwrap();
         let mut bufs = ColumnBuffers::default();
-        w.write_group(|g| l.write_group(0..3, &[true, false, true], &mut bufs, g))
+        w.write_group(|g| l.write_columns(0..3, &[true, false, true], &mut bufs, g))
             .unwrap();
         w.close().unwrap();
         let batches = read_log(&dir).unwrap();
