@@ -614,17 +614,6 @@ impl<M: Payload> Subscriber<M> {
         }
     }
 
-    /// Consumes pending notifications without blocking.
-    pub fn clear_wakeups(&self) -> Result<(), BusError> {
-        if let Some(l) = &self.listener {
-            match l.try_wait(|_| {}) {
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(iox(format!("wait on {}", M::TOPIC), e)),
-            }
-        }
-        Ok(())
-    }
-
     /// Number of publishers connected to the topic (0 when the peer is gone).
     pub fn publishers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()
@@ -846,19 +835,6 @@ pub fn hold(rig_id: &str, role: Role) -> Result<RoleLock, BusError> {
             holder: pid.map_or("it is starting".into(), |p| format!("pid {p}")),
         }),
     }
-}
-
-/// Names of the services that exist under this process's prefix.
-pub fn list_services() -> Result<Vec<String>, BusError> {
-    let config = iox_config()?;
-    let mut out = Vec::new();
-    <Ipc as iceoryx2::service::Service>::list(&config, |s| {
-        out.push(s.static_details.name().to_string());
-        CallbackProgression::Continue
-    })
-    .map_err(|e| iox("service list", e))?;
-    out.sort();
-    Ok(out)
 }
 
 /// The controller's side of `tune` (iceoryx2 request-response): `eha set` and `eha get`.
