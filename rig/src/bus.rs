@@ -1,8 +1,10 @@
 //! The shared-memory bus: one iceoryx2 node per process, one builder per service.
 //!
-//! Every process opens a topic through [`Bus::publisher`] or [`Bus::subscriber`], which build the
-//! service with the same settings (iceoryx2 treats them as minimums and refuses mismatches) and
-//! check the layout fingerprint of the message type before connecting. Service names are
+//! Every process opens a topic through [`Bus::publisher`] or [`Bus::subscriber`] (a queue), or
+//! through [`Bus::newest_writer`] or [`Bus::newest_reader`] (a blackboard that holds the newest
+//! sample), which build the service with the same settings (iceoryx2 treats them as minimums
+//! and refuses mismatches) and check the layout fingerprint of the message type before
+//! connecting. Service names are
 //! `eha/<rig-id>/<topic>`; the event service that wakes blocked readers is
 //! `eha/<rig-id>/<topic>/event`.
 
@@ -14,10 +16,15 @@ use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::port::listener::{Listener as IoxListener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier as IoxNotifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::reader::{BlackboardValue, EntryHandle, Reader as IoxReader};
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::port::writer::{EntryHandleMut, Writer as IoxWriter};
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::AttributeSpecifier;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
+use iceoryx2::service::port_factory::blackboard::PortFactory as BoardFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 
 use crate::msg::{Block, Message, Payload, TuneReply, TuneRequest};
@@ -37,6 +44,13 @@ const MAX_NODES: usize = 16;
 /// Publishers gone with samples still queued that a subscriber keeps reading from.
 const EXPIRED_PUBLISHERS: usize = 2 * MAX_PUBLISHERS;
 const LAYOUT_KEY: &str = "eha.layout";
+/// The key of the one entry of a topic's blackboard ([`Bus::newest_writer`]).
+const NEWEST: u64 = 0;
+/// Attempts, 1 ms apart, to open or create a blackboard that another process is creating or
+/// removing at the same moment.
+const BOARD_TRIES: usize = 1000;
+
+type Board = BoardFactory<Ipc, u64>;
 
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
@@ -185,17 +199,19 @@ impl Bus {
         service_name(&self.rig_id, topic)
     }
 
-    /// The publish-subscribe service of `M`, opened or created with the rig's settings after a
-    /// layout check.
-    fn service<M: Payload>(&self) -> Result<PubSub<Ipc, M, ()>, BusError> {
-        let name = self.service_name(M::TOPIC);
-        let sname = ServiceName::new(&name).map_err(|e| iox(format!("service name {name}"), e))?;
+    /// The attribute that names `M`'s layout, after checking that the service `name` of
+    /// `pattern`, if it exists, was created with the same one.
+    fn layout<M: Payload>(
+        &self,
+        sname: &ServiceName,
+        pattern: MessagingPattern,
+    ) -> Result<(AttributeKey, AttributeValue), BusError> {
         let ours = layout_value::<M>();
-        if let Some(theirs) = self.existing_layout(&sname)?
+        if let Some(theirs) = self.existing_layout(sname, pattern)?
             && theirs != ours
         {
             return Err(BusError::Layout {
-                service: name,
+                service: sname.to_string(),
                 ours,
                 theirs,
             });
@@ -205,6 +221,19 @@ impl Bus {
             .as_str()
             .try_into()
             .map_err(|e| iox("attribute value", e))?;
+        Ok((key, value))
+    }
+
+    fn service_name_of(&self, topic: &str) -> Result<ServiceName, BusError> {
+        let name = self.service_name(topic);
+        ServiceName::new(&name).map_err(|e| iox(format!("service name {name}"), e))
+    }
+
+    /// The publish-subscribe service of `M`, opened or created with the rig's settings after a
+    /// layout check.
+    fn service<M: Payload>(&self) -> Result<PubSub<Ipc, M, ()>, BusError> {
+        let sname = self.service_name_of(M::TOPIC)?;
+        let (key, value) = self.layout::<M>(&sname, MessagingPattern::PublishSubscribe)?;
         let verifier = AttributeVerifier::new()
             .require(&key, &value)
             .map_err(|e| iox("attribute", e))?;
@@ -220,7 +249,59 @@ impl Bus {
             // A full queue is handled by each publisher's [`Delivery`], never by overwriting.
             .enable_safe_overflow(false)
             .open_or_create_with_attributes(&verifier)
-            .map_err(|e| iox(format!("service {name}"), e))
+            .map_err(|e| iox(format!("service {sname}"), e))
+    }
+
+    /// The blackboard of `M`: one entry, [`NEWEST`], that holds the newest sample. Opened, or
+    /// created by whichever side comes first, after the same layout check as a topic's.
+    fn board<M: Message>(&self) -> Result<Board, BusError> {
+        let sname = self.service_name_of(M::TOPIC)?;
+        let (key, value) = self.layout::<M>(&sname, MessagingPattern::Blackboard)?;
+        let verifier = AttributeVerifier::new()
+            .require(&key, &value)
+            .map_err(|e| iox("attribute", e))?;
+        let spec = AttributeSpecifier::new()
+            .define(&key, &value)
+            .map_err(|e| iox("attribute", e))?;
+        let mut last = String::new();
+        // The other side may be creating it, or a last user removing it, at the same moment.
+        for _ in 0..BOARD_TRIES {
+            match self
+                .node
+                .service_builder(&sname)
+                .blackboard_opener::<u64>()
+                .max_readers(MAX_SUBSCRIBERS)
+                .max_nodes(MAX_NODES)
+                .open_with_attributes(&verifier)
+            {
+                Ok(board) => return Ok(board),
+                Err(
+                    BlackboardOpenError::DoesNotExist | BlackboardOpenError::IsMarkedForDestruction,
+                ) => {}
+                Err(e) => return Err(iox(format!("service {sname}"), e)),
+            }
+            match self
+                .node
+                .service_builder(&sname)
+                .blackboard_creator::<u64>()
+                .max_readers(MAX_SUBSCRIBERS)
+                .max_nodes(MAX_NODES)
+                .add::<M>(NEWEST, M::default())
+                .create_with_attributes(&spec)
+            {
+                Ok(board) => return Ok(board),
+                Err(
+                    e @ (BlackboardCreateError::AlreadyExists
+                    | BlackboardCreateError::IsBeingCreatedByAnotherInstance),
+                ) => last = format!("{e:?}"),
+                Err(e) => return Err(iox(format!("service {sname}"), e)),
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Err(BusError::Iox {
+            what: format!("service {sname}"),
+            detail: last,
+        })
     }
 
     /// Publishers of `M` connected now, without a port of this process on the topic (a
@@ -241,13 +322,13 @@ impl Bus {
         Some(details.static_details.iceoryx2_version().to_string())
     }
 
-    fn existing_layout(&self, name: &ServiceName) -> Result<Option<String>, BusError> {
-        let details = <Ipc as iceoryx2::service::Service>::details(
-            name,
-            &self.config,
-            MessagingPattern::PublishSubscribe,
-        )
-        .map_err(|e| iox(format!("service details of {name}"), e))?;
+    fn existing_layout(
+        &self,
+        name: &ServiceName,
+        pattern: MessagingPattern,
+    ) -> Result<Option<String>, BusError> {
+        let details = <Ipc as iceoryx2::service::Service>::details(name, &self.config, pattern)
+            .map_err(|e| iox(format!("service details of {name}"), e))?;
         let Some(details) = details else {
             return Ok(None);
         };
@@ -275,6 +356,28 @@ impl Bus {
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(|e| iox(format!("event service {name}"), e))
+    }
+
+    /// With `wake`, the notifier of `topic`'s event, with which a sender wakes blocked readers.
+    fn notifier(&self, topic: &str, wake: bool) -> Result<Option<IoxNotifier<Ipc>>, BusError> {
+        if !wake {
+            return Ok(None);
+        }
+        let notifier = self.event(topic)?.notifier_builder().create();
+        Ok(Some(
+            notifier.map_err(|e| iox(format!("notifier on {topic}"), e))?,
+        ))
+    }
+
+    /// With `wake`, a listener of `topic`'s event, on which a reader can block.
+    fn listener(&self, topic: &str, wake: bool) -> Result<Option<IoxListener<Ipc>>, BusError> {
+        if !wake {
+            return Ok(None);
+        }
+        let listener = self.event(topic)?.listener_builder().create();
+        Ok(Some(
+            listener.map_err(|e| iox(format!("listener on {topic}"), e))?,
+        ))
     }
 
     /// A publisher of `M`. With `wake`, every send also notifies the topic's event so that a
@@ -322,16 +425,7 @@ impl Bus {
         let port = builder
             .create()
             .map_err(|e| iox(format!("publisher on {}", M::TOPIC), e))?;
-        let notifier = if wake {
-            Some(
-                self.event(M::TOPIC)?
-                    .notifier_builder()
-                    .create()
-                    .map_err(|e| iox(format!("notifier on {}", M::TOPIC), e))?,
-            )
-        } else {
-            None
-        };
+        let notifier = self.notifier(M::TOPIC, wake)?;
         Ok(Publisher {
             ready: Default::default(),
             port,
@@ -359,16 +453,7 @@ impl Bus {
             .name(&name)
             .create()
             .map_err(|e| iox(format!("subscriber on {}", M::TOPIC), e))?;
-        let listener = if wake {
-            Some(
-                self.event(M::TOPIC)?
-                    .listener_builder()
-                    .create()
-                    .map_err(|e| iox(format!("listener on {}", M::TOPIC), e))?,
-            )
-        } else {
-            None
-        };
+        let listener = self.listener(M::TOPIC, wake)?;
         Ok(Subscriber {
             port,
             listener,
@@ -378,6 +463,47 @@ impl Bus {
 }
 
 impl Bus {
+    /// The writer of a topic on which readers see only the newest sample (the station's
+    /// `sensor`: a controller answers the newest tick, and every sample reaches the log in
+    /// blocks). Half the cost of a publisher's send and a subscriber's receive: no queue, no
+    /// loan to take back. With `wake`, every send notifies the topic's event.
+    pub fn newest_writer<M: Message>(&self, wake: bool) -> Result<NewestWriter<M>, BusError> {
+        let board = self.board::<M>()?;
+        let writer = board
+            .writer_builder()
+            .create()
+            .map_err(|e| iox(format!("writer on {}", M::TOPIC), e))?;
+        let entry = writer
+            .entry::<M>(&NEWEST)
+            .map_err(|e| iox(format!("entry of {}", M::TOPIC), e))?;
+        Ok(NewestWriter {
+            entry,
+            notifier: self.notifier(M::TOPIC, wake)?,
+            _writer: writer,
+            _board: board,
+        })
+    }
+
+    /// A reader of a topic's newest sample. With `wake`, it can block until the writer notifies.
+    pub fn newest_reader<M: Message>(&self, wake: bool) -> Result<NewestReader<M>, BusError> {
+        let board = self.board::<M>()?;
+        let reader = board
+            .reader_builder()
+            .create()
+            .map_err(|e| iox(format!("reader on {}", M::TOPIC), e))?;
+        let entry = reader
+            .entry::<M>(&NEWEST)
+            .map_err(|e| iox(format!("entry of {}", M::TOPIC), e))?;
+        Ok(NewestReader {
+            seen: entry.get(),
+            entry,
+            taken: None,
+            listener: self.listener(M::TOPIC, wake)?,
+            _reader: reader,
+            board,
+        })
+    }
+
     /// A reader of the log's blocks of `M` (the recorder's, the viewer's), with the longest
     /// queue the topic has.
     pub fn block_reader<M: Message>(
@@ -568,11 +694,7 @@ impl<M: Payload> Publisher<M> {
         loan.write_payload(*sample)
             .send()
             .map_err(|e| iox(format!("send on {}", M::TOPIC), e))?;
-        if let Some(n) = &self.notifier {
-            n.notify()
-                .map_err(|e| iox(format!("notify on {}", M::TOPIC), e))?;
-        }
-        Ok(())
+        notify(&self.notifier, M::TOPIC)
     }
 }
 
@@ -598,25 +720,98 @@ impl<M: Payload> Subscriber<M> {
         }
     }
 
-    /// Blocks until the publisher notifies or `timeout` passes (immediately without a
+    /// Blocks until the publisher notifies or `timeout` passes (sleeps `timeout` without a
     /// listener). Pending notifications are consumed.
     pub fn wait(&self, timeout: Duration) -> Result<(), BusError> {
-        match &self.listener {
-            Some(l) => match l.timed_wait(|_| {}, timeout) {
-                // A signal ends the wait; the caller polls its shutdown flag next.
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
-                Err(e) => Err(iox(format!("wait on {}", M::TOPIC), e)),
-            },
-            None => {
-                std::thread::sleep(timeout);
-                Ok(())
-            }
-        }
+        wait(&self.listener, M::TOPIC, timeout)
     }
 
     /// Number of publishers connected to the topic (0 when the peer is gone).
     pub fn publishers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()
+    }
+}
+
+fn notify(notifier: &Option<IoxNotifier<Ipc>>, topic: &str) -> Result<(), BusError> {
+    match notifier {
+        Some(n) => n
+            .notify()
+            .map(|_| ())
+            .map_err(|e| iox(format!("notify on {topic}"), e)),
+        None => Ok(()),
+    }
+}
+
+fn wait(
+    listener: &Option<IoxListener<Ipc>>,
+    topic: &str,
+    timeout: Duration,
+) -> Result<(), BusError> {
+    match listener {
+        Some(l) => match l.timed_wait(|_| {}, timeout) {
+            // A signal ends the wait; the caller polls its shutdown flag next.
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(iox(format!("wait on {topic}"), e)),
+        },
+        None => {
+            std::thread::sleep(timeout);
+            Ok(())
+        }
+    }
+}
+
+/// The writer of a topic that carries only its newest sample ([`Bus::newest_writer`]).
+pub struct NewestWriter<M: Message> {
+    entry: EntryHandleMut<Ipc, u64, M>,
+    notifier: Option<IoxNotifier<Ipc>>,
+    _writer: IoxWriter<Ipc, u64>,
+    _board: Board,
+}
+
+impl<M: Message> NewestWriter<M> {
+    /// Makes `sample` the topic's newest; a reader that has not looked since the last one will
+    /// not see that one.
+    pub fn send(&self, sample: &M) -> Result<(), BusError> {
+        self.entry.update_with_copy(*sample);
+        notify(&self.notifier, M::TOPIC)
+    }
+}
+
+/// A reader of a topic's newest sample ([`Bus::newest_reader`]).
+pub struct NewestReader<M: Message> {
+    entry: EntryHandle<Ipc, u64, M>,
+    /// The last value looked at: the one there at connect counts, so that, as with a
+    /// subscriber, a reader gets what is sent after it connected.
+    seen: BlackboardValue<M>,
+    /// The tick of the last sample handed out.
+    taken: Option<u64>,
+    listener: Option<IoxListener<Ipc>>,
+    _reader: IoxReader<Ipc, u64>,
+    board: Board,
+}
+
+impl<M: Message> NewestReader<M> {
+    /// The newest sample, if it came since the last call.
+    pub fn try_recv(&mut self) -> Option<M> {
+        if self.entry.is_up_to_date(&self.seen) {
+            return None;
+        }
+        self.seen = self.entry.get();
+        // A sample written between the read of its generation and its copy looks new once more.
+        let seq = self.seen.seq();
+        let fresh = self.taken != Some(seq);
+        self.taken = Some(seq);
+        fresh.then_some(*self.seen)
+    }
+
+    /// Blocks until the writer notifies or `timeout` passes, as [`Subscriber::wait`].
+    pub fn wait(&self, timeout: Duration) -> Result<(), BusError> {
+        wait(&self.listener, M::TOPIC, timeout)
+    }
+
+    /// Number of writers of the topic (0 when the peer is gone).
+    pub fn writers(&self) -> usize {
+        self.board.dynamic_config().number_of_writers()
     }
 }
 

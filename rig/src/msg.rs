@@ -818,35 +818,40 @@ mod tests {
         }
     }
 
-    /// Two builds with different layouts refuse to talk, and say which layouts they have.
+    /// Two builds with different layouts refuse to talk, and say which layouts they have: on
+    /// the newest-sample topic (`sensor`) and on a queued one (its blocks).
     #[test]
     fn a_layout_mismatch_is_refused_with_both_layouts() {
+        use crate::bus::{Bus, Delivery, Reader};
         let id = format!("layout-{}", std::process::id());
-        let bus = crate::bus::Bus::open(&id, "a").unwrap();
-        let _ours = bus
-            .publisher::<SensorSample>(false, &crate::bus::Delivery::Lossy)
-            .unwrap();
-        let other = crate::bus::Bus::open(&id, "b").unwrap();
-        let err = match other.subscriber::<OtherSensor>(4, false, crate::bus::Reader::Every) {
-            Err(e) => e.to_string(),
-            Ok(_) => panic!("a subscriber with another layout connected"),
-        };
-        assert!(err.contains("layout mismatch"), "{err}");
-        assert!(
-            err.contains(&format!("{:016x}", SensorSample::fingerprint())),
-            "{err}"
-        );
-        assert!(
-            err.contains(&format!("{:016x}", OtherSensor::fingerprint())),
-            "{err}"
-        );
-        assert!(!err.contains('\n'));
+        let bus = Bus::open(&id, "a").unwrap();
+        let _ours = bus.newest_writer::<SensorSample>(false).unwrap();
+        let _our_blocks = bus.block_writer::<SensorSample>(&Delivery::Lossy).unwrap();
+        let other = Bus::open(&id, "b").unwrap();
+        let refusals = [
+            (
+                other.newest_reader::<OtherSensor>(false).err(),
+                SensorSample::fingerprint(),
+                OtherSensor::fingerprint(),
+            ),
+            (
+                other.block_reader::<OtherSensor>(Reader::Every).err(),
+                Block::<SensorSample>::fingerprint(),
+                Block::<OtherSensor>::fingerprint(),
+            ),
+        ];
+        for (err, ours, theirs) in refusals {
+            let err = err
+                .expect("a reader with another layout connected")
+                .to_string();
+            assert!(err.contains("layout mismatch"), "{err}");
+            assert!(err.contains(&format!("{ours:016x}")), "{err}");
+            assert!(err.contains(&format!("{theirs:016x}")), "{err}");
+            assert!(!err.contains('\n'));
+        }
         // The same layout connects.
-        assert!(
-            other
-                .subscriber::<SensorSample>(4, false, crate::bus::Reader::Every)
-                .is_ok()
-        );
+        assert!(other.newest_reader::<SensorSample>(false).is_ok());
+        assert!(other.block_reader::<SensorSample>(Reader::Every).is_ok());
     }
 
     #[test]

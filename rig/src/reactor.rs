@@ -5,9 +5,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{
-    Bus, BusError, Delivery, PREPARE_AFTER_NS, Publisher, Reader, TuneServer, iox_error,
-};
+use crate::bus::{Bus, BusError, Delivery, PREPARE_AFTER_NS, Publisher, TuneServer, iox_error};
 use crate::clock::now_ns;
 use crate::config::WaitStrategy;
 use crate::msg::{CommandSample, SensorSample, TelemetrySample, TuneReply, TuningSample, tune_ops};
@@ -39,7 +37,7 @@ const START_SPIN_NS: u64 = 5_000_000_000;
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct ReactorReport {
     pub samples: u64,
-    /// Sensor ticks that never reached the controller (queue overflow, station restarts).
+    /// Sensor ticks the controller never answered: a newer sample was there when it looked.
     pub skipped: u64,
     pub compute_ns: Quantiles,
     pub cpu_s: f64,
@@ -73,7 +71,7 @@ pub fn run(
 ) -> Result<ReactorReport, BusError> {
     let _shield = crate::shutdown::shield().ok();
     let delivery = &Delivery::for_mode(lockstep, shutdown);
-    let sensor = bus.subscriber::<SensorSample>(4, true, Reader::Every)?;
+    let mut sensor = bus.newest_reader::<SensorSample>(true)?;
     let command = bus.publisher::<CommandSample>(false, delivery)?;
     // The controller's inside view is for the log's readers only: it goes out in blocks.
     let mut telemetry = bus.block_writer::<TelemetrySample>(delivery)?;
@@ -100,7 +98,7 @@ pub fn run(
     let mut prepared = false;
     let mut sent_at = 0;
     while !shutdown.requested() {
-        if let Some(s) = sensor.try_recv()? {
+        if let Some(s) = sensor.try_recv() {
             let t0 = now_ns();
             let cmd = task.step(&s, &mut telem);
             let dt = now_ns() - t0;

@@ -11,7 +11,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{BlockWriter, Bus, BusError, Delivery, Publisher, Reader, Subscriber};
+use crate::bus::{
+    BlockWriter, Bus, BusError, Delivery, NewestWriter, Publisher, Reader, Subscriber,
+};
 use crate::clock::{PhaseGuard, now_ns, wait_until_ns};
 use crate::config::{RigFile, StationConfig};
 use crate::msg::{
@@ -117,7 +119,7 @@ pub struct StationReport {
 }
 
 struct Ports {
-    sensor: Publisher<SensorSample>,
+    sensor: NewestWriter<SensorSample>,
     status: Publisher<StatusSample>,
     command: Subscriber<CommandSample>,
     control: Subscriber<ControlSample>,
@@ -182,17 +184,15 @@ impl StationLog {
 }
 
 impl Ports {
-    /// The tick's work that the controller does not wait for: the log's truth and the loan of
-    /// the next tick's sample ([`Publisher::prepare`], which takes back the samples the
-    /// controller released). Lockstep does it while the controller computes, since the next
-    /// tick follows the answer at once (2.7 → 2.4 µs a tick without readers); real time after
-    /// the answer, which would otherwise wait for it.
+    /// The tick's work that the controller does not wait for: the log's truth and the blocks
+    /// that follow a block of samples. Lockstep does it while the controller computes, since
+    /// the next tick follows the answer at once; real time after the answer, which would
+    /// otherwise wait for it.
     fn off_path(&mut self, truth: Option<&TruthSample>) -> Result<(), BusError> {
         if let Some(truth) = truth {
             self.log.truth(truth)?;
         }
-        self.log.catch_up()?;
-        self.sensor.prepare()
+        self.log.catch_up()
     }
 }
 
@@ -222,7 +222,7 @@ fn run_inner(
     let _shield = crate::shutdown::shield().ok();
     let delivery = Delivery::for_mode(opts.lockstep, shutdown);
     let mut ports = Ports {
-        sensor: bus.publisher::<SensorSample>(true, &delivery)?,
+        sensor: bus.newest_writer::<SensorSample>(true)?,
         status: bus.publisher::<StatusSample>(false, &delivery)?,
         command: bus.subscriber::<CommandSample>(64, false, Reader::Every)?,
         control: bus.subscriber::<ControlSample>(16, false, Reader::BestEffort)?,
@@ -788,13 +788,11 @@ mod tests {
             let bus = Bus::open(&id, "controller").unwrap();
             // Subscribed before the station can start (it waits for the command publisher),
             // so sample 0 is not missed.
-            let sensor = bus
-                .subscriber::<SensorSample>(64, false, Reader::Every)
-                .unwrap();
+            let mut sensor = bus.newest_reader::<SensorSample>(false).unwrap();
             let command = bus.publisher::<CommandSample>(false, &delivery).unwrap();
             let mut answered = 0;
             while !done.load(Ordering::Relaxed) {
-                match sensor.try_recv().unwrap() {
+                match sensor.try_recv() {
                     Some(s) if answered < answers => {
                         command
                             .send(&CommandSample {
@@ -929,15 +927,13 @@ mod tests {
         let controller_id = id.clone();
         let controller = std::thread::spawn(move || {
             let bus = Bus::open(&controller_id, "controller").unwrap();
-            let sensor = bus
-                .subscriber::<SensorSample>(64, false, Reader::Every)
-                .unwrap();
+            let mut sensor = bus.newest_reader::<SensorSample>(false).unwrap();
             let command = bus
                 .publisher::<CommandSample>(false, &Delivery::Lossy)
                 .unwrap();
             let mut answered = 0;
             while answered < 20 {
-                if let Some(s) = sensor.try_recv().unwrap() {
+                if let Some(s) = sensor.try_recv() {
                     let answer = CommandSample {
                         seq: s.seq,
                         ..Default::default()
