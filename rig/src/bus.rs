@@ -4,9 +4,8 @@
 //! through [`Bus::newest_writer`] or [`Bus::newest_reader`] (a blackboard that holds the newest
 //! sample), which build the service with the same settings (iceoryx2 treats them as minimums
 //! and refuses mismatches) and check the layout fingerprint of the message type before
-//! connecting. Service names are
-//! `eha/<rig-id>/<topic>`; the event service that wakes blocked readers is
-//! `eha/<rig-id>/<topic>/event`.
+//! connecting. Service names are `eha/<rig-id>/<topic>`; the event service that wakes blocked
+//! readers is `eha/<rig-id>/<topic>/event`.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -500,7 +499,7 @@ impl Bus {
             taken: None,
             listener: self.listener(M::TOPIC, wake)?,
             _reader: reader,
-            board,
+            _board: board,
         })
     }
 
@@ -787,7 +786,7 @@ pub struct NewestReader<M: Message> {
     taken: Option<u64>,
     listener: Option<IoxListener<Ipc>>,
     _reader: IoxReader<Ipc, u64>,
-    board: Board,
+    _board: Board,
 }
 
 impl<M: Message> NewestReader<M> {
@@ -807,11 +806,6 @@ impl<M: Message> NewestReader<M> {
     /// Blocks until the writer notifies or `timeout` passes, as [`Subscriber::wait`].
     pub fn wait(&self, timeout: Duration) -> Result<(), BusError> {
         wait(&self.listener, M::TOPIC, timeout)
-    }
-
-    /// Number of writers of the topic (0 when the peer is gone).
-    pub fn writers(&self) -> usize {
-        self.board.dynamic_config().number_of_writers()
     }
 }
 
@@ -1232,6 +1226,36 @@ mod tests {
         publisher.prepare().unwrap();
         drop(publisher);
         assert_eq!(seqs(&reader), [2, 3]);
+    }
+
+    /// A newest-sample reader gets each sample written after it connected once, and of two
+    /// written before it looked only the second; a sample of tick 0 counts like any other. A
+    /// writer that comes back (a restarted station) reaches the readers that stayed.
+    #[test]
+    fn a_newest_reader_gets_the_newest_sample_once() {
+        use crate::msg::SensorSample;
+        let sample = |seq| SensorSample {
+            seq,
+            ..Default::default()
+        };
+        let bus = test_bus("newest");
+        let mut early = bus.newest_reader::<SensorSample>(false).unwrap();
+        assert_eq!(early.try_recv().map(|s| s.seq), None);
+        let writer = bus.newest_writer::<SensorSample>(false).unwrap();
+        writer.send(&sample(0)).unwrap();
+        assert_eq!(early.try_recv().map(|s| s.seq), Some(0));
+        assert_eq!(early.try_recv().map(|s| s.seq), None);
+        writer.send(&sample(1)).unwrap();
+        writer.send(&sample(2)).unwrap();
+        let mut late = bus.newest_reader::<SensorSample>(false).unwrap();
+        assert_eq!(early.try_recv().map(|s| s.seq), Some(2));
+        assert_eq!(early.try_recv().map(|s| s.seq), None);
+        assert_eq!(late.try_recv().map(|s| s.seq), None);
+        drop(writer);
+        let writer = bus.newest_writer::<SensorSample>(false).unwrap();
+        writer.send(&sample(3)).unwrap();
+        assert_eq!(early.try_recv().map(|s| s.seq), Some(3));
+        assert_eq!(late.try_recv().map(|s| s.seq), Some(3));
     }
 
     /// A block writer sends its rows when a block is full, the rest when flushed, and what it
