@@ -533,19 +533,24 @@ pub struct BlockWriter<M: Message> {
 }
 
 impl<M: Message> BlockWriter<M> {
-    /// Adds `row`; a block that is full goes out now. Returns whether one went.
+    /// Adds `row`; a full block goes out before the row that no longer fits, or at
+    /// [`BlockWriter::flush`], so that its stage chooses the moment (the station's after the
+    /// tick's valve write). Returns whether the block is full now.
     pub fn push(&mut self, row: &M) -> Result<bool, BusError> {
-        self.block.push(*row);
-        let full = self.block.is_full();
-        if full {
+        if self.block.is_full() {
             self.flush()?;
         }
-        Ok(full)
+        self.block.push(*row);
+        Ok(self.block.is_full())
     }
 
     /// Rows held.
     pub fn len(&self) -> usize {
         self.block.len as usize
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.block.is_full()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -1258,8 +1263,8 @@ mod tests {
         assert_eq!(late.try_recv().map(|s| s.seq), Some(3));
     }
 
-    /// A block writer sends its rows when a block is full, the rest when flushed, and what it
-    /// still holds when it goes away; a reader gets every row once, in order.
+    /// A block writer sends a full block with the next row or when flushed, and what it still
+    /// holds when it goes away; a reader gets every row once, in order.
     #[test]
     fn a_block_writer_sends_full_blocks_and_what_is_left() {
         use crate::msg::BLOCK;
@@ -1279,11 +1284,16 @@ mod tests {
             assert_eq!(n, seqs.len());
             seqs
         };
-        let sent: Vec<bool> = (0..BLOCK as u64 + 3)
+        let full: Vec<bool> = (0..BLOCK as u64)
             .map(|seq| writer.push(&status(seq)).unwrap())
             .collect();
-        assert_eq!(sent.iter().filter(|s| **s).count(), 1);
-        assert!(sent[BLOCK - 1]);
+        assert_eq!(full.iter().filter(|s| **s).count(), 1);
+        assert!(full[BLOCK - 1] && writer.is_full());
+        // A full block waits for its writer's flush or for the row that does not fit.
+        assert_eq!(rows(&reader), Vec::<Vec<u64>>::new());
+        for seq in BLOCK as u64..BLOCK as u64 + 3 {
+            assert!(!writer.push(&status(seq)).unwrap());
+        }
         assert_eq!(rows(&reader), [(0..BLOCK as u64).collect::<Vec<_>>()]);
         assert_eq!(writer.len(), 3);
         writer.flush().unwrap();

@@ -130,13 +130,14 @@ struct Ports {
 /// too) and an emulator's truth. The three go out together, samples first, then truth, then
 /// commands: a log cut short (a killed station) has the sample of every command in it, and a
 /// recorder that subscribed to them in the opposite order has the truth and the commands of
-/// every sample it gets. The samples' block goes out as soon as it is full, the others follow
-/// off the loop's path.
+/// every sample it gets. They go out off the loop's path ([`Ports::off_path`]): a block of 64
+/// samples takes a few µs to send, which the tick that fills it would otherwise add between
+/// its sample and its valve write.
 struct StationLog {
     sensor: BlockWriter<SensorSample>,
     command: BlockWriter<CommandSample>,
     truth: Option<BlockWriter<TruthSample>>,
-    /// The sensor block went out; the others are to follow.
+    /// The sensor block is full; it and the others are to go out.
     due: bool,
 }
 
@@ -147,8 +148,8 @@ impl StationLog {
     }
 
     fn command(&mut self, c: &CommandSample) -> Result<(), BusError> {
-        // Late answers filled this block before the samples' one.
-        if self.command.len() + 1 == crate::msg::BLOCK {
+        // Late answers filled this block before the samples' one: those go first.
+        if self.command.is_full() {
             self.sensor.flush()?;
             self.flush_truth()?;
         }
@@ -167,9 +168,10 @@ impl StationLog {
         Ok(())
     }
 
-    /// Sends what followed a sensor block out.
+    /// Sends a full sensor block out, and what followed it.
     fn catch_up(&mut self) -> Result<(), BusError> {
         if std::mem::take(&mut self.due) {
+            self.sensor.flush()?;
             self.flush_truth()?;
             self.command.flush()?;
         }
@@ -177,7 +179,6 @@ impl StationLog {
     }
 
     fn flush(&mut self) -> Result<(), BusError> {
-        self.sensor.flush()?;
         self.due = true;
         self.catch_up()
     }
@@ -390,9 +391,10 @@ fn run_inner(
         // controller cannot answer before the send has delivered the sample.
         let t_pub = now_ns();
         ports.sensor.send(&reading.sensor)?;
-        // Before the controller's answer: a block of samples goes out before the controller's
-        // telemetry of its ticks and before the station's other blocks ([`StationLog`]), so a
-        // log cut short has the sample of every tick it holds anything of.
+        // A full block of samples goes out before the station sends the next sample, so before
+        // the controller's telemetry of its ticks (which goes out with the next tick's), and
+        // before the station's other blocks ([`StationLog`]): a log cut short has the sample
+        // of every tick it holds anything of.
         ports.log.sensor(&reading.sensor)?;
         // A lockstep round trip counts this too when the answer comes sooner.
         if opts.lockstep {
@@ -431,7 +433,6 @@ fn run_inner(
         match answer {
             Some((cmd, t_rx)) => {
                 answered_once = true;
-                ports.log.command(&cmd)?;
                 let rtt = t_rx.saturating_sub(t_pub);
                 hist.record(rtt);
                 window.record(rtt);
@@ -473,6 +474,9 @@ fn run_inner(
             );
         }
         backend.write(if tripped != 0 { 0.0 } else { i_hold });
+        if let Some((cmd, _)) = &answer {
+            ports.log.command(cmd)?;
+        }
         if !opts.lockstep {
             ports.off_path(reading.truth.as_ref())?;
         }
@@ -680,14 +684,15 @@ mod tests {
             })
             .unwrap();
         }
-        // Every answer twice (the second one late): the command block fills at tick 31.
-        for seq in 0..crate::msg::BLOCK as u64 {
+        // Every answer twice (the second one late): the command block fills at tick 31, and
+        // goes out with the next answer.
+        for seq in 0..=crate::msg::BLOCK as u64 {
             log.command(&CommandSample {
                 seq: seq / 2,
                 ..Default::default()
             })
             .unwrap();
-            if seq < crate::msg::BLOCK as u64 - 1 {
+            if seq < crate::msg::BLOCK as u64 {
                 assert!(commands.try_recv().unwrap().is_none());
             }
         }
