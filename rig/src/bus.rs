@@ -215,6 +215,19 @@ impl Bus {
                 theirs,
             });
         }
+        // A build from before `sensor` became a blackboard would never meet this one: the two
+        // kinds of service live side by side under one name.
+        let other = match pattern {
+            MessagingPattern::Blackboard => MessagingPattern::PublishSubscribe,
+            _ => MessagingPattern::Blackboard,
+        };
+        if let Some(theirs) = self.existing_layout(sname, other)? {
+            return Err(BusError::Layout {
+                service: sname.to_string(),
+                ours: format!("{ours} as {}", kind_of_service(pattern)),
+                theirs: format!("{theirs} as {}", kind_of_service(other)),
+            });
+        }
         let key: AttributeKey = LAYOUT_KEY.try_into().map_err(|e| iox("attribute key", e))?;
         let value: AttributeValue = ours
             .as_str()
@@ -574,6 +587,14 @@ impl<M: Message> Drop for BlockWriter<M> {
         if let Err(e) = self.flush() {
             tracing::warn!("the last {rows} rows of `{}` were not sent: {e}", M::TOPIC);
         }
+    }
+}
+
+/// How a layout mismatch names a kind of service.
+fn kind_of_service(pattern: MessagingPattern) -> &'static str {
+    match pattern {
+        MessagingPattern::Blackboard => "a blackboard (the newest sample)",
+        _ => "a publish-subscribe queue",
     }
 }
 

@@ -852,6 +852,24 @@ mod tests {
         // The same layout connects.
         assert!(other.newest_reader::<SensorSample>(false).is_ok());
         assert!(other.block_reader::<SensorSample>(Reader::Every).is_ok());
+        // A build that sends `sensor` as a queue (one from before it was a blackboard) is
+        // refused too, not left to miss every tick.
+        let id = format!("layout-kind-{}", std::process::id());
+        let queued = Bus::open(&id, "a").unwrap();
+        let _theirs = queued
+            .publisher::<SensorSample>(false, &Delivery::Lossy)
+            .unwrap();
+        let err = match Bus::open(&id, "b")
+            .unwrap()
+            .newest_reader::<SensorSample>(false)
+        {
+            Err(e) => e.to_string(),
+            Ok(_) => panic!("a blackboard reader opened beside a queue of the same name"),
+        };
+        assert!(err.contains("layout mismatch"), "{err}");
+        assert!(err.contains("as a publish-subscribe queue"), "{err}");
+        assert!(err.contains("as a blackboard"), "{err}");
+        assert!(!err.contains('\n'));
     }
 
     #[test]
