@@ -7,15 +7,15 @@
 //!   recorded data without hardware;
 //! - [`emulated_daq`]: the emulator playing the DAQ board, so the whole hardware path runs here.
 //!
-//! Calibration turns counts into SI units and the valve current into DAC counts; limits and
-//! invalid readings trip the station.
+//! Calibration turns counts into SI units and the valve current into DAC counts; invalid
+//! readings trip the station (limits are the station's detectors, the same on every station).
 
 pub mod emulated_daq;
 pub mod protocol;
 pub mod replay;
 pub mod udp;
 
-use eha_rig::config::{Calibration, ChannelCalibration, Limits};
+use eha_rig::config::{Calibration, ChannelCalibration};
 use eha_rig::msg::{SensorSample, fault, sensor_flags};
 
 /// The range of a 16-bit converter.
@@ -38,13 +38,12 @@ pub fn to_counts(c: &ChannelCalibration, value: f64) -> i32 {
 }
 
 /// A sensor sample from raw counts, and the faults it shows: a channel at the end of its range
-/// (saturated converter, broken wire), a reading outside the soft limits.
+/// (saturated converter, broken wire) or not a number.
 pub fn sample_from_counts(
     seq: u64,
     t_ns: u64,
     counts: &[i32; 7],
     cal: &Calibration,
-    limits: &Limits,
 ) -> (SensorSample, u32) {
     let ch = cal.inputs();
     let v: [f64; 7] = std::array::from_fn(|k| to_si(&ch[k], counts[k]));
@@ -81,14 +80,6 @@ pub fn sample_from_counts(
         i_meas: v[6],
         flags,
     };
-    if s.x < limits.x_min || s.x > limits.x_max {
-        faults |= fault::POSITION_LIMIT;
-    }
-    for p in [s.p_t, s.p_b] {
-        if p > limits.p_max || p < limits.p_min {
-            faults |= fault::PRESSURE_LIMIT;
-        }
-    }
     (s, faults)
 }
 
@@ -116,9 +107,8 @@ mod tests {
     }
 
     #[test]
-    fn limits_and_railed_channels_are_faults() {
+    fn railed_channels_are_faults() {
         let cal = Calibration::default();
-        let limits = Limits::default();
         let ok = [
             to_counts(&cal.x, 0.01),
             0,
@@ -128,22 +118,15 @@ mod tests {
             to_counts(&cal.p_r, 0.3e6),
             0,
         ];
-        assert_eq!(sample_from_counts(1, 0, &ok, &cal, &limits).1, 0);
-        let mut far = ok;
-        far[0] = to_counts(&cal.x, 0.049);
-        assert_eq!(
-            sample_from_counts(1, 0, &far, &cal, &limits).1,
-            fault::POSITION_LIMIT
-        );
+        assert_eq!(sample_from_counts(1, 0, &ok, &cal).1, 0);
         let mut railed = ok;
         railed[3] = COUNTS_MAX;
-        let (s, f) = sample_from_counts(1, 0, &railed, &cal, &limits);
+        let (s, f) = sample_from_counts(1, 0, &railed, &cal);
         assert!(f & fault::BAD_READING != 0 && s.flags & sensor_flags::P_B == 0);
-        let mut hot = ok;
-        hot[2] = to_counts(&cal.p_t, 25e6);
-        assert_eq!(
-            sample_from_counts(1, 0, &hot, &cal, &limits).1,
-            fault::PRESSURE_LIMIT
-        );
+        // A railed supply pressure only clears its channel: the law falls back to nominal.
+        let mut supply = ok;
+        supply[4] = COUNTS_MIN;
+        let (s, f) = sample_from_counts(1, 0, &supply, &cal);
+        assert!(f == 0 && s.flags & sensor_flags::P_S == 0);
     }
 }

@@ -162,8 +162,9 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
             };
             let state = StationState::from_u32(b.state).map_or("?", |s| s.name());
             out += &format!(
-                "  loop: station {state} (fault {}), tick {}, {rate}, deadline misses {} ({} in a row), trips {}\n",
+                "  loop: station {state} (fault {}, warnings {}), tick {}, {rate}, deadline misses {} ({} in a row), trips {}\n",
                 fault::describe(b.fault),
+                fault::describe(b.warnings),
                 b.seq,
                 b.deadline_misses,
                 b.consecutive_misses,

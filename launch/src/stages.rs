@@ -126,6 +126,7 @@ pub fn controller(args: &StageArgs) -> Result<(), Failure> {
         rig.rig.ts_ns(),
         rig.process("controller").wait,
         args.lockstep,
+        rig.station.detectors.tracking_error,
         &shutdown,
         || announce_ready("controller"),
         &mut task,

@@ -78,6 +78,9 @@ pub struct Summary {
     pub paused_s: Option<f64>,
     pub trips: Option<u32>,
     pub fault: Option<String>,
+    /// The detectors set to `warn` that fired (`none` if none did), and how often.
+    pub warned: Option<String>,
+    pub warnings: Option<u64>,
     pub rtt_ns: Option<Rtt>,
     /// Both over the ticks in which the loop was closed (not in the station's safe state):
     /// the valve commands the station applied, and the error while it did.
@@ -167,6 +170,8 @@ pub fn build(
         paused_s: station.as_ref().map(|st| st.paused_s),
         trips: station.as_ref().map(|st| st.trips),
         fault: station.as_ref().map(|st| st.fault.clone()),
+        warned: station.as_ref().map(|st| st.warned.clone()),
+        warnings: station.as_ref().map(|st| st.warnings),
         rtt_ns: station.as_ref().map(|st| st.rtt_ns.into()),
         tracking_error_m: closed.map(|r| PeakRms {
             peak: r.peak_error_m,
@@ -227,6 +232,9 @@ pub fn print(s: &Summary, out: &Path) {
                 "  deadline misses {misses}, trips {trips}{fault}, recorded rows {}, seq gaps {}",
                 s.recorded_rows, s.seq_gaps
             );
+            if let (Some(n @ 1..), Some(names)) = (s.warnings, &s.warned) {
+                println!("  detector warnings {n} ({names})");
+            }
             if let (Some(n @ 1..), Some(worst)) = (s.late_ticks, s.max_lateness_ns) {
                 println!(
                     "  {n} ticks started a tick or more late (the latest {:.1} ms): the station was held up",

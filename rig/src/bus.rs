@@ -913,7 +913,7 @@ pub enum Claim {
     Theirs(Option<i32>),
 }
 
-fn lock_path(rig_id: &str, role: Role) -> Result<std::path::PathBuf, BusError> {
+pub(crate) fn lock_path(rig_id: &str, role: Role) -> Result<std::path::PathBuf, BusError> {
     let config = iox_config()?;
     let dir = std::path::PathBuf::from(config.global.root_path().to_string());
     // A rig id has no '.', so no id's lock can be another id's.

@@ -665,7 +665,7 @@ impl ControllerConfig {
 pub enum StationKind {
     /// The plant emulator (`eha plant`).
     Emulator,
-    /// The hardware station (`eha io`): a DAQ behind a backend, calibration, limits.
+    /// The hardware station (`eha io`): a DAQ behind a backend, and its calibration.
     Io,
 }
 
@@ -751,27 +751,105 @@ impl Calibration {
     }
 }
 
-/// Soft limits: a reading outside them trips the station.
+/// What a detector of `[station.detectors]` does when it fires.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Action {
+    /// Trip the station to its safe state (latched until `eha reset`).
+    #[default]
+    Trip,
+    /// Count it, name it on `status`, in the log and the summary, and go on.
+    Warn,
+}
+
+/// The rig file's `[station.detectors]`: the limit and error detectors of every station, as
+/// servo-hydraulic controllers have them. Each has its limits and an action.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct Limits {
+pub struct Detectors {
+    /// Tracking error |x − x_d|, m: the controller runtime evaluates it for every controller
+    /// and flags its command; the station acts on the flag.
+    pub tracking_error: f64,
+    pub tracking_error_action: Action,
     /// Position, m.
     pub x_min: f64,
     pub x_max: f64,
-    /// Chamber pressures, Pa.
-    pub p_max: f64,
-    /// Below this the chamber cavitates or the transducer is broken, Pa.
+    pub position_action: Action,
+    /// Speed |v|, m/s, from the position over the last millisecond.
+    pub velocity: f64,
+    pub velocity_action: Action,
+    /// Chamber pressures p_t and p_b, Pa (below p_min the chamber cavitates, or the
+    /// transducer is broken).
     pub p_min: f64,
+    pub p_max: f64,
+    pub pressure_action: Action,
+    /// Valve current at the law's limit for longer than this, s.
+    pub saturation: f64,
+    pub saturation_action: Action,
+    /// More than this fraction of the ticks of the last `miss_window` s missed their command
+    /// deadline: held commands are then a loop running at a fraction of its rate.
+    pub miss_rate: f64,
+    pub miss_window: f64,
+    pub miss_rate_action: Action,
 }
 
-impl Default for Limits {
+impl Default for Detectors {
     fn default() -> Self {
         Self {
+            tracking_error: 0.005,
+            tracking_error_action: Action::Trip,
             x_min: -0.048,
             x_max: 0.048,
-            p_max: 24e6,
+            position_action: Action::Trip,
+            velocity: 0.8,
+            velocity_action: Action::Trip,
             p_min: -0.5e6,
+            p_max: 24e6,
+            pressure_action: Action::Trip,
+            saturation: 0.1,
+            saturation_action: Action::Trip,
+            miss_rate: 0.1,
+            miss_window: 0.1,
+            miss_rate_action: Action::Trip,
         }
+    }
+}
+
+impl Detectors {
+    pub fn validate(&self, ts: f64) -> Result<(), ParamError> {
+        let bad = |key: &str, value: f64, allowed: String| ParamError {
+            key: format!("station.detectors.{key}"),
+            value,
+            allowed,
+        };
+        for (key, v) in [
+            ("tracking_error", self.tracking_error),
+            ("velocity", self.velocity),
+            ("saturation", self.saturation),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(key, v, "finite and > 0".into()));
+            }
+        }
+        for (key, lo, hi) in [("x", self.x_min, self.x_max), ("p", self.p_min, self.p_max)] {
+            if !lo.is_finite() {
+                return Err(bad(&format!("{key}_min"), lo, "finite".into()));
+            }
+            if !hi.is_finite() || hi <= lo {
+                return Err(bad(&format!("{key}_max"), hi, format!("finite and > {lo}")));
+            }
+        }
+        if !(self.miss_rate > 0.0 && self.miss_rate < 1.0) {
+            return Err(bad("miss_rate", self.miss_rate, "in (0, 1)".into()));
+        }
+        if !(self.miss_window.is_finite() && self.miss_window >= 10.0 * ts) {
+            return Err(bad(
+                "miss_window",
+                self.miss_window,
+                format!(">= 10 ticks ({} s)", 10.0 * ts),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -792,7 +870,6 @@ pub struct IoConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub replay_log: Option<std::path::PathBuf>,
     pub calibration: Calibration,
-    pub limits: Limits,
 }
 
 impl Default for IoConfig {
@@ -805,7 +882,6 @@ impl Default for IoConfig {
             emulated_daq: false,
             replay_log: None,
             calibration: Calibration::default(),
-            limits: Limits::default(),
         }
     }
 }
@@ -858,19 +934,6 @@ impl IoConfig {
                 ));
             }
         }
-        let l = &self.limits;
-        for (key, lo, hi) in [("x", l.x_min, l.x_max), ("p", l.p_min, l.p_max)] {
-            if !lo.is_finite() {
-                return Err(bad(&format!("limits.{key}_min"), lo, "finite"));
-            }
-            if !hi.is_finite() || hi <= lo {
-                return Err(bad(
-                    &format!("limits.{key}_max"),
-                    hi,
-                    &format!("finite and > {lo}"),
-                ));
-            }
-        }
         Ok(())
     }
 }
@@ -898,6 +961,7 @@ pub struct StationConfig {
     pub command_spin: f64,
     /// How long to wait at start for a controller to connect, s.
     pub connect_timeout: f64,
+    pub detectors: Detectors,
 }
 
 impl Default for StationConfig {
@@ -912,6 +976,7 @@ impl Default for StationConfig {
             spin: 0.0,
             command_spin: 2e-5,
             connect_timeout: 10.0,
+            detectors: Detectors::default(),
         }
     }
 }
@@ -956,6 +1021,7 @@ impl StationConfig {
         if !(self.command_spin.is_finite() && self.command_spin >= 0.0) {
             return err("command_spin", self.command_spin, ">= 0 s".into());
         }
+        self.detectors.validate(ts)?;
         if self.kind == StationKind::Io {
             self.io.validate()?;
         }
@@ -1463,37 +1529,93 @@ mod tests {
         assert!(e.to_string().contains("plant.friction.scale"), "{e}");
     }
 
-    /// docs/rig-file.md names every key of the rig file.
+    /// The sections of docs/rig-file.md: the tables each heading names (`[plant.load]`,
+    /// `[process.<stage>]`), split into segments, and the backticked names of its text.
+    fn doc_sections(doc: &str) -> Vec<(Vec<Vec<String>>, Vec<String>)> {
+        let ticks = |line: &str| -> Vec<String> {
+            line.split('`').skip(1).step_by(2).map(String::from).collect()
+        };
+        let mut sections: Vec<(Vec<Vec<String>>, Vec<String>)> = Vec::new();
+        for line in doc.lines() {
+            if line.starts_with('#') {
+                let tables = ticks(line)
+                    .iter()
+                    .filter_map(|t| t.strip_prefix('[')?.strip_suffix(']').map(String::from))
+                    .map(|t| t.split('.').map(String::from).collect())
+                    .collect();
+                sections.push((tables, Vec::new()));
+            } else if let Some((_, names)) = sections.last_mut() {
+                names.extend(ticks(line));
+            }
+        }
+        sections
+    }
+
+    /// Segment `pattern` names segment `seg`: itself, or a placeholder (`<channel>`, `*`).
+    fn names_segment(pattern: &str, seg: &str) -> bool {
+        pattern == seg || pattern == "*" || (pattern.starts_with('<') && pattern.ends_with('>'))
+    }
+
+    /// Where docs/rig-file.md documents `key` (its segments): the section of the deepest
+    /// table that holds it, if a name there is the key or ends it (`up.f_v`, `load.stiffness`,
+    /// `calibration.<channel>.gain`, `up.*`) and reaches at least to that table.
+    fn documented(sections: &[(Vec<Vec<String>>, Vec<String>)], key: &[&str]) -> bool {
+        let holds = |t: &Vec<String>| {
+            t.len() < key.len() && t.iter().zip(key).all(|(p, s)| names_segment(p, s))
+        };
+        let Some(depth) = sections
+            .iter()
+            .flat_map(|(tables, _)| tables.iter().filter(|t| holds(t)).map(Vec::len))
+            .max()
+        else {
+            return false;
+        };
+        // Every section of that table counts (a table may be described in two places).
+        sections
+            .iter()
+            .filter(|(tables, _)| tables.iter().any(|t| holds(t) && t.len() == depth))
+            .flat_map(|(_, names)| names)
+            .any(|name| {
+                let q: Vec<&str> = name.split('.').collect();
+                q.len() <= key.len()
+                    && q.len() >= key.len() - depth
+                    && q.iter().zip(&key[key.len() - q.len()..]).all(|(p, s)| names_segment(p, s))
+            })
+    }
+
+    /// docs/rig-file.md documents every key of the rig file in the section of its table.
     #[test]
     fn every_key_is_documented() {
         let doc = include_str!("../../docs/rig-file.md");
+        let sections = doc_sections(doc);
         let mut rig = RigFile::default();
         rig.controller.i_max = Some(0.05);
         rig.station.deadline = Some(1e-4);
         rig.process
             .insert("controller".into(), ProcessConfig::default());
-        rig.notes.insert("operator".into(), "x".into());
         let table: toml::Table = toml::from_str(&rig.to_toml()).unwrap();
-        fn walk(t: &toml::Table, path: &str, doc: &str, missing: &mut Vec<String>) {
+        fn leaves(t: &toml::Table, path: &str, out: &mut Vec<String>) {
             for (k, v) in t {
-                let key = if path.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{path}.{k}")
-                };
-                if let toml::Value::Table(inner) = v {
-                    walk(inner, &key, doc, missing);
-                } else if !(doc.contains(&format!("`{k}`"))
-                    || doc.contains(&format!(".{k}`"))
-                    || path == "notes")
-                {
-                    missing.push(key);
+                let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                match v {
+                    toml::Value::Table(inner) => leaves(inner, &key, out),
+                    _ => out.push(key),
                 }
             }
         }
-        let mut missing = Vec::new();
-        walk(&table, "", doc, &mut missing);
+        let mut keys = Vec::new();
+        leaves(&table, "", &mut keys);
+        assert!(keys.len() > 100, "{}", keys.len());
+        let missing: Vec<&String> = keys
+            .iter()
+            .filter(|k| !documented(&sections, &k.split('.').collect::<Vec<_>>()))
+            .collect();
         assert!(missing.is_empty(), "undocumented keys: {missing:?}");
+        // A name in another section does not count: `velocity` is documented under
+        // [station.detectors], not under [plant].
+        assert!(documented(&sections, &["station", "detectors", "velocity"]));
+        assert!(!documented(&sections, &["plant", "velocity"]));
+        assert!(!documented(&sections, &["plant", "friction", "up", "nope"]));
     }
 
     #[test]

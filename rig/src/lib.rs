@@ -3,6 +3,8 @@
 //! - [`msg`]: the fixed-layout samples (DESIGN §3) and their layout fingerprints;
 //! - [`config`]: the rig file (DESIGN §5);
 //! - [`bus`]: the iceoryx2 node, one builder per service, layout checks, dead-node cleanup;
+//! - [`detect`]: the station's limit and error detectors;
+//! - [`liveness`]: the station's watch on the controller process;
 //! - [`station`]: the clock master's loop (pacing, deadline, watchdog, safe state, status);
 //! - [`reactor`]: the controller-side loop with its wait strategy;
 //! - [`clock`], [`stats`], [`shutdown`]: absolute sleeps, latency statistics, signals;
@@ -11,6 +13,8 @@
 pub mod bus;
 pub mod clock;
 pub mod config;
+pub mod detect;
+pub mod liveness;
 pub mod msg;
 pub mod reactor;
 pub mod rt;

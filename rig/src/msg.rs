@@ -326,6 +326,10 @@ message! {
 pub mod command_flags {
     /// The controller asks the station to go to its safe state.
     pub const SAFE_REQUEST: u32 = 1 << 0;
+    /// The tracking error |x − x_d| of this tick is over `station.detectors.tracking_error`
+    /// (set by the controller runtime, for every controller); the station applies the
+    /// detector's action.
+    pub const TRACKING_ERROR: u32 = 1 << 1;
 }
 
 message! {
@@ -385,13 +389,15 @@ message! {
 
 message! {
     /// Station health, published about every 10 ms.
-    StatusSample, topic "status", type_name "eha::StatusSample/1" {
+    StatusSample, topic "status", type_name "eha::StatusSample/2" {
         /// The last tick at the time of publication.
         seq: u64,
         /// [`StationState`] as u32.
         state: u32,
-        /// [`fault`] bits.
+        /// [`fault`] bits of the trip.
         fault: u32,
+        /// [`fault`] bits of the detectors set to `warn` that fired in this run.
+        warnings: u32,
         deadline_misses: u64,
         consecutive_misses: u32,
         trips: u32,
@@ -618,6 +624,11 @@ pub mod fault {
     pub const SAFE_REQUEST: u32 = 1 << 5;
     pub const NON_FINITE_COMMAND: u32 = 1 << 6;
     pub const CONTROLLER_DIED: u32 = 1 << 7;
+    /// The detectors of `[station.detectors]`.
+    pub const TRACKING_ERROR: u32 = 1 << 8;
+    pub const VELOCITY_LIMIT: u32 = 1 << 9;
+    pub const VALVE_SATURATED: u32 = 1 << 10;
+    pub const DEADLINE_MISS_RATE: u32 = 1 << 11;
 
     const NAMES: &[(u32, &str)] = &[
         (WATCHDOG, "watchdog"),
@@ -628,6 +639,10 @@ pub mod fault {
         (SAFE_REQUEST, "safe-request"),
         (NON_FINITE_COMMAND, "non-finite-command"),
         (CONTROLLER_DIED, "controller-died"),
+        (TRACKING_ERROR, "tracking-error"),
+        (VELOCITY_LIMIT, "velocity-limit"),
+        (VALVE_SATURATED, "valve-saturated"),
+        (DEADLINE_MISS_RATE, "deadline-miss-rate"),
     ];
 
     /// `watchdog|daq-silence`, or `none`.
@@ -806,8 +821,38 @@ mod tests {
                 assert_ne!(all[i], all[j]);
             }
         }
-        assert_eq!(SensorSample::fingerprint(), SensorSample::fingerprint());
         assert!(SensorSample::layout().contains("eha::SensorSample/1"));
+    }
+
+    /// The layouts are what they were: a field added, moved or retyped changes one of these,
+    /// and whoever does it sees this fail and bumps the type's version (older builds then
+    /// refuse to connect, as they should). The values are FNV-1a of the layout.
+    #[test]
+    fn fingerprints_are_the_documented_layouts() {
+        let got = [
+            ("sensor", SensorSample::fingerprint()),
+            ("command", CommandSample::fingerprint()),
+            ("telemetry", TelemetrySample::fingerprint()),
+            ("truth", TruthSample::fingerprint()),
+            ("status", StatusSample::fingerprint()),
+            ("control", ControlSample::fingerprint()),
+            ("tuning", TuningSample::fingerprint()),
+            ("stages", StageSample::fingerprint()),
+        ];
+        let want: [(&str, u64); 8] = [
+            ("sensor", 0x51461d7d0964362a),
+            ("command", 0xce5707b3bca1a2e9),
+            ("telemetry", 0xfd31a6491c08a3b4),
+            ("truth", 0xb320ec2a4598e938),
+            ("status", 0xe5c5ebf2c2cd175d),
+            ("control", 0xc43372399e92f768),
+            ("tuning", 0xd9be27d45d9b4e7b),
+            ("stages", 0x1b95bf3b213ad2c3),
+        ];
+        let text = |v: &[(&str, u64)]| {
+            v.iter().map(|(n, f)| format!("(\"{n}\", 0x{f:016x}),")).collect::<Vec<_>>().join("\n")
+        };
+        assert_eq!(text(&got), text(&want));
     }
 
     message! {

@@ -8,7 +8,10 @@ use serde::{Deserialize, Serialize};
 use crate::bus::{Bus, BusError, Delivery, PREPARE_AFTER_NS, Publisher, TuneServer, iox_error};
 use crate::clock::now_ns;
 use crate::config::WaitStrategy;
-use crate::msg::{CommandSample, SensorSample, TelemetrySample, TuneReply, TuningSample, tune_ops};
+use crate::msg::{
+    CommandSample, SensorSample, TelemetrySample, TuneReply, TuningSample, command_flags,
+    sensor_flags, tune_ops,
+};
 use crate::shutdown::Shutdown;
 use crate::stats::{Quantiles, RunHistogram, Window};
 
@@ -59,12 +62,16 @@ pub trait Task {
 /// Answers every sensor sample with `task.step` until shutdown; between two steps, answers
 /// `eha set` / `eha get` (a change takes effect at the next tick, and the new settings are
 /// published on `tuning` with that tick). In `lockstep` no sample is lost and none is waited
-/// for on the clock.
+/// for on the clock. Whatever the task, a command whose tick has a tracking error
+/// |x − x_d| over `tracking_error` (m) carries [`command_flags::TRACKING_ERROR`], on which the
+/// station's detector acts.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     bus: &Bus,
     ts_ns: u64,
     wait: WaitStrategy,
     lockstep: bool,
+    tracking_error: f64,
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
     task: &mut impl Task,
@@ -100,8 +107,9 @@ pub fn run(
     while !shutdown.requested() {
         if let Some(s) = sensor.try_recv() {
             let t0 = now_ns();
-            let cmd = task.step(&s, &mut telem);
+            let mut cmd = task.step(&s, &mut telem);
             let dt = now_ns() - t0;
+            cmd.flags |= tracking_flag(&s, &telem, tracking_error);
             telem.compute_ns = dt;
             command.send(&cmd)?;
             telemetry.push(&telem)?;
@@ -178,6 +186,18 @@ pub fn run(
     report.cpu_s = crate::clock::cpu_time_s();
     report.guard_ns = guard;
     Ok(report)
+}
+
+/// [`command_flags::TRACKING_ERROR`] when the tick's tracking error is over `limit`. Not while
+/// the station is tripped (the controller follows the actuator then), nor for a task that
+/// gives no finite reference.
+fn tracking_flag(s: &SensorSample, tel: &TelemetrySample, limit: f64) -> u32 {
+    let live = s.flags & sensor_flags::SAFE == 0 && s.flags & sensor_flags::X != 0;
+    if live && (s.x - tel.x_d).abs() > limit {
+        command_flags::TRACKING_ERROR
+    } else {
+        0
+    }
 }
 
 /// Answers the pending `eha set` / `eha get`, if any; a change applies from tick `next`.

@@ -16,6 +16,8 @@ use crate::bus::{
 };
 use crate::clock::{PhaseGuard, now_ns, wait_until_ns};
 use crate::config::{RigFile, StationConfig};
+use crate::detect::{self, Detectors};
+use crate::liveness::ControllerWatch;
 use crate::msg::{
     CommandSample, ControlSample, SensorSample, StationState, StatusSample, TruthSample,
     command_flags, control_ops, fault, sensor_flags,
@@ -63,6 +65,8 @@ pub struct StationOptions {
     pub ticks: Option<u64>,
     pub lockstep: bool,
     pub cfg: StationConfig,
+    /// The law's current limit, A: a command held there is saturated.
+    pub i_max: f64,
 }
 
 impl StationOptions {
@@ -73,6 +77,7 @@ impl StationOptions {
             ticks,
             lockstep,
             cfg: rig.station.clone(),
+            i_max: rig.i_max(),
         }
     }
 }
@@ -89,6 +94,15 @@ pub struct StationReport {
     pub fault: String,
     /// Tick at which the station tripped, if it did.
     pub trip_seq: Option<u64>,
+    /// The last tick whose command came before its deadline.
+    #[serde(default)]
+    pub last_answered: Option<u64>,
+    /// The detectors set to `warn` that fired (`tracking-error|valve-saturated`), or `none`.
+    #[serde(default)]
+    pub warned: String,
+    /// How often a warning fired (each episode once).
+    #[serde(default)]
+    pub warnings: u64,
     /// Real time on the station's own clock: ticks that started a whole tick or more behind
     /// their schedule. A station that was held up (a stall, a suspension) then runs the ticks
     /// it owes back to back; their deadlines count from each sample, so they are rarely
@@ -238,8 +252,12 @@ fn run_inner(
             due: false,
         },
     };
+    // Started before the station says it is ready, so that it has found the controller by
+    // the first tick.
+    let mut watch = ControllerWatch::start(bus.rig_id())?;
     let cfg = &opts.cfg;
     let ts = opts.ts_ns;
+    let mut detectors = Detectors::new(&cfg.detectors, ts as f64 * 1e-9, opts.i_max);
     let secs = |s: f64| (s * 1e9) as u64;
     let deadline_ns = secs(cfg.deadline(ts as f64 * 1e-9));
     let lockstep_timeout_ns = secs(cfg.lockstep_timeout);
@@ -260,6 +278,7 @@ fn run_inner(
         }
         .into(),
         fault: fault::describe(0),
+        warned: fault::describe(0),
         ..Default::default()
     };
     let mut status = StatusSample {
@@ -324,6 +343,9 @@ fn run_inner(
             report.max_lateness_ns = report.max_lateness_ns.max(late);
         }
         let mut told: u32 = 0;
+        if watch.gone(0) {
+            told |= fault::CONTROLLER_DIED;
+        }
         let mut paused_at = None;
         loop {
             while let Some(c) = ports.control.try_recv()? {
@@ -343,6 +365,7 @@ fn run_inner(
                         status.state = StationState::Running as u32;
                         // The report keeps the fault of the last trip: the run had one.
                         status.fault = 0;
+                        detectors.clear();
                         backend.resume();
                     }
                     control_ops::PAUSE if can_pause && paused_at.is_none() => {
@@ -414,7 +437,8 @@ fn run_inner(
         };
         let mut answer = None;
         if tripped == 0 {
-            answer = wait_for_command(
+            watch.await_from(t_pub);
+            match wait_for_command(
                 &ports.command,
                 &mut ports.log,
                 seq,
@@ -422,7 +446,12 @@ fn run_inner(
                 &mut report.late_commands,
                 command_spin_ns,
                 opts.lockstep,
-            )?;
+                &mut watch,
+            )? {
+                Awaited::Command(cmd, t_rx) => answer = Some((cmd, t_rx)),
+                Awaited::Missed => {}
+                Awaited::ControllerGone => new_fault |= fault::CONTROLLER_DIED,
+            }
         } else {
             // Tripped, the answers are not used but still taken off the queue: in lockstep a
             // full queue makes the controller wait to send, and then the station wait for it.
@@ -433,6 +462,7 @@ fn run_inner(
         match answer {
             Some((cmd, t_rx)) => {
                 answered_once = true;
+                report.last_answered = Some(seq);
                 let rtt = t_rx.saturating_sub(t_pub);
                 hist.record(rtt);
                 window.record(rtt);
@@ -449,7 +479,7 @@ fn run_inner(
                     new_fault |= fault::SAFE_REQUEST;
                 }
             }
-            None if tripped == 0 => {
+            None if tripped == 0 && new_fault & fault::CONTROLLER_DIED == 0 => {
                 report.deadline_misses += 1;
                 consecutive = consecutive.saturating_add(1).saturating_add(unseen);
                 if consecutive >= cfg.watchdog_misses {
@@ -457,6 +487,18 @@ fn run_inner(
                 }
             }
             None => {}
+        }
+        if tripped == 0 {
+            new_fault |= detectors.check(
+                seq,
+                &detect::Tick {
+                    sensor: &reading.sensor,
+                    i_v: i_hold,
+                    missed: answer.is_none(),
+                    command_flags: answer.map_or(0, |(c, _)| c.flags),
+                },
+            );
+            status.warnings = detectors.warned;
         }
         let just_tripped = new_fault != 0 && tripped == 0;
         if just_tripped {
@@ -505,6 +547,8 @@ fn run_inner(
     }
 
     report.ticks = seq;
+    report.warned = fault::describe(detectors.warned);
+    report.warnings = detectors.warnings;
     report.phase_moves = guard.moves();
     report.rtt_ns = hist.quantiles();
     report.rtt_histogram = hist.buckets();
@@ -524,11 +568,19 @@ fn run_inner(
     Ok(report)
 }
 
+/// How the wait for a tick's command ended.
+enum Awaited {
+    /// The command, and when it was seen (ns).
+    Command(CommandSample, u64),
+    Missed,
+    ControllerGone,
+}
+
 /// Polls for command `seq` until `give_up` (ns): busy-polls for `spin_ns` (a controller on
 /// another core answers within a few µs), then sleeps in short steps on the clock so that a
-/// controller on the same core can run. (A blocking wait on the command's event would be
-/// woken by the answer, but its timeout has a granularity of milliseconds, too coarse for a
-/// deadline of 100 µs.) Returns the command and the time it was seen.
+/// controller on the same core can run. It gives up at once when `watch` sees the controller
+/// process exit. (A blocking wait on the command's event would be woken by the answer, but its
+/// timeout has a granularity of milliseconds, too coarse for a deadline of 100 µs.)
 ///
 /// In real time the busy-poll never calls `sched_yield`: a yield hands the core to any other
 /// runnable process (the viewer or the recorder) for up to a scheduler slice, milliseconds.
@@ -541,13 +593,14 @@ fn wait_for_command(
     late: &mut u64,
     spin_ns: u64,
     yielding: bool,
-) -> Result<Option<(CommandSample, u64)>, BusError> {
+    watch: &mut ControllerWatch,
+) -> Result<Awaited, BusError> {
     const STEP_NS: u64 = 20_000;
     let start = now_ns();
     loop {
         while let Some(cmd) = sub.try_recv()? {
             if cmd.seq == seq {
-                return Ok(Some((cmd, now_ns())));
+                return Ok(Awaited::Command(cmd, now_ns()));
             }
             if cmd.seq < seq {
                 *late += 1;
@@ -555,8 +608,12 @@ fn wait_for_command(
             log.command(&cmd)?;
         }
         let now = now_ns();
+        // After the queue: a controller that answered and then died has its answer taken.
+        if watch.gone(now) {
+            return Ok(Awaited::ControllerGone);
+        }
         if now >= give_up {
-            return Ok(None);
+            return Ok(Awaited::Missed);
         }
         if now - start < spin_ns {
             if yielding {
@@ -584,8 +641,16 @@ mod tests {
             lockstep,
             cfg: StationConfig {
                 watchdog_misses,
+                // The tests' loops run unoptimized on a shared machine and miss deadlines;
+                // the miss-rate detector has tests of its own (`crate::detect`).
+                detectors: crate::config::Detectors {
+                    miss_rate: 0.9,
+                    miss_window: 1.0,
+                    ..Default::default()
+                },
                 ..Default::default()
             },
+            i_max: 0.05,
         }
     }
 
