@@ -239,45 +239,16 @@ fn hostile_datagrams_are_counted_and_dropped() {
     let _one = exclusive();
     let w = World::new("hostile");
     let (bind, _) = ports(2);
-    let child = hil(&w, "run", 2, &["--duration", "5"]);
-    let dir = w.out("run");
-    w.wait_running(&format!("{}-run", w.rig_id()));
-    let attacker = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let good = InputFrame::default().encode();
-    let mut crc = good;
-    crc[25] ^= 0xff;
-    let mut version = good;
-    version[4] = 9;
-    // Noise of a frame's length: no magic.
-    let noise: Vec<u8> = (0..good.len() as u32)
-        .map(|k| (k.wrapping_mul(2_654_435_761) >> 13) as u8)
-        .collect();
-    let sent: [(&[u8], &str); 7] = [
-        (b"hello", "rejected_short"),
-        (&noise, "rejected_magic"),
-        (&[0u8; 300], "rejected_long"),
-        (&crc, "rejected_crc"),
-        (&version, "rejected_version"),
-        (&OutputFrame::default().encode()[..], "rejected_short"),
-        (&good, "rejected_sender"),
-    ];
-    for _ in 0..20 {
-        for (bytes, _) in &sent {
-            let _ = attacker.send_to(bytes, &bind);
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let o = child.wait_with_output().unwrap();
+    let (o, dir) = untripped("hostile datagrams", |k| {
+        let run = format!("run{k}");
+        let child = hil(&w, &run, 2, &["--duration", "5"]);
+        w.wait_running(&format!("{}-{run}", w.rig_id()));
+        attack(&bind);
+        (child.wait_with_output().unwrap(), w.out(&run))
+    });
     let s = summary(&dir);
-    // The datagrams never stop the rig. A machine stall may trip it (the station then runs on,
-    // latched safe): past 50 ms its watchdog, or the loop it degrades rails the accelerometer
-    // (bad-reading; seen under a loaded test build). That is the only failure allowed here, and
-    // `frames` below shows that no stranger's frame was taken for a sample.
-    if !o.status.success() {
-        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-        assert!(s["trips"].as_u64().unwrap() > 0, "{}", stderr(&o));
-        assert!(stderr(&o).contains("the station tripped"), "{}", stderr(&o));
-    }
+    // The datagrams never stop the rig, and no stranger's frame is taken for a sample.
+    assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(s["ticks"], 25_000);
     // A tick the station skipped (a frame overtaken while it was late) is a gap, not a row.
     assert_eq!(
@@ -285,13 +256,52 @@ fn hostile_datagrams_are_counted_and_dropped() {
         25_000
     );
     let io: serde_json::Value = report(&dir, "io.json");
-    for (_, counter) in &sent {
+    for (_, counter) in &hostile() {
         assert!(io[counter].as_u64().unwrap() >= 1, "{counter}: {io}");
     }
     assert_eq!(io["rejected_crc"], 20);
     assert_eq!(io["rejected_version"], 20);
+    assert_eq!(io["rejected_kind"], 20);
     assert_eq!(io["rejected_sender"], 20);
     assert_eq!(io["frames"], 25_000);
+}
+
+/// The datagrams of [`hostile_datagrams_are_counted_and_dropped`], each with the counter of
+/// `io.json` it lands in.
+fn hostile() -> Vec<(Vec<u8>, &'static str)> {
+    let good = InputFrame::default().encode();
+    let mut crc = good;
+    crc[25] ^= 0xff;
+    let mut version = good;
+    version[4] = 9;
+    let mut kind = good;
+    kind[6] = 2;
+    // Noise of a frame's length: no magic.
+    let noise: Vec<u8> = (0..good.len() as u32)
+        .map(|k| (k.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    vec![
+        (b"hello".to_vec(), "rejected_short"),
+        (noise, "rejected_magic"),
+        (vec![0u8; 300], "rejected_long"),
+        (crc.to_vec(), "rejected_crc"),
+        (version.to_vec(), "rejected_version"),
+        (kind.to_vec(), "rejected_kind"),
+        (OutputFrame::default().encode().to_vec(), "rejected_short"),
+        (good.to_vec(), "rejected_sender"),
+    ]
+}
+
+/// Sends each of [`hostile`] 20 times to the io station at `bind`, from a stranger's port.
+fn attack(bind: &str) {
+    let attacker = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let sent = hostile();
+    for _ in 0..20 {
+        for (bytes, _) in &sent {
+            let _ = attacker.send_to(bytes, bind);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
 }
 
 /// The replay backend plays a recorded log's sensor columns to the controller.

@@ -23,6 +23,10 @@ pub struct LinkStats {
     pub rejected_long: u64,
     pub rejected_magic: u64,
     pub rejected_version: u64,
+    /// Frames of this version whose `kind` is not an input frame's (an output frame sent
+    /// back, say).
+    #[serde(default)]
+    pub rejected_kind: u64,
     pub rejected_crc: u64,
     /// Well-formed frames from an address other than the DAQ's.
     pub rejected_sender: u64,
@@ -45,6 +49,7 @@ impl LinkStats {
                 "from an address other than station.io.device",
             ),
             (self.rejected_version, "of another protocol version"),
+            (self.rejected_kind, "not input frames (another kind)"),
             (self.rejected_magic, "without the protocol's magic"),
             (self.rejected_crc, "with a bad CRC"),
             (self.rejected_short, "too short"),
@@ -70,6 +75,7 @@ impl LinkStats {
             + self.rejected_long
             + self.rejected_magic
             + self.rejected_version
+            + self.rejected_kind
             + self.rejected_crc
             + self.rejected_sender
     }
@@ -181,6 +187,7 @@ impl UdpDaq {
                 Err(Reject::Long) => self.stats.rejected_long += 1,
                 Err(Reject::Magic) => self.stats.rejected_magic += 1,
                 Err(Reject::Version) => self.stats.rejected_version += 1,
+                Err(Reject::Kind) => self.stats.rejected_kind += 1,
                 Err(Reject::Crc) => self.stats.rejected_crc += 1,
             }
         }
@@ -257,7 +264,6 @@ impl Backend for UdpDaq {
             frame.t_ns.saturating_sub(t0),
             &frame.counts,
             &self.cfg.calibration,
-            &self.cfg.limits,
         );
         self.last_sample = sensor;
         Reading {
@@ -309,4 +315,109 @@ fn wait_readable(socket: &UdpSocket, timeout: Duration) {
     };
     // SAFETY: one valid pollfd, a valid timespec, no signal mask.
     unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol::{InputFrame, status};
+
+    /// An io station's link and a board socket that plays the DAQ, on loopback ports the
+    /// kernel picks.
+    fn link() -> (UdpDaq, UdpSocket) {
+        let board = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut rig = RigFile::default();
+        rig.station.io.bind = "127.0.0.1:0".into();
+        rig.station.io.device = board.local_addr().unwrap().to_string();
+        let daq = UdpDaq::open(&rig, false, &Shutdown::never()).unwrap();
+        board.connect(daq.socket.local_addr().unwrap()).unwrap();
+        (daq, board)
+    }
+
+    fn send(board: &UdpSocket, seq: u32) {
+        let f = InputFrame {
+            seq,
+            t_ns: seq as u64 * 200_000,
+            status: status::ADC_OK,
+            ..Default::default()
+        };
+        board.send(&f.encode()).unwrap();
+    }
+
+    /// Sends the frames `seqs`, then has the station read its tick `tick`; returns the tick
+    /// the station moves to.
+    fn read_after(daq: &mut UdpDaq, board: &UdpSocket, seqs: &[u32], tick: u64) -> u64 {
+        for &s in seqs {
+            send(board, s);
+        }
+        // Every datagram is queued on loopback before the read looks for newer ones.
+        std::thread::sleep(Duration::from_millis(5));
+        let r = daq.read(tick, 0);
+        assert!(!r.end && r.fault == 0, "{r:?}");
+        r.sensor.seq
+    }
+
+    #[test]
+    fn a_skip_counts_lost_frames_and_moves_the_tick() {
+        let (mut daq, board) = link();
+        assert_eq!(read_after(&mut daq, &board, &[10], 1), 1);
+        // 11 and 12 never arrived: the station's tick 2 is the DAQ's third sample on.
+        assert_eq!(read_after(&mut daq, &board, &[13], 2), 4);
+        assert_eq!((daq.stats.lost, daq.stats.stale), (2, 0));
+    }
+
+    #[test]
+    fn overtaken_frames_are_stale_not_lost() {
+        let (mut daq, board) = link();
+        assert_eq!(read_after(&mut daq, &board, &[0], 1), 1);
+        // The station was late: 1, 2 and 3 queued; it acts on 3 only.
+        assert_eq!(read_after(&mut daq, &board, &[1, 2, 3], 2), 4);
+        assert_eq!((daq.stats.lost, daq.stats.stale), (0, 2));
+        // Overtaken and lost at once: 4 and 5 never came, 6 and 7 queued.
+        assert_eq!(read_after(&mut daq, &board, &[6, 7], 5), 8);
+        assert_eq!((daq.stats.lost, daq.stats.stale), (2, 3));
+    }
+
+    #[test]
+    fn the_counter_wraps_without_a_loss() {
+        let (mut daq, board) = link();
+        let mut tick = 1;
+        for seq in [u32::MAX - 1, u32::MAX, 0, 1] {
+            assert_eq!(read_after(&mut daq, &board, &[seq], tick), tick);
+            tick += 1;
+        }
+        assert_eq!((daq.stats.lost, daq.stats.stale), (0, 0));
+    }
+
+    /// A board that restarts counts from 0 again: the ticks go on, and nothing counts as lost.
+    #[test]
+    fn a_restarted_board_is_not_a_loss() {
+        let (mut daq, board) = link();
+        assert_eq!(read_after(&mut daq, &board, &[70_000], 1), 1);
+        assert_eq!(read_after(&mut daq, &board, &[70_001], 2), 2);
+        assert_eq!(read_after(&mut daq, &board, &[0], 3), 3);
+        assert_eq!(read_after(&mut daq, &board, &[1], 4), 4);
+        assert_eq!((daq.stats.lost, daq.stats.stale), (0, 0));
+        assert_eq!(daq.stats.frames, 4);
+    }
+
+    #[test]
+    fn rejected_datagrams_are_counted_by_reason() {
+        let (mut daq, board) = link();
+        let good = InputFrame::default().encode();
+        let mut kind = good;
+        kind[6] = 2;
+        let mut crc = good;
+        crc[20] ^= 1;
+        for bad in [&good[..10], &kind[..], &crc[..]] {
+            board.send(bad).unwrap();
+        }
+        assert_eq!(read_after(&mut daq, &board, &[5], 1), 1);
+        let s = &daq.stats;
+        assert_eq!(
+            (s.rejected_short, s.rejected_kind, s.rejected_crc, s.frames),
+            (1, 1, 1, 1)
+        );
+        assert_eq!(s.rejected(), 3);
+    }
 }
