@@ -121,19 +121,18 @@ fn every_wait_strategy_is_answered() {
 fn realtime_run_starts_runs_and_stops() {
     let _one = exclusive();
     let w = World::new("realtime");
-    let o = w.up("run", &["--duration", "2"]);
-    let dir = w.out("run");
+    let (o, dir) = untripped("realtime run", |k| {
+        let run = format!("run{k}");
+        (w.up(&run, &["--duration", "2"]), w.out(&run))
+    });
     let s = summary(&dir);
+    assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(s["mode"], "realtime");
     assert_eq!(s["ticks"], 10_000);
     assert_eq!(s["recorded_rows"], 10_000);
     assert_eq!(s["seq_gaps"], 0);
+    assert_eq!((&s["trips"], &s["warned"]), (&0.into(), &"none".into()));
     assert!(s["deadline_misses"].is_u64());
-    // On a loaded machine the watchdog may trip; that is the only failure allowed here.
-    if !o.status.success() {
-        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-        assert!(s["trips"].as_u64().unwrap() > 0, "{}", stderr(&o));
-    }
     assert!(s["rtt_ns"]["p50"].as_u64().unwrap() > 0);
     assert!(pids_with(&[&dir.display().to_string()]).is_empty());
     assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
@@ -510,7 +509,8 @@ fn bad_input_exits_2_with_one_line() {
 fn sigint_is_a_graceful_stop() {
     let _one = exclusive();
     let w = World::new("sigint");
-    let child = w.spawn_up("run", &["--duration", "6"]);
+    // Lockstep: the stop is what this test is about, and a lockstep run has no stall to trip on.
+    let child = w.spawn_up("run", UNTIL_STOPPED);
     let dir = w.out("run");
     w.wait_running(&w.rig_id());
     let second = w.up("second", &["--duration", "1"]);
@@ -543,12 +543,11 @@ fn sigint_is_a_graceful_stop() {
     let o = child.wait_with_output().unwrap();
     let s = summary(&dir);
     let ticks = s["ticks"].as_u64().unwrap();
-    assert!(ticks > 0 && ticks < 30_000, "{ticks}");
+    assert!(ticks > 0 && ticks < 3_000_000, "{ticks}");
     assert_eq!(s["recorded_rows"], ticks);
     assert_eq!(s["seq_gaps"], 0);
-    if s["trips"] == 0 {
-        assert!(o.status.success(), "{}", stderr(&o));
-    }
+    assert_eq!(s["trips"], 0);
+    assert!(o.status.success(), "{}", stderr(&o));
     let log = read_log(&dir).unwrap();
     let states = column_u64(&log, "status.seq", "log").unwrap();
     assert!(
@@ -711,4 +710,106 @@ fn logs_rotate_and_export_to_csv() {
         assert_eq!(v.to_bits(), x[k].to_bits(), "row {k}");
     }
     assert!(header.contains(&"telemetry.e") && header.contains(&"truth.f_friction"));
+}
+
+/// Every subcommand, given a wrong flag, a file that is not there (those that read one) and a
+/// value out of range, ends with one line that names what is wrong, exit 2, and starts
+/// nothing.
+#[test]
+fn every_subcommand_refuses_bad_input_in_one_line() {
+    let w = World::new("badtable");
+    let missing = w.dir.join("no-such.toml").display().to_string();
+    let no_run = w.dir.join("no-such-run").display().to_string();
+    let out = w.out("never").display().to_string();
+    type Case<'a> = (&'a str, Option<Vec<&'a str>>, Vec<&'a str>, &'a str);
+    // (subcommand, with a missing input, with a value out of range, what that value names)
+    let subcommands: Vec<Case> = vec![
+        ("up", Some(vec!["up", &missing]), vec!["up", "--duration", "-1"], "--duration -1"),
+        ("check", Some(vec!["check", &missing]), vec!["check", "--set", "rig.ts=-1"], "rig.ts"),
+        (
+            "study",
+            Some(vec!["study", &missing]),
+            vec!["study", "--duration", "-1", "--out", &out],
+            "--duration -1",
+        ),
+        (
+            "friction-id fit",
+            Some(vec!["friction-id", "fit", &no_run]),
+            vec!["friction-id", "fit", "launch/emulator.toml", "--v-min", "-1"],
+            "--v-min -1",
+        ),
+        (
+            "log export",
+            Some(vec!["log", "export", &no_run, "--csv", &out]),
+            vec!["log", "export", &no_run],
+            "--csv",
+        ),
+        (
+            "viewer",
+            Some(vec!["viewer", &missing]),
+            vec!["viewer", "--rate", "-5", "--out", &out],
+            "--rate -5",
+        ),
+        (
+            "plant",
+            Some(vec!["plant", &missing]),
+            vec!["plant", "--duration", "-1", "--out", &out],
+            "--duration -1",
+        ),
+        (
+            "io",
+            Some(vec!["io", &missing]),
+            vec!["io", "--duration", "-1", "--out", &out],
+            "--duration -1",
+        ),
+        (
+            "controller",
+            Some(vec!["controller", &missing]),
+            vec!["controller", "--set", "controller.estimate.gamma=-5"],
+            "controller.estimate.gamma",
+        ),
+        (
+            "recorder",
+            Some(vec!["recorder", &missing]),
+            vec!["recorder", "--set", "recorder.batch_rows=1", "--out", &out],
+            "recorder.batch_rows",
+        ),
+        (
+            "reset",
+            Some(vec!["reset", &missing]),
+            vec!["reset", "--set", "station.watchdog_misses=0"],
+            "station.watchdog_misses",
+        ),
+        ("set", None, vec!["set", "--rig-id", "../x", "a=1"], "../x"),
+        ("get", None, vec!["get", "--rig-id", "../x"], "../x"),
+        ("status", None, vec!["status", "--rig-id", "../x"], "../x"),
+        ("clean", None, vec!["clean", &missing], "no-such.toml"),
+        ("bench loop", None, vec!["bench", "loop", "--rate", "0"], "--rate 0"),
+        (
+            "bench viewer",
+            Some(vec!["bench", "viewer", "--rig", &missing]),
+            vec!["bench", "viewer", "--runs", "0"],
+            "--runs 0",
+        ),
+        ("bench udp", None, vec!["bench", "udp", "--seconds", "0"], "--seconds 0"),
+        ("bench soak", None, vec!["bench", "soak", "--minutes", "-1"], "--minutes -1"),
+    ];
+    for (name, with_missing, out_of_range, names) in &subcommands {
+        let mut wrong_flag: Vec<&str> = name.split(' ').collect();
+        wrong_flag.push("--bogus");
+        let mut cases = vec![(wrong_flag, "--bogus"), (out_of_range.clone(), *names)];
+        if let Some(args) = with_missing {
+            let file = if args.contains(&missing.as_str()) { "no-such.toml" } else { "no-such-run" };
+            cases.push((args.clone(), file));
+        }
+        for (args, needle) in cases {
+            let o = w.command().args(&args).output().unwrap();
+            let err = stderr(&o);
+            assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+            assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+            assert!(err.contains(needle), "{args:?} should name {needle}: {err}");
+        }
+    }
+    assert!(!w.out("never").exists());
+    assert!(w.shm_leftovers().is_empty(), "{:?}", w.shm_leftovers());
 }

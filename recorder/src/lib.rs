@@ -21,7 +21,9 @@ use eha_rig::{
 };
 use serde::{Deserialize, Serialize};
 
-pub use log::{LogError, column_f64, column_u32, column_u64, export_csv, read_log};
+pub use log::{
+    LogError, column_f64, column_u32, column_u64, export_csv, read_log, read_log_columns,
+};
 use table::{Lanes, Logged, RowView};
 
 /// Rows are written in `seq` order; a row waits at most this many ticks behind the newest

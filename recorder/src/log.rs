@@ -10,7 +10,7 @@ use arrow::datatypes::SchemaRef;
 use arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
 use arrow::record_batch::RecordBatch;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::{ArrowSchemaConverter, add_encoded_arrow_schema_to_metadata};
+use parquet::arrow::{ArrowSchemaConverter, ProjectionMask, add_encoded_arrow_schema_to_metadata};
 use parquet::basic::Compression;
 use parquet::file::properties::{EnabledStatistics, WriterProperties, WriterPropertiesPtr};
 use parquet::file::writer::{SerializedFileWriter, SerializedRowGroupWriter};
@@ -119,21 +119,35 @@ type FileWriter = SerializedFileWriter<Gathered>;
 /// (60 a row group); each such write call cost the kernel's page cache its per-call work,
 /// which was a quarter of the writer's CPU. So the bytes of a row group reach the kernel
 /// together, when the row group is done.
-pub struct Gathered(BufWriter<File>);
+pub struct Gathered {
+    file: BufWriter<File>,
+    /// Bytes the disk has room for: unbounded, but for the tests of a full disk, which need
+    /// no root to mount a small file system.
+    room: u64,
+}
 
 impl Gathered {
     fn hand_over(&mut self) -> std::io::Result<()> {
-        self.0.flush()
+        self.file.flush()
+    }
+
+    fn take_room(&mut self, n: usize) -> std::io::Result<()> {
+        self.room = self.room.checked_sub(n as u64).ok_or_else(|| {
+            std::io::Error::from(std::io::ErrorKind::StorageFull)
+        })?;
+        Ok(())
     }
 }
 
 impl Write for Gathered {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.0.write(buf)
+        self.take_room(buf.len())?;
+        self.file.write(buf)
     }
 
     fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
-        self.0.write_all(buf)
+        self.take_room(buf.len())?;
+        self.file.write_all(buf)
     }
 
     /// Parquet's flushes wait for the row group's end.
@@ -156,6 +170,8 @@ pub struct RotatingWriter {
     current: Option<(PathBuf, FileWriter)>,
     pub files: Vec<PathBuf>,
     pub bytes: u64,
+    /// What is left of the disk the tests simulate; unbounded otherwise.
+    room: u64,
 }
 
 impl RotatingWriter {
@@ -203,14 +219,24 @@ impl RotatingWriter {
             current: None,
             files: Vec::new(),
             bytes: 0,
+            room: u64::MAX,
         })
+    }
+
+    /// A disk that is full after `bytes` more (a test's; the real one fills by itself).
+    #[cfg(test)]
+    fn fill_disk_after(&mut self, bytes: u64) {
+        self.room = bytes;
     }
 
     fn open_next(&mut self) -> Result<(), LogError> {
         let path = self.dir.join(format!("log-{:05}.parquet", self.next_index));
         self.next_index += 1;
         let file = File::create(&path).map_err(io(&path))?;
-        let file = Gathered(BufWriter::with_capacity(WRITE_BUFFER, file));
+        let file = Gathered {
+            file: BufWriter::with_capacity(WRITE_BUFFER, file),
+            room: self.room,
+        };
         let writer = SerializedFileWriter::new(file, self.schema.clone(), self.props.clone())
             .map_err(pq(&path))?;
         self.files.push(path.clone());
@@ -249,6 +275,7 @@ impl RotatingWriter {
             // The footer, then the buffer's last bytes (a dropped buffer would lose the error).
             let mut file = writer.into_inner().map_err(pq(&path))?;
             file.hand_over().map_err(io(&path))?;
+            self.room = file.room;
             self.bytes += written;
         }
         Ok(())
@@ -276,8 +303,15 @@ impl RotatingWriter {
 
 /// Reads one Parquet file into record batches.
 pub fn read_file(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
+    read_file_columns(path, None)
+}
+
+/// Reads one Parquet file into record batches of the columns `names` only (all: `None`).
+/// Parquet stores each column apart, so a reader of 4 of a log's 60 columns reads and decodes
+/// a fifteenth of it.
+pub fn read_file_columns(path: &Path, names: Option<&[&str]>) -> Result<Vec<RecordBatch>, LogError> {
     let file = File::open(path).map_err(io(path))?;
-    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(|e| LogError::Parquet {
             path: path.display().to_string(),
             // What a recorder killed while writing leaves (its launcher, unless killed too,
@@ -285,7 +319,24 @@ pub fn read_file(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
             detail: format!(
                 "{e}; a file whose recorder was killed while writing it has no footer: rename it *.parquet.partial and the folder's other files read"
             ),
-        })?
+        })?;
+    let builder = match names {
+        None => builder,
+        Some(names) => {
+            let roots = names
+                .iter()
+                .map(|n| {
+                    builder.schema().index_of(n).map_err(|_| LogError::Parquet {
+                        path: path.display().to_string(),
+                        detail: format!("no column `{n}`"),
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
+            builder.with_projection(mask)
+        }
+    };
+    let reader = builder
         .with_batch_size(65_536)
         .build()
         .map_err(pq(path))?;
@@ -338,6 +389,11 @@ pub fn extent(dir: &Path) -> Result<LogExtent, LogError> {
 
 /// All batches of a run folder (or a single log file), in order.
 pub fn read_log(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
+    read_log_columns(path, None)
+}
+
+/// [`read_log`] of the columns `names` only (all: `None`).
+pub fn read_log_columns(path: &Path, names: Option<&[&str]>) -> Result<Vec<RecordBatch>, LogError> {
     let files = if path.is_dir() {
         log_files(path)?
     } else {
@@ -348,7 +404,7 @@ pub fn read_log(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
     }
     let mut out = Vec::new();
     for f in &files {
-        out.extend(read_file(f)?);
+        out.extend(read_file_columns(f, names)?);
     }
     Ok(out)
 }
@@ -426,6 +482,41 @@ pub fn export_csv(log: &Path, out: &Path) -> Result<u64, LogError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The disk fills while a file is open: the write fails with the disk's error, the open
+    /// file is given up (removed), and the files closed before read back. A test without
+    /// root: the rig's end-to-end test mounts a real small tmpfs where it can.
+    #[test]
+    fn a_full_disk_fails_the_write_and_leaves_the_closed_files_readable() {
+        let dir = eha_rig::scratch::fresh("eha-log-", "full").unwrap();
+        let schema = crate::table::schema();
+        let mut lanes = crate::table::Lanes::new(4096);
+        for seq in 0..4096 {
+            lanes.put(seq, eha_rig::SensorSample { seq: seq as u64, ..Default::default() });
+        }
+        let whole = vec![true; 1024];
+        let mut columns = crate::table::ColumnBuffers::default();
+        let mut w = RotatingWriter::new(&dir, schema, 1 << 30, 1024).unwrap();
+        // Room for a file of 1024 rows and a little: the second fills the disk.
+        w.write_group(|g| lanes.write_columns(0..1024, &whole, &mut columns, g))
+            .unwrap();
+        let one_file = w.bytes;
+        w.fill_disk_after(one_file / 2);
+        let err = (1..4u64)
+            .find_map(|k| {
+                let rows = (k * 1024) as usize..((k + 1) * 1024) as usize;
+                w.write_group(|g| lanes.write_columns(rows, &whole, &mut columns, g))
+                    .err()
+            })
+            .expect("the disk filled");
+        let why = err.to_string();
+        assert!(why.contains("log-00001.parquet") && why.contains("storage space"), "{why}");
+        let removed = w.abandon().expect("a file was open");
+        assert!(!removed.exists());
+        assert_eq!(log_files(&dir).unwrap(), vec![dir.join("log-00000.parquet")]);
+        assert_eq!(read_log(&dir).unwrap().iter().map(|b| b.num_rows()).sum::<usize>(), 1024);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     /// A file whose recorder died before its footer is set aside by the next recorder, which
     /// continues after it; the folder reads back.
