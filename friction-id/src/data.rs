@@ -100,18 +100,21 @@ pub fn load(path: &Path, maps: &[Mapping]) -> Result<Experiment, FitError> {
 
 fn read_parquet(path: &Path, maps: &[Mapping]) -> Result<Vec<Vec<f64>>, FitError> {
     let origin = path.display().to_string();
-    let batches = eha_recorder::read_log(path).map_err(|e| FitError::Input(e.to_string()))?;
+    let names: Vec<(String, f64)> = FIELDS.iter().map(|f| column_name(f, maps)).collect();
+    let wanted: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
+    let batches = eha_recorder::read_log_columns(path, Some(&wanted))
+        .map_err(|e| FitError::Input(e.to_string()))?;
     let mut out = Vec::new();
-    for field in FIELDS {
-        let (name, scale) = column_name(field, maps);
-        let values: Vec<f64> = if field == "sensor.t_ns" && maps.iter().all(|m| m.field != field) {
-            eha_recorder::column_u64(&batches, &name, &origin)
+    for (field, (name, scale)) in FIELDS.iter().zip(&names) {
+        let (name, scale) = (name.as_str(), *scale);
+        let values: Vec<f64> = if *field == "sensor.t_ns" && maps.iter().all(|m| m.field != *field) {
+            eha_recorder::column_u64(&batches, name, &origin)
                 .map_err(|e| FitError::Input(e.to_string()))?
                 .into_iter()
                 .map(|v| v.map_or(f64::NAN, |v| v as f64))
                 .collect()
         } else {
-            eha_recorder::column_f64(&batches, &name, &origin)
+            eha_recorder::column_f64(&batches, name, &origin)
                 .map_err(|e| FitError::Input(e.to_string()))?
         };
         out.push(values.into_iter().map(|v| v * scale).collect());

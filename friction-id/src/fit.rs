@@ -66,6 +66,27 @@ pub struct Side {
     pub nrmse: f64,
 }
 
+impl Side {
+    /// The coefficients these data do not identify: a standard error that is not a number
+    /// (the covariance of the fit cannot be inverted) or a value at its bound (θ = ln F, so a
+    /// level of 0 N is the solver running off to −∞).
+    pub fn unidentified(&self) -> Vec<&'static str> {
+        let (c, e) = (&self.coeffs, &self.se);
+        let scale = c.f_s.abs().max(1.0);
+        [
+            ("F_v", c.f_v, e.f_v, c.f_v < 1e-6 * scale),
+            ("F_c", c.f_c, e.f_c, c.f_c < 1e-3 * scale),
+            ("F_s", c.f_s, e.f_s, c.f_s - c.f_c < 1e-3 * scale),
+            ("C_s", c.c_s, e.c_s, !(1e-5..=10.0).contains(&c.c_s)),
+        ]
+        .into_iter()
+        .chain(c.tau_s.zip(e.tau_s).map(|(t, se)| ("τ", t, se, false)))
+        .filter(|(_, v, se, at_bound)| *at_bound || !se.is_finite() || !v.is_finite())
+        .map(|(name, ..)| name)
+        .collect()
+    }
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct FitResult {
     pub up: Side,

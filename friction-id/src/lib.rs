@@ -143,6 +143,16 @@ pub fn prepare(opts: &Options) -> Result<(FitData, usize), FitError> {
 /// cover. Positive when friction is higher while accelerating, the direction of the paper's
 /// Fig. 2.
 pub fn loop_area(data: &FitData, up: bool) -> f64 {
+    mean(loops(data, up).into_iter())
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 { 0.0 } else { sum / n as f64 }
+}
+
+/// The area ∮|F| d|v| of each run of one direction's loop, N·m/s.
+fn loops(data: &FitData, up: bool) -> Vec<f64> {
     let mut areas = Vec::new();
     let mut run: Vec<(f64, f64)> = Vec::new();
     let mut close = |run: &mut Vec<(f64, f64)>| {
@@ -178,20 +188,35 @@ pub fn loop_area(data: &FitData, up: bool) -> f64 {
         prev = Some(p);
     }
     close(&mut run);
-    if areas.is_empty() {
-        0.0
-    } else {
-        areas.iter().sum::<f64>() / areas.len() as f64
+    areas
+}
+
+/// The fit's settings, checked before any log is read: δ in [1, 4], a speed floor > 0, a
+/// settling distance and a skipped start >= 0.
+pub fn check_settings(
+    delta: f64,
+    v_min: f64,
+    settle_m: f64,
+    skip_s: Option<f64>,
+) -> Result<(), FitError> {
+    if !(1.0..=4.0).contains(&delta) {
+        return Err(FitError::Input(format!("--delta {delta}: must be in [1, 4]")));
     }
+    for (flag, v, lo) in [
+        ("--v-min", v_min, f64::MIN_POSITIVE),
+        ("--settle", settle_m, 0.0),
+        ("--skip", skip_s.unwrap_or(0.0), 0.0),
+    ] {
+        if !(v.is_finite() && v >= lo) {
+            let bound = if lo > 0.0 { "> 0" } else { ">= 0" };
+            return Err(FitError::Input(format!("{flag} {v}: must be finite and {bound}")));
+        }
+    }
+    Ok(())
 }
 
 pub fn run(opts: &Options) -> Result<Outcome, FitError> {
-    if !(opts.delta >= 1.0 && opts.delta <= 4.0) {
-        return Err(FitError::Input(format!(
-            "--delta {}: must be in [1, 4]",
-            opts.delta
-        )));
-    }
+    check_settings(opts.delta, opts.v_min, opts.settle_m, Some(opts.skip_s))?;
     let (data, nan_rows) = prepare(opts)?;
     let result = match opts.model {
         Model::Static => fit::fit_static(&data, opts.delta),
@@ -243,6 +268,25 @@ impl Outcome {
         }
     }
 
+    /// What one direction's fit cannot say: the coefficients it does not identify.
+    fn caveats(&self, name: &str, side: &fit::Side) -> String {
+        let mut s = String::new();
+        let unknown = side.unidentified();
+        // τ is reported on its own line above.
+        let unknown: Vec<&str> = unknown.into_iter().filter(|n| *n != "τ").collect();
+        if !unknown.is_empty() {
+            s += &format!(
+                "  {name}: {} not identified by these data (at a bound, or the fit's covariance cannot be inverted): {}\n",
+                unknown.join(", "),
+                match self.model {
+                    Model::Static => "for data with frictional memory fit --model memory; for the static map record the steps experiment (launch/friction-steps.toml)",
+                    Model::Memory => "record an experiment whose speeds cover the Stribeck region in both directions (launch/friction-sine.toml), or fit the static map to the steps experiment",
+                }
+            );
+        }
+        s
+    }
+
     /// A human report of the fit.
     pub fn report(&self) -> String {
         let mut s = format!(
@@ -262,17 +306,19 @@ impl Outcome {
         ] {
             let c = &side.coeffs;
             let e = &side.se;
+            let pm = |v: f64, se: f64, digits: usize| {
+                if se.is_finite() {
+                    format!("{v:.digits$} ± {se:.digits$}")
+                } else {
+                    format!("{v:.digits$} (no standard error)")
+                }
+            };
             s += &format!(
-                "  {name:<4} F_v = {:.1} ± {:.1} N·s/m, F_c = {:.1} ± {:.1} N, F_s = {:.1} ± {:.1} N, \
-                 C_s = {:.4} ± {:.4} m/s{}\n",
-                c.f_v,
-                e.f_v,
-                c.f_c,
-                e.f_c,
-                c.f_s,
-                e.f_s,
-                c.c_s,
-                e.c_s,
+                "  {name:<4} F_v = {} N·s/m, F_c = {} N, F_s = {} N, C_s = {} m/s{}\n",
+                pm(c.f_v, e.f_v, 1),
+                pm(c.f_c, e.f_c, 1),
+                pm(c.f_s, e.f_s, 1),
+                pm(c.c_s, e.c_s, 4),
                 match (c.tau_s, e.tau_s) {
                     (Some(_), Some(se)) if se.is_nan() => {
                         ", τ not resolved (below the sample time: no frictional memory in these data)".into()
@@ -289,6 +335,7 @@ impl Outcome {
                 side.nrmse * 100.0,
                 area
             );
+            s += &self.caveats(name, side);
         }
         s
     }

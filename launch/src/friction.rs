@@ -69,6 +69,8 @@ fn replace(path: &std::path::Path, text: &str) -> std::io::Result<Option<std::pa
 }
 
 pub fn fit(args: &FrictionFitArgs) -> Result<(), Failure> {
+    eha_friction_id::check_settings(args.delta, args.v_min, args.settle, args.skip)
+        .map_err(usage)?;
     let rig = rig_for(args)?;
     let maps = args
         .map
