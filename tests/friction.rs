@@ -138,7 +138,12 @@ fn steps_static_fit_recovers_the_static_map() {
 fn sine_memory_fit_recovers_the_lag_and_beats_the_static_fit() {
     let e = experiments();
     let (m, _) = fit_file(&e.sine, "memory", &e.dir.join("sine-memory.toml"), &[]);
-    let (s, _) = fit_file(&e.sine, "static", &e.dir.join("sine-static.toml"), &[]);
+    let (s, report) = fit_file(&e.sine, "static", &e.dir.join("sine-static.toml"), &[]);
+    // A coefficient these data do not identify is said so, never printed as ± NaN.
+    assert!(!report.contains("NaN"), "{report}");
+    if report.contains("no standard error") {
+        assert!(report.contains("not identified by these data"), "{report}");
+    }
     let t = truth("launch/friction-sine.toml").plant.friction;
     for (dir, got, want, tau) in [
         ("up", &m.up, &t.up, t.lugre.tau_up),

@@ -107,7 +107,7 @@ fn read_parquet(path: &Path, maps: &[Mapping]) -> Result<Vec<Vec<f64>>, FitError
     let mut out = Vec::new();
     for (field, (name, scale)) in FIELDS.iter().zip(&names) {
         let (name, scale) = (name.as_str(), *scale);
-        let values: Vec<f64> = if *field == "sensor.t_ns" && maps.iter().all(|m| m.field != *field) {
+        let mut values: Vec<f64> = if *field == "sensor.t_ns" && maps.iter().all(|m| m.field != *field) {
             eha_recorder::column_u64(&batches, name, &origin)
                 .map_err(|e| FitError::Input(e.to_string()))?
                 .into_iter()
@@ -117,7 +117,10 @@ fn read_parquet(path: &Path, maps: &[Mapping]) -> Result<Vec<Vec<f64>>, FitError
             eha_recorder::column_f64(&batches, name, &origin)
                 .map_err(|e| FitError::Input(e.to_string()))?
         };
-        out.push(values.into_iter().map(|v| v * scale).collect());
+        if scale != 1.0 {
+            values.iter_mut().for_each(|v| *v *= scale);
+        }
+        out.push(values);
     }
     Ok(out)
 }
@@ -178,6 +181,7 @@ fn build(source: String, columns: Vec<Vec<f64>>) -> Result<Experiment, FitError>
     }
     let mut e = Experiment {
         source: source.clone(),
+        valid: Vec::with_capacity(n),
         ..Default::default()
     };
     let t_ns = &columns[0];
@@ -211,13 +215,15 @@ fn build(source: String, columns: Vec<Vec<f64>>) -> Result<Experiment, FitError>
         } else {
             e.nan_rows += 1;
         }
-        e.t.push((row[0] - t0) * 1e-9);
-        e.x.push(row[1]);
-        e.a.push(row[2]);
-        e.p_t.push(row[3]);
-        e.p_b.push(row[4]);
         e.valid.push(ok);
     }
+    // The columns become the experiment's, without a copy (a fresh 8 MB vector a column costs
+    // its page faults, which on a VM are a good part of reading a log).
+    let [mut t, x, a, p_t, p_b]: [Vec<f64>; 5] = columns
+        .try_into()
+        .map_err(|_| FitError::Input(format!("{source}: not the five columns of a log")))?;
+    t.iter_mut().for_each(|v| *v = (*v - t0) * 1e-9);
+    (e.t, e.x, e.a, e.p_t, e.p_b) = (t, x, a, p_t, p_b);
     // A regular time base (the Savitzky-Golay derivative assumes one).
     let mut steps: Vec<f64> = (1..n)
         .filter(|&k| e.valid[k] && e.valid[k - 1])
@@ -228,8 +234,8 @@ fn build(source: String, columns: Vec<Vec<f64>>) -> Result<Experiment, FitError>
             "{source}: no two consecutive valid rows"
         )));
     }
-    steps.sort_by(f64::total_cmp);
-    e.dt = steps[steps.len() / 2];
+    let mid = steps.len() / 2;
+    e.dt = *steps.select_nth_unstable_by(mid, f64::total_cmp).1;
     for k in 1..n {
         if e.valid[k] && e.valid[k - 1] {
             let step = e.t[k] - e.t[k - 1];

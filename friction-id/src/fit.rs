@@ -426,13 +426,229 @@ fn subsample<'a>(points: &[&'a Point]) -> Vec<&'a Point> {
 
 /// Levenberg-Marquardt from `theta`; returns the problem at its minimum, its RSS and the
 /// number of evaluations.
-fn minimize<P>(problem: P, rss: impl Fn(&P) -> f64) -> (P, f64, usize)
-where
-    P: LeastSquaresProblem<f64, Dyn, Dyn>,
-{
-    let (problem, report) = LevenbergMarquardt::new().minimize(problem);
+fn minimize<P: Problem>(problem: P, rss: impl Fn(&P) -> f64) -> (P, f64, usize) {
+    let (problem, report) = LevenbergMarquardt::new().minimize(Gram::new(problem));
+    let problem = problem.inner;
     let r = rss(&problem);
     (problem, r, report.number_of_evaluations)
+}
+
+/// A least-squares problem of ours: dynamic sizes, owned storage, and its normal equations.
+trait Problem:
+    LeastSquaresProblem<
+        f64,
+        Dyn,
+        Dyn,
+        ResidualStorage = Owned<f64, Dyn>,
+        JacobianStorage = Owned<f64, Dyn, Dyn>,
+        ParameterStorage = Owned<f64, Dyn>,
+    >
+{
+    /// JᵀJ, Jᵀr and |r|² at the current parameters.
+    fn normal(&self) -> Option<(DMatrix<f64>, DVector<f64>, f64)> {
+        let (r, j) = (self.residuals()?, self.jacobian()?);
+        Some((j.tr_mul(&j), j.tr_mul(&r), r.norm_squared()))
+    }
+}
+
+impl Problem for MemoryProblem<'_> {
+    /// In one pass over the samples, without the m × 10 Jacobian; the lags' derivatives in
+    /// ln τ± come from the filter's own sensitivity recursion ([`lag_sensitivities`]) where
+    /// the Jacobian takes central differences.
+    fn normal(&self) -> Option<(DMatrix<f64>, DVector<f64>, f64)> {
+        let th = self.theta.as_slice();
+        let (tau_up, tau_down) = (th[8].exp(), th[9].exp());
+        let lags: Vec<[Vec<f64>; 3]> = self
+            .data
+            .series
+            .iter()
+            .map(|s| lag_sensitivities(&s.v, s.dt, tau_up, tau_down))
+            .collect();
+        let (up, down) = (
+            Params::new(&th[0..4], self.delta),
+            Params::new(&th[4..8], self.delta),
+        );
+        Some(normal_sums(&self.points, |p| {
+            let [v_l, s_up, s_down] = &lags[p.series];
+            let u = v_l[p.index];
+            let (off, m) = if p.up() { (0, &up) } else { (4, &down) };
+            let (f, g4) = m.force_and_gradient(p.v, u);
+            // ∂F/∂u of the Stribeck term: −(its derivative in ln C_s)/u.
+            let df_du = if u != 0.0 { -g4[3] / u } else { 0.0 };
+            let mut g = [0.0; 10];
+            g[off..off + 4].copy_from_slice(&g4);
+            g[8] = df_du * s_up[p.index];
+            g[9] = df_du * s_down[p.index];
+            (f - p.f, g)
+        }))
+    }
+}
+
+/// JᵀJ, Jᵀr and |r|² of the residuals and gradients `each` gives for `points`, summed on
+/// every core (the samples split into one contiguous part a core).
+fn normal_sums<const N: usize>(
+    points: &[&Point],
+    each: impl Fn(&Point) -> (f64, [f64; N]) + Sync,
+) -> (DMatrix<f64>, DVector<f64>, f64) {
+    let part = |chunk: &[&Point]| {
+        let (mut jtj, mut jtr, mut rr) = ([[0.0; N]; N], [0.0; N], 0.0);
+        for p in chunk {
+            let (r, g) = each(p);
+            rr += r * r;
+            for a in 0..N {
+                if g[a] == 0.0 {
+                    continue;
+                }
+                jtr[a] += g[a] * r;
+                for b in a..N {
+                    jtj[a][b] += g[a] * g[b];
+                }
+            }
+        }
+        (jtj, jtr, rr)
+    };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let size = points.len().div_ceil(cores).max(1);
+    let parts: Vec<_> = std::thread::scope(|scope| {
+        let handles: Vec<_> = points
+            .chunks(size)
+            .map(|chunk| scope.spawn(|| part(chunk)))
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("a sum's thread")).collect()
+    });
+    let (mut jtj, mut jtr, mut rr) = ([[0.0; N]; N], [0.0; N], 0.0);
+    for (m, v, r) in parts {
+        rr += r;
+        for a in 0..N {
+            jtr[a] += v[a];
+            for b in a..N {
+                jtj[a][b] += m[a][b];
+            }
+        }
+    }
+    let jtj = DMatrix::from_fn(N, N, |a, b| jtj[a.min(b)][a.max(b)]);
+    (jtj, DVector::from_row_slice(&jtr), rr)
+}
+
+/// [`lagged`] of `v`, and its derivatives in ln τ+ and ln τ−: with a = 1 − e^{−dt/τ} by the
+/// sign of v, v_L,k = v_L,k−1 + a (v_k − v_L,k−1), so s_k = (1 − a) s_k−1 + ∂a/∂ln τ ·
+/// (v_k − v_L,k−1) for the τ in use, ∂a/∂ln τ = −(dt/τ) e^{−dt/τ}.
+fn lag_sensitivities(v: &[f64], dt: f64, tau_up: f64, tau_down: f64) -> [Vec<f64>; 3] {
+    let (e_up, e_down) = ((-dt / tau_up).exp(), (-dt / tau_down).exp());
+    let (da_up, da_down) = (-(dt / tau_up) * e_up, -(dt / tau_down) * e_down);
+    let mut out = [
+        Vec::with_capacity(v.len()),
+        Vec::with_capacity(v.len()),
+        Vec::with_capacity(v.len()),
+    ];
+    let (mut v_l, mut s_up, mut s_down) = (f64::NAN, 0.0, 0.0);
+    for &vk in v {
+        if !vk.is_finite() {
+            (v_l, s_up, s_down) = (f64::NAN, 0.0, 0.0);
+        } else if !v_l.is_finite() {
+            (v_l, s_up, s_down) = (vk, 0.0, 0.0);
+        } else {
+            let gap = vk - v_l;
+            if vk >= 0.0 {
+                s_up = e_up * s_up + da_up * gap;
+                s_down *= e_up;
+                v_l += (1.0 - e_up) * gap;
+            } else {
+                s_up *= e_down;
+                s_down = e_down * s_down + da_down * gap;
+                v_l += (1.0 - e_down) * gap;
+            }
+        }
+        out[0].push(v_l);
+        out[1].push(s_up);
+        out[2].push(s_down);
+    }
+    out
+}
+
+impl Problem for StaticProblem<'_> {
+    /// In one pass over the samples, without the m × 4 Jacobian.
+    fn normal(&self) -> Option<(DMatrix<f64>, DVector<f64>, f64)> {
+        let m = Params::new(self.theta.as_slice(), self.delta);
+        Some(normal_sums(&self.points, |p| {
+            let (f, g) = m.force_and_gradient(p.v, p.v);
+            (f - p.f, g)
+        }))
+    }
+}
+
+
+/// A problem of m residuals in p parameters as Levenberg-Marquardt sees it through p + 1:
+/// a square root J_c of JᵀJ (from its eigen decomposition, J_c = Λ^½ Vᵀ) and r_c = (y, s)
+/// with J_cᵀ y = Jᵀ r and |r_c| = |r|. Every quantity the method uses (JᵀJ, Jᵀr, |r|, the
+/// column norms of J) is the same, so it takes the same steps; but its QR factorisation is
+/// of a (p + 1) × p matrix instead of m × p, which for 500 000 samples was half of a fit's
+/// time. A singular JᵀJ (a coefficient the data do not identify) has zero eigenvalues, whose
+/// directions J_c and y leave out, as the pseudo-inverse does.
+struct Gram<P> {
+    inner: P,
+    /// J_c and r_c at the inner problem's parameters; computed once per parameter set.
+    at: std::cell::RefCell<Option<(DMatrix<f64>, DVector<f64>)>>,
+}
+
+impl<P: Problem> Gram<P> {
+    fn new(inner: P) -> Self {
+        Self {
+            inner,
+            at: std::cell::RefCell::new(None),
+        }
+    }
+
+    fn compressed(&self) -> Option<(DMatrix<f64>, DVector<f64>)> {
+        if let Some(c) = self.at.borrow().as_ref() {
+            return Some(c.clone());
+        }
+        let (jtj, jtr, rr) = self.inner.normal()?;
+        let p = jtj.ncols();
+        let eigen = nalgebra::SymmetricEigen::new(jtj);
+        let largest = eigen.eigenvalues.iter().fold(0.0f64, |a, &l| a.max(l));
+        let mut jc = DMatrix::zeros(p + 1, p);
+        let mut rc = DVector::zeros(p + 1);
+        for k in 0..p {
+            let lambda = eigen.eigenvalues[k];
+            if !(lambda > largest * 1e-14) {
+                continue;
+            }
+            let v = eigen.eigenvectors.column(k);
+            let root = lambda.sqrt();
+            for c in 0..p {
+                jc[(k, c)] = root * v[c];
+            }
+            rc[k] = v.dot(&jtr) / root;
+        }
+        let explained: f64 = rc.rows(0, p).norm_squared();
+        rc[p] = (rr - explained).max(0.0).sqrt();
+        *self.at.borrow_mut() = Some((jc.clone(), rc.clone()));
+        Some((jc, rc))
+    }
+}
+
+impl<P: Problem> LeastSquaresProblem<f64, Dyn, Dyn> for Gram<P> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.inner.set_params(x);
+        *self.at.borrow_mut() = None;
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.inner.params()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        self.compressed().map(|(_, r)| r)
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        self.compressed().map(|(j, _)| j)
+    }
 }
 
 pub fn fit_static(data: &FitData, delta: f64) -> FitResult {
@@ -566,6 +782,54 @@ pub fn fit_memory(data: &FitData, delta: f64) -> FitResult {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A coefficient with no standard error, or at its bound, is one the data do not
+    /// identify; a fit with finite errors away from the bounds has none.
+    #[test]
+    fn unidentified_coefficients_are_named() {
+        let good = Side {
+            coeffs: Coeffs { f_v: 1500.0, f_c: 250.0, f_s: 400.0, c_s: 0.025, tau_s: None },
+            se: Coeffs { f_v: 1.0, f_c: 1.0, f_s: 1.0, c_s: 1e-4, tau_s: None },
+            ..Default::default()
+        };
+        assert!(good.unidentified().is_empty());
+        let mut singular = good.clone();
+        singular.se.c_s = f64::NAN;
+        assert_eq!(singular.unidentified(), vec!["C_s"]);
+        let mut at_bound = good.clone();
+        at_bound.coeffs.f_c = 0.0;
+        at_bound.coeffs.f_s = 294.0;
+        assert_eq!(at_bound.unidentified(), vec!["F_c"]);
+    }
+
+    /// The lag's sensitivities in ln τ± are its central differences, and its value is
+    /// `lagged`'s to the bit.
+    #[test]
+    fn lag_sensitivities_are_the_lags_derivatives() {
+        let dt = 2e-4;
+        let v: Vec<f64> = (0..4000)
+            .map(|k| 0.1 * (k as f64 * dt * 2.0 * std::f64::consts::TAU).sin())
+            .collect();
+        let (up, down) = (0.02, 0.005);
+        let [v_l, s_up, s_down] = lag_sensitivities(&v, dt, up, down);
+        let mut plain = Vec::new();
+        lagged(&v, dt, up, down, &mut plain);
+        assert_eq!(v_l, plain);
+        let h: f64 = 1e-5;
+        let at = |tu: f64, td: f64| {
+            let mut out = Vec::new();
+            lagged(&v, dt, tu, td, &mut out);
+            out
+        };
+        let (pu, mu) = (at(up * h.exp(), down), at(up * (-h).exp(), down));
+        let (pd, md) = (at(up, down * h.exp()), at(up, down * (-h).exp()));
+        for k in (0..v.len()).step_by(97) {
+            let du = (pu[k] - mu[k]) / (2.0 * h);
+            let dd = (pd[k] - md[k]) / (2.0 * h);
+            assert!((s_up[k] - du).abs() <= 1e-6 * (1.0 + du.abs()), "{k}: {} {du}", s_up[k]);
+            assert!((s_down[k] - dd).abs() <= 1e-6 * (1.0 + dd.abs()), "{k}: {} {dd}", s_down[k]);
+        }
+    }
     use eha_model::FrictionSets;
 
     /// Four cycles of the paper's 2 Hz sine at 5 kHz through the memory model (lags τ+, τ−;

@@ -411,8 +411,15 @@ pub fn read_log_columns(path: &Path, names: Option<&[&str]>) -> Result<Vec<Recor
 
 /// One Float64 column over all batches; nulls become NaN.
 pub fn column_f64(batches: &[RecordBatch], name: &str, origin: &str) -> Result<Vec<f64>, LogError> {
-    let values = primitive_column::<Float64Type>(batches, name, origin)?;
-    Ok(values.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+    let mut out = Vec::with_capacity(batches.iter().map(RecordBatch::num_rows).sum());
+    for arr in arrays::<Float64Type>(batches, name, origin)? {
+        if arr.null_count() == 0 {
+            out.extend_from_slice(arr.values());
+        } else {
+            out.extend(arr.iter().map(|v| v.unwrap_or(f64::NAN)));
+        }
+    }
+    Ok(out)
 }
 
 /// One UInt64 column over all batches; nulls become `None`.
@@ -439,6 +446,19 @@ fn primitive_column<T: ArrowPrimitiveType>(
     origin: &str,
 ) -> Result<Vec<Option<T::Native>>, LogError> {
     let mut out = Vec::new();
+    for arr in arrays::<T>(batches, name, origin)? {
+        out.extend(arr.iter());
+    }
+    Ok(out)
+}
+
+/// Column `name` of every batch, as arrays of `T`.
+fn arrays<'a, T: ArrowPrimitiveType>(
+    batches: &'a [RecordBatch],
+    name: &str,
+    origin: &str,
+) -> Result<Vec<&'a PrimitiveArray<T>>, LogError> {
+    let mut out = Vec::with_capacity(batches.len());
     for b in batches {
         let col = b
             .column_by_name(name)
@@ -455,7 +475,7 @@ fn primitive_column<T: ArrowPrimitiveType>(
                 found: col.data_type().to_string(),
                 expected: T::DATA_TYPE.to_string(),
             })?;
-        out.extend((0..arr.len()).map(|i| (!arr.is_null(i)).then(|| arr.value(i))));
+        out.push(arr);
     }
     Ok(out)
 }
