@@ -134,7 +134,22 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
     assert_eq!(t["accel-model"]["accel_source"], "model");
     // study.md says, claim by claim, whether this run supports the paper.
     let md = std::fs::read_to_string(dir.join("study.md")).unwrap();
-    assert!(md.matches("**Supported.**").count() >= 5, "{md}");
+    let claims = md.matches("**Supported.**").count() + md.matches("**Partly supported.**").count();
+    assert!(claims >= 5, "{md}");
+    // The two halves of "more friction, higher error; less friction, lower" are both tested:
+    // the table's ×0 decides the second.
+    let less_is_lower = peak("friction-x0") < peak("nominal") && peak("friction-x0.5") < peak("nominal");
+    assert_eq!(
+        md.contains("What fails: less friction is not lower throughout"),
+        !less_is_lower,
+        "{md}"
+    );
+    // What the sweeps beyond the paper say is labelled by the cases that ran.
+    let gammas: Vec<String> = ["gamma-5", "gamma-50", "nominal", "gamma-5000"]
+        .iter()
+        .map(|c| num(&t, c, "gamma").to_string())
+        .collect();
+    assert!(md.contains(&format!("γ = {} s/m", gammas.join(" / "))), "{md}");
 }
 
 #[test]

@@ -205,14 +205,13 @@ pub fn study(args: &StudyArgs) -> Result<(), Failure> {
     println!();
     for c in &claims {
         println!(
-            "{} {}",
-            if c.supported {
-                "supported:    "
-            } else {
-                "not supported:"
-            },
+            "{:<18} {}",
+            c.verdict.label(),
             c.claim.split_whitespace().collect::<Vec<_>>().join(" ")
         );
+        if let eha_study::claims::Verdict::Partly(why) = &c.verdict {
+            println!("{:<18} what fails: {why}", "");
+        }
     }
     println!(
         "\n{} cases {mode} in {wall:.1} s wall; study.csv, study.md, fig3-5.png, study.rrd in {}",

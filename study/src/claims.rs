@@ -5,9 +5,40 @@ use crate::{CaseResult, Group};
 pub struct Claim {
     /// The paper's words (or the analytic result) being checked.
     pub claim: &'static str,
-    pub supported: bool,
+    pub verdict: Verdict,
     /// The numbers that decide it.
     pub evidence: String,
+}
+
+/// What the numbers say of a claim. A claim of two halves is tested on both.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    Supported,
+    /// One half holds; which one fails, and the physical reason, in one line.
+    Partly(String),
+    NotSupported,
+}
+
+impl Verdict {
+    /// The verdict of a claim whose halves are `(holds, what fails and why)`.
+    fn of(halves: &[(bool, String)]) -> Self {
+        let failing: Vec<&String> = halves.iter().filter(|(ok, _)| !ok).map(|(_, w)| w).collect();
+        if failing.is_empty() {
+            Verdict::Supported
+        } else if failing.len() == halves.len() {
+            Verdict::NotSupported
+        } else {
+            Verdict::Partly(failing.iter().map(|w| w.as_str()).collect::<Vec<_>>().join("; "))
+        }
+    }
+
+    pub fn label(&self) -> &'static str {
+        match self {
+            Verdict::Supported => "Supported.",
+            Verdict::Partly(_) => "Partly supported.",
+            Verdict::NotSupported => "Not supported.",
+        }
+    }
 }
 
 fn find<'a>(results: &'a [CaseResult], id: &str) -> Option<&'a CaseResult> {
@@ -35,7 +66,7 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
     out.push(Claim {
         claim: "Friction uncertainty changes the tracking error by no more than the analytic bound \
                 ‖h‖₁/m · max|F_f − F̂_f| (physics.md §3.7), on top of the perfect-knowledge error.",
-        supported: within,
+        verdict: Verdict::of(&[(within, String::new())]),
         evidence: mismatch
             .iter()
             .map(|r| {
@@ -60,7 +91,23 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
             claim: "\"When there is more friction in the actuator than estimated by the controller ... \
                     the peak tracking error is also correspondingly higher. When there is less \
                     friction ... the peak tracking error is lower.\"",
-            supported: x2 > x05 && x2 > x1,
+            verdict: Verdict::of(&[
+                (
+                    x2 > x1,
+                    format!("more friction (×2, {}) does not raise the peak above ×1 ({})", um(x2), um(x1)),
+                ),
+                (
+                    x05 < x1 && x0 < x1,
+                    format!(
+                        "less friction is not lower throughout (×0.5 {}, ×0 {} against ×1 {}): the \
+                         error grows with the size of the mismatch |F_f − F̂_f| whatever its sign, \
+                         and ×0 leaves the whole estimate unmatched, a mismatch as large as ×2's",
+                        um(x05),
+                        um(x0),
+                        um(x1)
+                    ),
+                ),
+            ]),
             evidence: format!(
                 "peak error ×2 {}, ×1 {}, ×0.5 {}, ×0 {}",
                 um(x2),
@@ -81,7 +128,24 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
             claim: "\"When there is more friction in the actuator than estimated ..., slightly higher \
                     control current is required\" (every Fig. 4 case within 2 % of the nominal \
                     peak current, physics.md §7.11).",
-            supported: i2 > i1 && worst < 0.02,
+            verdict: Verdict::of(&[
+                (
+                    i2 > i1,
+                    format!(
+                        "×2 needs no more current than ×1 ({:.3} against {:.3} mA): the current \
+                         follows the pressure the load needs, and friction is a small part of it",
+                        i2 * 1e3,
+                        i1 * 1e3
+                    ),
+                ),
+                (
+                    worst < 0.02,
+                    format!(
+                        "not slightly: a Fig. 4 case departs {:.2} % from the nominal peak current",
+                        worst * 100.0
+                    ),
+                ),
+            ]),
             evidence: format!(
                 "peak current ×2 {:.3} mA vs ×1 {:.3} mA; largest departure over Fig. 4 {:.2} %",
                 i2 * 1e3,
@@ -97,11 +161,11 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
         .collect();
     let near = figures
         .iter()
-        .all(|r| r.metrics.peak_from_reversal_s <= crate::metrics::NEAR_REVERSAL_S);
+        .all(|r| r.metrics.peak_from_reversal_s <= r.metrics.near_reversal_s);
     out.push(Claim {
         claim: "\"Any significant deterioration in tracking performance appears mainly near zero \
                 velocity, when the piston is coming to rest and changing direction.\"",
-        supported: near,
+        verdict: Verdict::of(&[(near, String::new())]),
         evidence: figures
             .iter()
             .map(|r| {
@@ -121,7 +185,26 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
         out.push(Claim {
             claim: "\"It is slightly better to have an estimate of friction in the controller, even if \
                     only viscous, than to ignore it altogether\", and the nonlinear estimate is best.",
-            supported: visc <= none && nominal <= visc,
+            verdict: Verdict::of(&[
+                (
+                    visc <= none,
+                    format!(
+                        "the viscous estimate ({}) is no better than none ({}): at the speeds \
+                         where the error peaks (reversals) the viscous term is near zero too",
+                        um(visc),
+                        um(none)
+                    ),
+                ),
+                (
+                    nominal <= visc,
+                    format!(
+                        "the nonlinear estimate ({}) is not the best (viscous {}): its Stribeck \
+                         term, smoothed with its own γ, mismatches the plant near zero velocity",
+                        um(nominal),
+                        um(visc)
+                    ),
+                ),
+            ]),
             evidence: format!(
                 "peak error none {}, viscous {}, nonlinear {}",
                 um(none),
@@ -131,4 +214,21 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
         });
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_claim_of_two_halves_is_judged_on_both() {
+        let half = |ok: bool, why: &str| (ok, why.to_string());
+        assert_eq!(Verdict::of(&[half(true, "a"), half(true, "b")]), Verdict::Supported);
+        assert_eq!(
+            Verdict::of(&[half(true, "a"), half(false, "b fails")]),
+            Verdict::Partly("b fails".into())
+        );
+        assert_eq!(Verdict::of(&[half(false, "a"), half(false, "b")]), Verdict::NotSupported);
+        assert_eq!(Verdict::of(&[half(false, "")]), Verdict::NotSupported);
+    }
 }

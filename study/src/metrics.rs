@@ -6,9 +6,9 @@ use eha_rig::config::{AccelSource, ReferenceConfig};
 
 use crate::trace::Trace;
 
-/// Samples within this time of a zero crossing of the reference velocity are "near a
-/// reversal", s.
-pub const NEAR_REVERSAL_S: f64 = 0.020;
+/// Samples within this fraction of the reference's period of a zero crossing of its velocity
+/// are "near a reversal" (20 ms of the paper's 2 Hz sine).
+pub const NEAR_REVERSAL: f64 = 0.04;
 
 /// The measured window: whole cycles of the reference after the first cycle (and after any
 /// ramp-in).
@@ -62,6 +62,8 @@ pub struct Metrics {
     pub max_friction_error_n: f64,
     /// The analytic bound on the friction-induced error, m.
     pub bound_m: f64,
+    /// "Near a reversal" for this reference: within this of a zero crossing, s.
+    pub near_reversal_s: f64,
 }
 
 /// ‖h‖₁ of h(t), the impulse response of (s + b₀)/(s³ + k₃s² + k₂s + k₁): the error per unit
@@ -120,7 +122,10 @@ pub fn measure(trace: &Trace, rig: &RigFile, window: &Window) -> Metrics {
             .map(|c| (t - c).abs())
             .fold(f64::INFINITY, f64::min)
     };
-    let mut m = Metrics::default();
+    let mut m = Metrics {
+        near_reversal_s: NEAR_REVERSAL * window.period_s,
+        ..Default::default()
+    };
     let mut sum2 = 0.0;
     for k in first..last {
         let t = k as f64 * ts;
@@ -130,19 +135,19 @@ pub fn measure(trace: &Trace, rig: &RigFile, window: &Window) -> Metrics {
             m.peak_error_m = e;
             m.peak_time_s = t;
         }
-        if distance(t) <= NEAR_REVERSAL_S {
+        if distance(t) <= m.near_reversal_s {
             m.peak_error_near_reversal_m = m.peak_error_near_reversal_m.max(e);
         } else {
             m.peak_error_elsewhere_m = m.peak_error_elsewhere_m.max(e);
         }
         m.peak_current_a = m.peak_current_a.max(trace.i_v[k].abs());
+        m.saturated_ticks += trace.saturated[k] as u64;
         m.max_friction_error_n = m
             .max_friction_error_n
             .max((trace.f_true[k] - trace.f_hat[k]).abs());
     }
     m.rms_error_m = (sum2 / (last - first).max(1) as f64).sqrt();
     m.peak_from_reversal_s = distance(m.peak_time_s);
-    m.saturated_ticks = trace.saturated.iter().filter(|s| **s).count() as u64;
     m.bound_m = bound_per_newton(rig) * m.max_friction_error_n;
     m
 }

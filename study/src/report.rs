@@ -6,7 +6,8 @@ use std::path::Path;
 use eha_rig::config::{AccelSource, EstimateMode, SignMode};
 
 use crate::claims::Claim;
-use crate::{CaseResult, Window};
+use crate::{CaseResult, Group, Window};
+use eha_rig::RigFile;
 
 pub const CSV_HEADER: &str = "case,plant_friction_scale,estimate,gamma,ts_s,sign_mode,accel_source,\
 peak_error_m,rms_error_m,peak_error_near_reversal_m,peak_error_elsewhere_m,peak_current_a,saturated_ticks";
@@ -95,21 +96,21 @@ pub fn markdown(results: &[CaseResult], claims: &[Claim], ctx: &Context) -> Stri
         ctx.mode,
         ctx.window.cycles,
         ctx.window.start_s,
-        crate::metrics::NEAR_REVERSAL_S * 1e3,
+        crate::metrics::NEAR_REVERSAL * ctx.window.period_s * 1e3,
         ctx.wall_s
     );
     let _ = writeln!(s, "## What the paper found, and whether this rig agrees\n");
     for c in claims {
         let _ = writeln!(
             s,
-            "- **{}** {}  \n  {}",
-            if c.supported {
-                "Supported."
-            } else {
-                "Not supported."
-            },
+            "- **{}** {}  \n  {}{}",
+            c.verdict.label(),
             c.claim,
-            c.evidence
+            c.evidence,
+            match &c.verdict {
+                crate::claims::Verdict::Partly(why) => format!("  \n  What fails: {why}."),
+                _ => String::new(),
+            }
         );
     }
     let _ = writeln!(s);
@@ -198,53 +199,90 @@ fn friction_law(l: eha_model::FrictionLaw) -> &'static str {
     }
 }
 
-fn find<'a>(results: &'a [CaseResult], id: &str) -> Option<&'a CaseResult> {
-    results.iter().find(|r| r.id == id)
+/// One sweep of the study: (the swept value of each case's rig, its peak error µm), sorted by
+/// the value.
+fn sweep(results: &[CaseResult], g: Group, value: impl Fn(&RigFile) -> f64) -> Vec<(f64, f64)> {
+    let mut out: Vec<(f64, f64)> = results
+        .iter()
+        .filter(|r| r.in_group(g))
+        .map(|r| (value(&r.rig), r.metrics.peak_error_m * 1e6))
+        .collect();
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    out
 }
 
-/// What the sweeps beyond the paper show, in a few sentences with their numbers.
+fn joined(values: impl Iterator<Item = String>) -> String {
+    values.collect::<Vec<_>>().join(" / ")
+}
+
+/// The change from `a` to `b`, in words and percent.
+fn change(a: f64, b: f64) -> String {
+    let d = (b - a) / a * 100.0;
+    if d.abs() < 1.0 {
+        format!("within 1 % ({d:+.2} %)")
+    } else if d > 0.0 {
+        format!("{d:.0} % higher")
+    } else {
+        format!("{:.0} % lower", -d)
+    }
+}
+
+/// What the sweeps beyond the paper show: every number, label and comparison from the cases
+/// that ran.
 fn beyond(results: &[CaseResult]) -> String {
-    let peak = |id: &str| find(results, id).map(|r| r.metrics.peak_error_m * 1e6);
     let mut s = String::new();
-    if let (Some(g5), Some(g50), Some(g500), Some(g5000)) = (
-        peak("gamma-5"),
-        peak("nominal"),
-        peak("gamma-50"),
-        peak("gamma-5000"),
-    ) {
+    let plant_gamma = results[0].rig.plant.friction.gamma;
+    let gammas = sweep(results, Group::Gamma, |r| r.controller.estimate.gamma);
+    if let Some(&(best, low)) = gammas.iter().min_by(|a, b| a.1.total_cmp(&b.1)) {
+        let high = gammas.iter().map(|g| g.1).fold(f64::MIN, f64::max);
         let _ = writeln!(
             s,
-            "- **γ of the estimate**: peak error {g5:.1} / {g500:.1} / {g50:.1} / {g5000:.1} µm for \
-             γ = 5 / 50 / 500 / 5000 s/m. The best γ is the plant's own; a sharper estimate is no \
-             better than a smoother one, since both mismatch the plant near zero velocity."
+            "- **γ of the estimate**: peak error {} µm for γ = {} s/m. The lowest is at γ = {best} \
+             s/m{}; the highest is {} than it.",
+            joined(gammas.iter().map(|g| format!("{:.1}", g.1))),
+            joined(gammas.iter().map(|g| format!("{}", g.0))),
+            if best == plant_gamma {
+                ", the plant's own γ".to_string()
+            } else {
+                format!(" (the plant's γ is {plant_gamma} s/m)")
+            },
+            change(low, high)
         );
     }
-    if let (Some(t1), Some(t05), Some(t02), Some(t01)) = (
-        peak("ts-1ms"),
-        peak("ts-0.5ms"),
-        peak("nominal"),
-        peak("ts-0.1ms"),
-    ) {
+    let ts = sweep(results, Group::Ts, |r| r.rig.ts * 1e3);
+    if let (Some(first), Some(last)) = (ts.first(), ts.last()) {
+        let rising = ts.windows(2).all(|w| w[1].1 > w[0].1);
         let _ = writeln!(
             s,
-            "- **Ts**: {t1:.1} / {t05:.1} / {t02:.1} / {t01:.1} µm at 1 / 0.5 / 0.2 / 0.1 ms: the \
-             perfect-knowledge error scales with Ts, and the paper's \"fast sampling rate\" matters \
-             more than the friction model."
+            "- **Ts**: peak error {} µm at Ts = {} ms: it {} with the tick, ×{:.1} from {} to {} ms.",
+            joined(ts.iter().map(|t| format!("{:.1}", t.1))),
+            joined(ts.iter().map(|t| format!("{}", t.0))),
+            if rising { "grows at every step" } else { "does not grow monotonically" },
+            last.1 / first.1,
+            first.0,
+            last.0
         );
     }
-    if let (Some(prev), Some(exact)) = (peak("nominal"), peak("sign-exact")) {
+    let pair = |g: Group, label: fn(&RigFile) -> &'static str| -> Vec<(&'static str, f64)> {
+        results
+            .iter()
+            .filter(|r| r.in_group(g))
+            .map(|r| (label(&r.rig), r.metrics.peak_error_m * 1e6))
+            .collect()
+    };
+    if let [(a_label, a), (b_label, b)] = pair(Group::Sign, |r| sign(r.controller.sign_mode))[..] {
         let _ = writeln!(
             s,
-            "- **sgn(i_v)**: the paper's previous-sample sign gives {prev:.3} µm, the exact sgn(N) \
-             {exact:.3} µm: near IO linearization loses nothing here."
+            "- **sgn(i_v) in g_F**: `{a_label}` {a:.3} µm, `{b_label}` {b:.3} µm: `{b_label}` is {}.",
+            change(a, b)
         );
     }
-    if let (Some(acc), Some(model)) = (peak("nominal"), peak("accel-model")) {
+    if let [(a_label, a), (b_label, b)] = pair(Group::Accel, |r| accel(r.controller.accel_source))[..] {
         let _ = writeln!(
             s,
-            "- **ẍ**: from the accelerometer {acc:.1} µm, from the model {model:.1} µm \
-             ({:.1}× worse): a measured acceleration is worth more than the friction estimate.",
-            model / acc
+            "- **ẍ of the law**: from the {a_label} {a:.1} µm, from the {b_label} {b:.1} µm: the \
+             {b_label} is {}.",
+            change(a, b)
         );
     }
     s
