@@ -104,6 +104,8 @@ fn steps_static_fit_recovers_the_static_map() {
         &out,
         &["--plot", plots.to_str().unwrap()],
     );
+    // Strokes at steady speeds: what the static map is for, nothing to warn of.
+    assert!(!printed.contains("hysteresis:") && !printed.contains("not identified"), "{printed}");
     let t = truth("launch/friction-steps.toml").plant.friction;
     for (dir, got, want) in [("up", &f.up, &t.up), ("down", &f.down, &t.down)] {
         within(&format!("{dir} f_c"), got.f_c, want.f_c, 0.10);
@@ -144,6 +146,8 @@ fn sine_memory_fit_recovers_the_lag_and_beats_the_static_fit() {
     if report.contains("no standard error") {
         assert!(report.contains("not identified by these data"), "{report}");
     }
+    // The upward loop (τ = 20 ms) is hysteresis a static map cannot represent, and is said so.
+    assert!(report.contains("  up: hysteresis: "), "{report}");
     let t = truth("launch/friction-sine.toml").plant.friction;
     for (dir, got, want, tau) in [
         ("up", &m.up, &t.up, t.lugre.tau_up),

@@ -10,11 +10,13 @@ use common::*;
 use re_log_encoding::Decoder;
 use re_log_types::LogMsg;
 
-/// Entity path → every scalar logged to it, from an .rrd file.
-fn scalars(path: &std::path::Path) -> BTreeMap<String, Vec<f64>> {
+/// Entity path → every scalar logged to it, from an .rrd file, and the chunks its footer's
+/// index lists (what `rerun rrd verify` asks of a file).
+fn scalars(path: &std::path::Path) -> (BTreeMap<String, Vec<f64>>, usize) {
     let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
     let mut out: BTreeMap<String, Vec<f64>> = BTreeMap::new();
-    for msg in Decoder::<LogMsg>::decode_eager(file).unwrap() {
+    let mut messages = Decoder::<LogMsg>::decode_eager(file).unwrap();
+    for msg in messages.by_ref() {
         let LogMsg::ArrowMsg(_, msg) = msg.unwrap() else {
             continue;
         };
@@ -41,7 +43,13 @@ fn scalars(path: &std::path::Path) -> BTreeMap<String, Vec<f64>> {
                 .extend((0..values.len()).map(|k| values.value(k)));
         }
     }
-    out
+    let indexed = messages
+        .rrd_manifests()
+        .unwrap()
+        .iter()
+        .map(|m| m.data.num_rows())
+        .sum();
+    (out, indexed)
 }
 
 #[test]
@@ -56,7 +64,9 @@ fn a_saved_run_has_the_series_decimated_with_its_peaks() {
     let dir = w.out("run");
     let rrd = dir.join("run.rrd");
     assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("rerun {}", rrd.display())));
-    let series = scalars(&rrd);
+    let (series, indexed) = scalars(&rrd);
+    // The footer indexes the recording's chunks.
+    assert!(indexed > 0, "no footer index in {}", rrd.display());
     for entity in eha_viewer::live::entity_paths() {
         if entity == "station/log" {
             continue;

@@ -151,6 +151,43 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { 0.0 } else { sum / n as f64 }
 }
 
+/// A static fit is said to miss hysteresis when the branch explains more than this share of
+/// its residual ([`hysteresis_share`]). On the emulated LuGre actuator of
+/// `launch/friction-sine.toml`: 0.000 without frictional memory, 0.014 downward (τ = 5 ms),
+/// 0.106 upward (τ = 20 ms, the strong loop of the paper's Fig. 2); on the steps experiment
+/// 0.001.
+pub const HYSTERESIS_SHARE: f64 = 0.05;
+
+/// The share of a static fit's residual sum of squares that the branch explains: the samples
+/// of one direction split by whether their speed is rising or falling, the between-branch
+/// sum of squares over the total. A single-valued map leaves the branches' mean residuals
+/// apart by the hysteresis it cannot represent; noise puts them together.
+pub fn hysteresis_share(data: &FitData, side: &fit::Side, delta: f64, up: bool) -> f64 {
+    let c = &side.coeffs;
+    let model = |v: f64| {
+        let d = v.signum();
+        c.f_v * v + d * (c.f_c + (c.f_s - c.f_c) * (-(v.abs() / c.c_s).powf(delta)).exp())
+    };
+    let (mut sums, mut counts, mut total) = ([0.0f64; 2], [0usize; 2], 0.0);
+    for p in data.points.iter().filter(|p| p.up() == up) {
+        let v = &data.series[p.series].v;
+        let (Some(&before), Some(&after)) = (v.get(p.index.wrapping_sub(1)), v.get(p.index + 1))
+        else {
+            continue;
+        };
+        let rising = (after.abs() > before.abs()) as usize;
+        let r = model(p.v) - p.f;
+        sums[rising] += r;
+        counts[rising] += 1;
+        total += r * r;
+    }
+    let between: f64 = (0..2)
+        .filter(|&b| counts[b] > 0)
+        .map(|b| sums[b] * sums[b] / counts[b] as f64)
+        .sum();
+    if total > 0.0 { between / total } else { 0.0 }
+}
+
 /// The area ∮|F| d|v| of each run of one direction's loop, N·m/s.
 fn loops(data: &FitData, up: bool) -> Vec<f64> {
     let mut areas = Vec::new();
@@ -268,7 +305,8 @@ impl Outcome {
         }
     }
 
-    /// What one direction's fit cannot say: the coefficients it does not identify.
+    /// What one direction's fit cannot say: the coefficients it does not identify, and
+    /// frictional memory that a static map cannot represent.
     fn caveats(&self, name: &str, side: &fit::Side) -> String {
         let mut s = String::new();
         let unknown = side.unidentified();
@@ -282,6 +320,14 @@ impl Outcome {
                     Model::Static => "for data with frictional memory fit --model memory; for the static map record the steps experiment (launch/friction-steps.toml)",
                     Model::Memory => "record an experiment whose speeds cover the Stribeck region in both directions (launch/friction-sine.toml), or fit the static map to the steps experiment",
                 }
+            );
+        }
+        let share = hysteresis_share(&self.data, side, self.result.delta, name == "up");
+        if self.model == Model::Static && share > HYSTERESIS_SHARE {
+            s += &format!(
+                "  {name}: hysteresis: whether the speed rises or falls explains {:.1} % of the residual (over {:.0} %): these data have frictional memory the static map cannot represent; fit --model memory\n",
+                share * 100.0,
+                HYSTERESIS_SHARE * 100.0
             );
         }
         s

@@ -347,22 +347,20 @@ impl Gaps {
     }
 }
 
+/// A viewer on screen gets each series four times a second. A file gets it every 10 s: the
+/// file's index holds an entry per chunk until it closes, and 20 series sent 4 times a second
+/// made it grow by 25 KiB/s (15 MB over 10 minutes); in chunks of 10 s it stays under 1 KiB/s.
+/// A killed viewer's file lacks up to that much at its end (and its footer).
+const SHOW_EVERY: Duration = Duration::from_millis(250);
+const SAVE_EVERY: Duration = Duration::from_secs(10);
+
 fn open(sink: &Sink) -> Result<RecordingStream, ViewerError> {
     let builder = rerun::RecordingStreamBuilder::new("eha-rig").with_blueprint(blueprint::live());
     match sink {
-        Sink::Save(path) => {
-            // No footer: its index of every chunk is held in memory until the file closes, so
-            // the viewer's memory grew with the length of the run (about 25 KiB/s here; rerun
-            // #12623). The file stays valid; `rerun rrd optimize` adds the index afterwards.
-            let file = rerun::sink::FileSink::with_options(
-                path,
-                rerun::sink::FileSinkOptions {
-                    write_footer: false,
-                },
-            )
-            .map_err(rr)?;
-            builder.set_sinks((file,)).map_err(rr)
-        }
+        // With its footer, the index of every chunk that `rerun rrd verify` and a fast open
+        // need. The index grows with the chunks the file holds (about 320 B each), which is
+        // why a saved series goes out in chunks of `SAVE_EVERY`.
+        Sink::Save(path) => builder.save(path).map_err(rr),
         Sink::Spawn => builder.spawn().map_err(rr),
         Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(rr),
     }
@@ -414,6 +412,10 @@ pub fn run(
     let mut gaps: [Gaps; 3] = Default::default();
     let mut last_state: Option<(u32, u32)> = None;
     let mut last_flush = Instant::now();
+    let flush_every = match opts.sink {
+        Sink::Save(_) => SAVE_EVERY,
+        Sink::Spawn | Sink::Connect(_) => SHOW_EVERY,
+    };
     let ts = opts.ts;
     on_ready();
     let sensor = Fields::of(|s| match s {
@@ -454,7 +456,7 @@ pub fn run(
             }
         }
         report.samples += got;
-        if finishing || last_flush.elapsed() > Duration::from_millis(250) {
+        if finishing || last_flush.elapsed() > flush_every {
             if finishing {
                 for s in &mut series {
                     s.close_bin(ts);
