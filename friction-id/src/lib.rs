@@ -97,6 +97,8 @@ pub fn prepare(opts: &Options) -> Result<(FitData, usize), FitError> {
         nan_rows += e.nan_rows;
         let v = sg::derivative(&e.x, &e.valid, e.dt, &weights);
         let series = data.series.len();
+        // Most samples are kept: one allocation instead of a doubling's copies and faults.
+        data.points.reserve(v.len());
         // Travel since the piston last started or reversed.
         let mut travel = 0.0;
         let mut last_sign = 0.0;
