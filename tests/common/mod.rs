@@ -342,14 +342,15 @@ pub fn wait_for_file(path: &Path) {
     }
 }
 
-/// A real-time case that is not about trips, run until one run of it does not trip, twice at
-/// most: this VM's host holds a process for 100 ms now and then after minutes of load (the
-/// test build), and a command held that long drives the actuator far enough off its reference
-/// that a detector trips, as it should. A regression that trips every run fails; the first
-/// attempt's trip is printed with what held the loop. `run` gets the attempt's number and
+/// A real-time case that is not about trips, run until one run of it does not trip, three
+/// times at most: this VM's host holds a process for 100 ms now and then after minutes of load
+/// (the test build), and a command held that long drives the actuator 5-7 mm off its
+/// reference (measured: a 500-tick hold, 7.0 mm), so that a detector trips, as it should. A
+/// regression that trips every run fails; each tripped attempt is printed with what held the
+/// loop. `run` gets the attempt's number and
 /// returns what the test goes on with and the run folder; so does this, of the untripped run.
 pub fn untripped<T>(what: &str, mut run: impl FnMut(u32) -> (T, PathBuf)) -> (T, PathBuf) {
-    for attempt in 1..=2 {
+    for attempt in 1..=3 {
         let (out, dir) = run(attempt);
         let s = summary(&dir);
         if s["trips"] == 0 {
@@ -360,5 +361,5 @@ pub fn untripped<T>(what: &str, mut run: impl FnMut(u32) -> (T, PathBuf)) -> (T,
             s["fault"], s["deadline_misses"], s["late_ticks"], s["max_lateness_ns"]
         );
     }
-    panic!("{what}: tripped in both attempts");
+    panic!("{what}: tripped in all three attempts");
 }
