@@ -105,7 +105,10 @@ fn steps_static_fit_recovers_the_static_map() {
         &["--plot", plots.to_str().unwrap()],
     );
     // Strokes at steady speeds: what the static map is for, nothing to warn of.
-    assert!(!printed.contains("hysteresis:") && !printed.contains("not identified"), "{printed}");
+    assert!(
+        !printed.contains("hysteresis:") && !printed.contains("not identified"),
+        "{printed}"
+    );
     let t = truth("launch/friction-steps.toml").plant.friction;
     for (dir, got, want) in [("up", &f.up, &t.up), ("down", &f.down, &t.down)] {
         within(&format!("{dir} f_c"), got.f_c, want.f_c, 0.10);

@@ -724,8 +724,18 @@ fn every_subcommand_refuses_bad_input_in_one_line() {
     type Case<'a> = (&'a str, Option<Vec<&'a str>>, Vec<&'a str>, &'a str);
     // (subcommand, with a missing input, with a value out of range, what that value names)
     let subcommands: Vec<Case> = vec![
-        ("up", Some(vec!["up", &missing]), vec!["up", "--duration", "-1"], "--duration -1"),
-        ("check", Some(vec!["check", &missing]), vec!["check", "--set", "rig.ts=-1"], "rig.ts"),
+        (
+            "up",
+            Some(vec!["up", &missing]),
+            vec!["up", "--duration", "-1"],
+            "--duration -1",
+        ),
+        (
+            "check",
+            Some(vec!["check", &missing]),
+            vec!["check", "--set", "rig.ts=-1"],
+            "rig.ts",
+        ),
         (
             "study",
             Some(vec!["study", &missing]),
@@ -735,7 +745,13 @@ fn every_subcommand_refuses_bad_input_in_one_line() {
         (
             "friction-id fit",
             Some(vec!["friction-id", "fit", &no_run]),
-            vec!["friction-id", "fit", "launch/emulator.toml", "--v-min", "-1"],
+            vec![
+                "friction-id",
+                "fit",
+                "launch/emulator.toml",
+                "--v-min",
+                "-1",
+            ],
             "--v-min -1",
         ),
         (
@@ -784,22 +800,41 @@ fn every_subcommand_refuses_bad_input_in_one_line() {
         ("get", None, vec!["get", "--rig-id", "../x"], "../x"),
         ("status", None, vec!["status", "--rig-id", "../x"], "../x"),
         ("clean", None, vec!["clean", &missing], "no-such.toml"),
-        ("bench loop", None, vec!["bench", "loop", "--rate", "0"], "--rate 0"),
+        (
+            "bench loop",
+            None,
+            vec!["bench", "loop", "--rate", "0"],
+            "--rate 0",
+        ),
         (
             "bench viewer",
             Some(vec!["bench", "viewer", "--rig", &missing]),
             vec!["bench", "viewer", "--runs", "0"],
             "--runs 0",
         ),
-        ("bench udp", None, vec!["bench", "udp", "--seconds", "0"], "--seconds 0"),
-        ("bench soak", None, vec!["bench", "soak", "--minutes", "-1"], "--minutes -1"),
+        (
+            "bench udp",
+            None,
+            vec!["bench", "udp", "--seconds", "0"],
+            "--seconds 0",
+        ),
+        (
+            "bench soak",
+            None,
+            vec!["bench", "soak", "--minutes", "-1"],
+            "--minutes -1",
+        ),
     ];
     for (name, with_missing, out_of_range, names) in &subcommands {
         let mut wrong_flag: Vec<&str> = name.split(' ').collect();
         wrong_flag.push("--bogus");
         let mut cases = vec![(wrong_flag, "--bogus"), (out_of_range.clone(), *names)];
         if let Some(args) = with_missing {
-            let file = if args.contains(&missing.as_str()) { "no-such.toml" } else { "no-such-run" };
+            let file = if args.contains(&missing.as_str()) {
+                "no-such.toml"
+            } else {
+                "no-such-run"
+            };
             cases.push((args.clone(), file));
         }
         for (args, needle) in cases {

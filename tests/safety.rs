@@ -58,7 +58,11 @@ fn a_killed_controller_leaves_the_valve_at_0_a_within_two_ticks() {
         zero_from > last && zero_from <= last + 2,
         "last answer at {last}, 0 A from {zero_from}"
     );
-    assert_eq!(station["trip_seq"].as_u64(), Some(zero_from - 1), "{station}");
+    assert_eq!(
+        station["trip_seq"].as_u64(),
+        Some(zero_from - 1),
+        "{station}"
+    );
 }
 
 /// The same for a station and a controller started by hand, without `eha up` to reap the
@@ -87,12 +91,20 @@ fn a_killed_controller_started_by_hand_trips_its_station_within_two_ticks() {
     let _ = controller.wait();
     let o = plant.wait_with_output().unwrap();
     let station = report(&w.out("plant"), "station.json");
-    assert_eq!(station["fault"], "controller-died", "{station} {}", stderr(&o));
+    assert_eq!(
+        station["fault"],
+        "controller-died",
+        "{station} {}",
+        stderr(&o)
+    );
     let (trip, last) = (
         station["trip_seq"].as_u64().unwrap(),
         station["last_answered"].as_u64().unwrap(),
     );
-    assert!(trip > last && trip <= last + 2, "trip at {trip}, last answer {last}");
+    assert!(
+        trip > last && trip <= last + 2,
+        "trip at {trip}, last answer {last}"
+    );
     assert_eq!(station["trips"], 1);
     // The station ran to its end in its safe state.
     assert_eq!(station["ticks"], 15_000);
@@ -169,7 +181,13 @@ fn a_controller_answering_one_tick_in_four_trips_the_miss_rate() {
     let id = w.rig_id();
     let mut plant = w
         .command()
-        .args(["plant", "launch/emulator.toml", "--lockstep", "--duration", "1"])
+        .args([
+            "plant",
+            "launch/emulator.toml",
+            "--lockstep",
+            "--duration",
+            "1",
+        ])
         .args(["--rig-id", &id, "--out"])
         .arg(w.out("plant"))
         .args(["--set", "station.lockstep_timeout=0.002"])
@@ -203,7 +221,12 @@ fn a_controller_answering_one_tick_in_four_trips_the_miss_rate() {
     }
     let o = plant.wait_with_output().unwrap();
     let station = report(&w.out("plant"), "station.json");
-    assert_eq!(station["fault"], "deadline-miss-rate", "{station} {}", stderr(&o));
+    assert_eq!(
+        station["fault"],
+        "deadline-miss-rate",
+        "{station} {}",
+        stderr(&o)
+    );
     // Misses at ticks 1, 2, 3, 5, 6, 7, ...: the 51st is tick 67.
     assert_eq!(station["trip_seq"], 67, "{station}");
     assert_eq!(station["trips"], 1);
@@ -230,6 +253,10 @@ fn the_shipped_rigs_fire_no_detector() {
             .unwrap();
         assert!(o.status.success(), "{rig}: {}", stderr(&o));
         let s = summary(&w.out(run));
-        assert_eq!((&s["trips"], &s["warned"]), (&0.into(), &"none".into()), "{rig}");
+        assert_eq!(
+            (&s["trips"], &s["warned"]),
+            (&0.into(), &"none".into()),
+            "{rig}"
+        );
     }
 }

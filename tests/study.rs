@@ -138,7 +138,8 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
     assert!(claims >= 5, "{md}");
     // The two halves of "more friction, higher error; less friction, lower" are both tested:
     // the table's ×0 decides the second.
-    let less_is_lower = peak("friction-x0") < peak("nominal") && peak("friction-x0.5") < peak("nominal");
+    let less_is_lower =
+        peak("friction-x0") < peak("nominal") && peak("friction-x0.5") < peak("nominal");
     assert_eq!(
         md.contains("What fails: less friction is not lower throughout"),
         !less_is_lower,
@@ -149,7 +150,10 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
         .iter()
         .map(|c| num(&t, c, "gamma").to_string())
         .collect();
-    assert!(md.contains(&format!("γ = {} s/m", gammas.join(" / "))), "{md}");
+    assert!(
+        md.contains(&format!("γ = {} s/m", gammas.join(" / "))),
+        "{md}"
+    );
 }
 
 #[test]

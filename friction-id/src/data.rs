@@ -107,16 +107,17 @@ fn read_parquet(path: &Path, maps: &[Mapping]) -> Result<Vec<Vec<f64>>, FitError
     let mut out = Vec::new();
     for (field, (name, scale)) in FIELDS.iter().zip(&names) {
         let (name, scale) = (name.as_str(), *scale);
-        let mut values: Vec<f64> = if *field == "sensor.t_ns" && maps.iter().all(|m| m.field != *field) {
-            eha_recorder::column_u64(&batches, name, &origin)
-                .map_err(|e| FitError::Input(e.to_string()))?
-                .into_iter()
-                .map(|v| v.map_or(f64::NAN, |v| v as f64))
-                .collect()
-        } else {
-            eha_recorder::column_f64(&batches, name, &origin)
-                .map_err(|e| FitError::Input(e.to_string()))?
-        };
+        let mut values: Vec<f64> =
+            if *field == "sensor.t_ns" && maps.iter().all(|m| m.field != *field) {
+                eha_recorder::column_u64(&batches, name, &origin)
+                    .map_err(|e| FitError::Input(e.to_string()))?
+                    .into_iter()
+                    .map(|v| v.map_or(f64::NAN, |v| v as f64))
+                    .collect()
+            } else {
+                eha_recorder::column_f64(&batches, name, &origin)
+                    .map_err(|e| FitError::Input(e.to_string()))?
+            };
         if scale != 1.0 {
             values.iter_mut().for_each(|v| *v *= scale);
         }

@@ -514,7 +514,10 @@ fn normal_sums<const N: usize>(
             .chunks(size)
             .map(|chunk| scope.spawn(|| part(chunk)))
             .collect();
-        handles.into_iter().map(|h| h.join().expect("a sum's thread")).collect()
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a sum's thread"))
+            .collect()
     });
     let (mut jtj, mut jtr, mut rr) = ([[0.0; N]; N], [0.0; N], 0.0);
     for (m, v, r) in parts {
@@ -576,7 +579,6 @@ impl Problem for StaticProblem<'_> {
         }))
     }
 }
-
 
 /// A problem of m residuals in p parameters as Levenberg-Marquardt sees it through p + 1:
 /// a square root J_c of JᵀJ (from its eigen decomposition, J_c = Λ^½ Vᵀ) and r_c = (y, s)
@@ -788,8 +790,20 @@ mod tests {
     #[test]
     fn unidentified_coefficients_are_named() {
         let good = Side {
-            coeffs: Coeffs { f_v: 1500.0, f_c: 250.0, f_s: 400.0, c_s: 0.025, tau_s: None },
-            se: Coeffs { f_v: 1.0, f_c: 1.0, f_s: 1.0, c_s: 1e-4, tau_s: None },
+            coeffs: Coeffs {
+                f_v: 1500.0,
+                f_c: 250.0,
+                f_s: 400.0,
+                c_s: 0.025,
+                tau_s: None,
+            },
+            se: Coeffs {
+                f_v: 1.0,
+                f_c: 1.0,
+                f_s: 1.0,
+                c_s: 1e-4,
+                tau_s: None,
+            },
             ..Default::default()
         };
         assert!(good.unidentified().is_empty());
@@ -826,8 +840,16 @@ mod tests {
         for k in (0..v.len()).step_by(97) {
             let du = (pu[k] - mu[k]) / (2.0 * h);
             let dd = (pd[k] - md[k]) / (2.0 * h);
-            assert!((s_up[k] - du).abs() <= 1e-6 * (1.0 + du.abs()), "{k}: {} {du}", s_up[k]);
-            assert!((s_down[k] - dd).abs() <= 1e-6 * (1.0 + dd.abs()), "{k}: {} {dd}", s_down[k]);
+            assert!(
+                (s_up[k] - du).abs() <= 1e-6 * (1.0 + du.abs()),
+                "{k}: {} {du}",
+                s_up[k]
+            );
+            assert!(
+                (s_down[k] - dd).abs() <= 1e-6 * (1.0 + dd.abs()),
+                "{k}: {} {dd}",
+                s_down[k]
+            );
         }
     }
     use eha_model::FrictionSets;

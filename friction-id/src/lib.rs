@@ -239,7 +239,9 @@ pub fn check_settings(
     skip_s: Option<f64>,
 ) -> Result<(), FitError> {
     if !(1.0..=4.0).contains(&delta) {
-        return Err(FitError::Input(format!("--delta {delta}: must be in [1, 4]")));
+        return Err(FitError::Input(format!(
+            "--delta {delta}: must be in [1, 4]"
+        )));
     }
     for (flag, v, lo) in [
         ("--v-min", v_min, f64::MIN_POSITIVE),
@@ -248,7 +250,9 @@ pub fn check_settings(
     ] {
         if !(v.is_finite() && v >= lo) {
             let bound = if lo > 0.0 { "> 0" } else { ">= 0" };
-            return Err(FitError::Input(format!("{flag} {v}: must be finite and {bound}")));
+            return Err(FitError::Input(format!(
+                "{flag} {v}: must be finite and {bound}"
+            )));
         }
     }
     Ok(())
@@ -319,8 +323,10 @@ impl Outcome {
                 "  {name}: {} not identified by these data (at a bound, or the fit's covariance cannot be inverted): {}\n",
                 unknown.join(", "),
                 match self.model {
-                    Model::Static => "for data with frictional memory fit --model memory; for the static map record the steps experiment (launch/friction-steps.toml)",
-                    Model::Memory => "record an experiment whose speeds cover the Stribeck region in both directions (launch/friction-sine.toml), or fit the static map to the steps experiment",
+                    Model::Static =>
+                        "for data with frictional memory fit --model memory; for the static map record the steps experiment (launch/friction-steps.toml)",
+                    Model::Memory =>
+                        "record an experiment whose speeds cover the Stribeck region in both directions (launch/friction-sine.toml), or fit the static map to the steps experiment",
                 }
             );
         }

@@ -5,9 +5,7 @@
 //! `PROPTEST_CASES` sets the cases of each property (default 256); `--nocapture` prints how
 //! many mutated frames the last test decoded and how fast.
 
-use eha_io::protocol::{
-    INPUT_LEN, InputFrame, OUTPUT_LEN, OutputFrame, Reject, VERSION,
-};
+use eha_io::protocol::{INPUT_LEN, InputFrame, OUTPUT_LEN, OutputFrame, Reject, VERSION};
 use proptest::prelude::*;
 
 fn index(r: Reject) -> usize {

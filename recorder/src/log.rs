@@ -132,9 +132,10 @@ impl Gathered {
     }
 
     fn take_room(&mut self, n: usize) -> std::io::Result<()> {
-        self.room = self.room.checked_sub(n as u64).ok_or_else(|| {
-            std::io::Error::from(std::io::ErrorKind::StorageFull)
-        })?;
+        self.room = self
+            .room
+            .checked_sub(n as u64)
+            .ok_or_else(|| std::io::Error::from(std::io::ErrorKind::StorageFull))?;
         Ok(())
     }
 }
@@ -309,7 +310,10 @@ pub fn read_file(path: &Path) -> Result<Vec<RecordBatch>, LogError> {
 /// Reads one Parquet file into record batches of the columns `names` only (all: `None`).
 /// Parquet stores each column apart, so a reader of 4 of a log's 60 columns reads and decodes
 /// a fifteenth of it.
-pub fn read_file_columns(path: &Path, names: Option<&[&str]>) -> Result<Vec<RecordBatch>, LogError> {
+pub fn read_file_columns(
+    path: &Path,
+    names: Option<&[&str]>,
+) -> Result<Vec<RecordBatch>, LogError> {
     let file = File::open(path).map_err(io(path))?;
     let builder = ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(|e| LogError::Parquet {
@@ -336,10 +340,7 @@ pub fn read_file_columns(path: &Path, names: Option<&[&str]>) -> Result<Vec<Reco
             builder.with_projection(mask)
         }
     };
-    let reader = builder
-        .with_batch_size(65_536)
-        .build()
-        .map_err(pq(path))?;
+    let reader = builder.with_batch_size(65_536).build().map_err(pq(path))?;
     reader
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| LogError::Parquet {
@@ -512,7 +513,13 @@ mod tests {
         let schema = crate::table::schema();
         let mut lanes = crate::table::Lanes::new(4096);
         for seq in 0..4096 {
-            lanes.put(seq, eha_rig::SensorSample { seq: seq as u64, ..Default::default() });
+            lanes.put(
+                seq,
+                eha_rig::SensorSample {
+                    seq: seq as u64,
+                    ..Default::default()
+                },
+            );
         }
         let whole = vec![true; 1024];
         let mut columns = crate::table::ColumnBuffers::default();
@@ -530,11 +537,24 @@ mod tests {
             })
             .expect("the disk filled");
         let why = err.to_string();
-        assert!(why.contains("log-00001.parquet") && why.contains("storage space"), "{why}");
+        assert!(
+            why.contains("log-00001.parquet") && why.contains("storage space"),
+            "{why}"
+        );
         let removed = w.abandon().expect("a file was open");
         assert!(!removed.exists());
-        assert_eq!(log_files(&dir).unwrap(), vec![dir.join("log-00000.parquet")]);
-        assert_eq!(read_log(&dir).unwrap().iter().map(|b| b.num_rows()).sum::<usize>(), 1024);
+        assert_eq!(
+            log_files(&dir).unwrap(),
+            vec![dir.join("log-00000.parquet")]
+        );
+        assert_eq!(
+            read_log(&dir)
+                .unwrap()
+                .iter()
+                .map(|b| b.num_rows())
+                .sum::<usize>(),
+            1024
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

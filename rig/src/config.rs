@@ -1533,7 +1533,11 @@ mod tests {
     /// `[process.<stage>]`), split into segments, and the backticked names of its text.
     fn doc_sections(doc: &str) -> Vec<(Vec<Vec<String>>, Vec<String>)> {
         let ticks = |line: &str| -> Vec<String> {
-            line.split('`').skip(1).step_by(2).map(String::from).collect()
+            line.split('`')
+                .skip(1)
+                .step_by(2)
+                .map(String::from)
+                .collect()
         };
         let mut sections: Vec<(Vec<Vec<String>>, Vec<String>)> = Vec::new();
         for line in doc.lines() {
@@ -1579,7 +1583,9 @@ mod tests {
                 let q: Vec<&str> = name.split('.').collect();
                 q.len() <= key.len()
                     && q.len() >= key.len() - depth
-                    && q.iter().zip(&key[key.len() - q.len()..]).all(|(p, s)| names_segment(p, s))
+                    && q.iter()
+                        .zip(&key[key.len() - q.len()..])
+                        .all(|(p, s)| names_segment(p, s))
             })
     }
 
@@ -1596,7 +1602,11 @@ mod tests {
         let table: toml::Table = toml::from_str(&rig.to_toml()).unwrap();
         fn leaves(t: &toml::Table, path: &str, out: &mut Vec<String>) {
             for (k, v) in t {
-                let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                let key = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
                 match v {
                     toml::Value::Table(inner) => leaves(inner, &key, out),
                     _ => out.push(key),

@@ -284,7 +284,9 @@ mod tests {
         assert_eq!(hit, Some((50, fault::DEADLINE_MISS_RATE)));
         // 0.79 m/s is under the speed limit.
         let mut d = Detectors::new(&cfg, TS, 0.05);
-        let hit = first_trip(&mut d, 400, |k| (sensor(-0.04 + 0.79 * k as f64 * TS), 0.0, false, 0));
+        let hit = first_trip(&mut d, 400, |k| {
+            (sensor(-0.04 + 0.79 * k as f64 * TS), 0.0, false, 0)
+        });
         assert_eq!(hit, None);
         // An invalid position channel is not held against the limits.
         let mut d = Detectors::new(&cfg, TS, 0.05);

@@ -299,12 +299,16 @@ mod tests {
         let (d, s, p) = (seen.clone(), stop.clone(), path.clone());
         let t = std::thread::spawn(move || watch(&p, &d, &s));
         let pid = child.id() as i32;
-        wait_for("the holder is seen", || seen.holder.load(Ordering::Acquire) == pid);
+        wait_for("the holder is seen", || {
+            seen.holder.load(Ordering::Acquire) == pid
+        });
         assert_eq!(seen.deaths.load(Ordering::Acquire), 0);
         let stat = std::fs::File::open(format!("/proc/{pid}/stat")).unwrap();
         assert!(!exiting(&stat));
         child.kill().unwrap();
-        wait_for("the death is counted", || seen.deaths.load(Ordering::Acquire) == 1);
+        wait_for("the death is counted", || {
+            seen.deaths.load(Ordering::Acquire) == 1
+        });
         // A zombie not yet reaped is exiting too.
         assert!(exiting(&stat));
         child.wait().unwrap();

@@ -850,7 +850,10 @@ mod tests {
             ("stages", 0x1b95bf3b213ad2c3),
         ];
         let text = |v: &[(&str, u64)]| {
-            v.iter().map(|(n, f)| format!("(\"{n}\", 0x{f:016x}),")).collect::<Vec<_>>().join("\n")
+            v.iter()
+                .map(|(n, f)| format!("(\"{n}\", 0x{f:016x}),"))
+                .collect::<Vec<_>>()
+                .join("\n")
         };
         assert_eq!(text(&got), text(&want));
     }

@@ -9,28 +9,45 @@ use proptest::prelude::*;
 /// Keys with a range that holds for any rig, and values inside it.
 fn valid_settings() -> impl Strategy<Value = Vec<String>> {
     (
-        (0.5f64..50.0, 1e-4f64..1.5e-3, 3e8f64..1.5e9, 0.0f64..3.0, 5.0f64..5000.0),
-        (1e-3f64..0.03, 0.5f64..5.0, 1e-3f64..0.02, 64u32..8192, 1u32..1000),
+        (
+            0.5f64..50.0,
+            1e-4f64..1.5e-3,
+            3e8f64..1.5e9,
+            0.0f64..3.0,
+            5.0f64..5000.0,
+        ),
+        (
+            1e-3f64..0.03,
+            0.5f64..5.0,
+            1e-3f64..0.02,
+            64u32..8192,
+            1u32..1000,
+        ),
         (1e-4f64..5e-4, any::<bool>(), 1e-3f64..0.04),
     )
-        .prop_map(|((m, a, beta, scale, gamma), (amp, freq, err, rows, misses), (ts, warn, x))| {
-            vec![
-                format!("actuator.m_p={m}"),
-                format!("actuator.a_p={a}"),
-                format!("actuator.beta_e={beta}"),
-                format!("plant.friction.scale={scale}"),
-                format!("controller.estimate.gamma={gamma}"),
-                "reference.kind=sine".to_string(),
-                format!("reference.amplitude={amp}"),
-                format!("reference.frequency={freq}"),
-                format!("station.detectors.tracking_error={err}"),
-                format!("station.detectors.velocity_action={}", if warn { "warn" } else { "trip" }),
-                format!("station.detectors.x_max={}", 0.048 + x),
-                format!("recorder.batch_rows={rows}"),
-                format!("station.watchdog_misses={misses}"),
-                format!("rig.ts={ts}"),
-            ]
-        })
+        .prop_map(
+            |((m, a, beta, scale, gamma), (amp, freq, err, rows, misses), (ts, warn, x))| {
+                vec![
+                    format!("actuator.m_p={m}"),
+                    format!("actuator.a_p={a}"),
+                    format!("actuator.beta_e={beta}"),
+                    format!("plant.friction.scale={scale}"),
+                    format!("controller.estimate.gamma={gamma}"),
+                    "reference.kind=sine".to_string(),
+                    format!("reference.amplitude={amp}"),
+                    format!("reference.frequency={freq}"),
+                    format!("station.detectors.tracking_error={err}"),
+                    format!(
+                        "station.detectors.velocity_action={}",
+                        if warn { "warn" } else { "trip" }
+                    ),
+                    format!("station.detectors.x_max={}", 0.048 + x),
+                    format!("recorder.batch_rows={rows}"),
+                    format!("station.watchdog_misses={misses}"),
+                    format!("rig.ts={ts}"),
+                ]
+            },
+        )
 }
 
 /// A key and a value its check refuses.

@@ -22,13 +22,23 @@ pub enum Verdict {
 impl Verdict {
     /// The verdict of a claim whose halves are `(holds, what fails and why)`.
     fn of(halves: &[(bool, String)]) -> Self {
-        let failing: Vec<&String> = halves.iter().filter(|(ok, _)| !ok).map(|(_, w)| w).collect();
+        let failing: Vec<&String> = halves
+            .iter()
+            .filter(|(ok, _)| !ok)
+            .map(|(_, w)| w)
+            .collect();
         if failing.is_empty() {
             Verdict::Supported
         } else if failing.len() == halves.len() {
             Verdict::NotSupported
         } else {
-            Verdict::Partly(failing.iter().map(|w| w.as_str()).collect::<Vec<_>>().join("; "))
+            Verdict::Partly(
+                failing
+                    .iter()
+                    .map(|w| w.as_str())
+                    .collect::<Vec<_>>()
+                    .join("; "),
+            )
         }
     }
 
@@ -223,12 +233,18 @@ mod tests {
     #[test]
     fn a_claim_of_two_halves_is_judged_on_both() {
         let half = |ok: bool, why: &str| (ok, why.to_string());
-        assert_eq!(Verdict::of(&[half(true, "a"), half(true, "b")]), Verdict::Supported);
+        assert_eq!(
+            Verdict::of(&[half(true, "a"), half(true, "b")]),
+            Verdict::Supported
+        );
         assert_eq!(
             Verdict::of(&[half(true, "a"), half(false, "b fails")]),
             Verdict::Partly("b fails".into())
         );
-        assert_eq!(Verdict::of(&[half(false, "a"), half(false, "b")]), Verdict::NotSupported);
+        assert_eq!(
+            Verdict::of(&[half(false, "a"), half(false, "b")]),
+            Verdict::NotSupported
+        );
         assert_eq!(Verdict::of(&[half(false, "")]), Verdict::NotSupported);
     }
 }

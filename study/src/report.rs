@@ -257,7 +257,11 @@ fn beyond(results: &[CaseResult]) -> String {
             "- **Ts**: peak error {} µm at Ts = {} ms: it {} with the tick, ×{:.1} from {} to {} ms.",
             joined(ts.iter().map(|t| format!("{:.1}", t.1))),
             joined(ts.iter().map(|t| format!("{}", t.0))),
-            if rising { "grows at every step" } else { "does not grow monotonically" },
+            if rising {
+                "grows at every step"
+            } else {
+                "does not grow monotonically"
+            },
             last.1 / first.1,
             first.0,
             last.0
@@ -277,7 +281,9 @@ fn beyond(results: &[CaseResult]) -> String {
             change(a, b)
         );
     }
-    if let [(a_label, a), (b_label, b)] = pair(Group::Accel, |r| accel(r.controller.accel_source))[..] {
+    if let [(a_label, a), (b_label, b)] =
+        pair(Group::Accel, |r| accel(r.controller.accel_source))[..]
+    {
         let _ = writeln!(
             s,
             "- **ẍ of the law**: from the {a_label} {a:.1} µm, from the {b_label} {b:.1} µm: the \
