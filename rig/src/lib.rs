@@ -1,7 +1,7 @@
 //! `eha-rig`: the framework every stage shares.
 //!
-//! - [`msg`]: the fixed-layout samples (DESIGN §3) and their layout fingerprints;
-//! - [`config`]: the rig file (DESIGN §5);
+//! - [`msg`]: the fixed-layout samples (ARCHITECTURE.md, "Processes and data flow") and their layout fingerprints;
+//! - [`config`]: the rig file (every key in docs/rig-file.md);
 //! - [`bus`]: the iceoryx2 node, one builder per service, layout checks, dead-node cleanup;
 //! - [`detect`]: the station's limit and error detectors;
 //! - [`liveness`]: the station's watch on the controller process;

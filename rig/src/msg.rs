@@ -1,4 +1,4 @@
-//! The fixed-layout samples that stages exchange (DESIGN §3).
+//! The fixed-layout samples that stages exchange (ARCHITECTURE.md, "Processes and data flow").
 //!
 //! Every message is declared once through the `message!` macro, which also yields its field
 //! list: the layout fingerprint, the recorder's columns (`topic.field`) and the CSV header all
@@ -273,7 +273,7 @@ macro_rules! message {
 }
 
 message! {
-    /// What the station sampled at tick `seq` (DESIGN §3). SI units.
+    /// What the station sampled at tick `seq`. SI units.
     SensorSample, topic "sensor", type_name "eha::SensorSample/1" {
         /// Tick number from 0.
         seq: u64,
@@ -352,7 +352,8 @@ message! {
         /// Friction estimate F̂_f, N, and its time derivative, N/s.
         f_hat: f64,
         f_hat_dot: f64,
-        /// f_F, N/s, and g_F, N/(s·A) (physics.md §3.2).
+        /// f_F, N/s, and g_F, N/(s·A), of the law's m x⃛ = f_F + g_F i_v − Ḟ_f − Ḟ_L
+        /// (`eha_controller::law`).
         f_big_f: f64,
         g_big_f: f64,
         /// The sgn(i_v) used in g_F: +1 or −1.

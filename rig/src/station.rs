@@ -1,4 +1,4 @@
-//! The station loop (DESIGN §4): the clock master, and the only stage that touches the
+//! The station loop (ARCHITECTURE.md, "Processes and data flow"): the clock master, and the only stage that touches the
 //! actuator.
 //!
 //! At tick n it reads the actuator through its [`Backend`], publishes `sensor` n, waits for
