@@ -1044,7 +1044,8 @@ pub struct RecorderConfig {
     pub max_file_seconds: f64,
     /// Rows per Parquet row group (and per write). 2048 rows of samples and their columns
     /// stay in a core's L2 cache from the join to the write: 8192 cost the recorder ~10 %
-    /// more CPU in a lockstep rig, 1024 more again (BENCHMARKS.md, 2026-12-18). At most
+    /// more CPU in a lockstep rig, and 1024 more again (measured in the recorder's writer
+    /// bench). At most
     /// [`MAX_BATCH_ROWS`]: a batch is written from the recorder's join ring.
     pub batch_rows: usize,
     /// When the log cannot be written (the disk is full): `stop` the rig (the station goes

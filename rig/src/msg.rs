@@ -118,8 +118,8 @@ pub const BLOCK: usize = 64;
 /// Up to [`BLOCK`] consecutive samples of one topic, in the order they were published: what
 /// the readers of the log (recorder, viewer) take off the bus instead of one sample per tick.
 /// A reader's receive costs the same for a block as for a sample, and on two cores every µs a
-/// reader spends is taken from the loop (BENCHMARKS.md, "The multi-process loop"): a block of 64 makes the
-/// readers' bus cost per row 64 times smaller. The loop's own topics (`sensor` to the
+/// reader spends is taken from the loop (BENCHMARKS.md, "The multi-process loop"): a block of
+/// 64 makes the readers' bus cost per row 64 times smaller. The loop's own topics (`sensor` to the
 /// controller, `command` back) stay per tick.
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
