@@ -9,8 +9,8 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 use common::*;
-use eha_rig::RigFile;
-use eha_rig::config::FrictionFile;
+use eha_config::FrictionFile;
+use eha_config::RigFile;
 
 /// The two experiments, recorded once for all tests of this binary.
 struct Experiments {
@@ -409,7 +409,7 @@ fn bad_input_exits_2_with_one_line() {
             }
         },
     );
-    let parquet = eha_recorder::log::log_files(&e.sine).unwrap()[0].clone();
+    let parquet = eha_log::log_files(&e.sine).unwrap()[0].clone();
     let bytes = std::fs::read(&parquet).unwrap();
     std::fs::write(w.dir.join("truncated.parquet"), &bytes[..bytes.len() / 2]).unwrap();
     std::fs::write(w.dir.join("text.parquet"), "this is not parquet\n").unwrap();

@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use common::*;
 use eha_io::protocol::{InputFrame, OutputFrame};
-use eha_recorder::{column_u32, column_u64, read_log};
-use eha_rig::msg::{StationState, fault, sensor_flags};
+use eha_log::{column_u32, column_u64, read_log};
+use eha_msg::{StationState, fault, sensor_flags};
 
 /// Private UDP ports for a test: (io station, DAQ board).
 fn ports(k: u16) -> (String, String) {
@@ -140,7 +140,7 @@ fn daq_silence_trips_the_station() {
         .map(|((_, s), f)| (s.unwrap(), f.unwrap()))
         .expect("a tripped status");
     assert!(trip.1 & fault::DAQ_SILENCE != 0);
-    let silence_ticks = eha_rig::RigFile::load(&dir.join("rig.toml"), &[])
+    let silence_ticks = eha_config::RigFile::load(&dir.join("rig.toml"), &[])
         .unwrap()
         .station
         .io
@@ -336,12 +336,12 @@ fn a_recorded_log_replays() {
     assert_eq!(s["ticks"], 5_000, "the run ends with the log");
     let a = read_log(&log).unwrap();
     let b = read_log(&w.out("replayed")).unwrap();
-    let xa = eha_recorder::column_f64(&a, "sensor.x", "a").unwrap();
-    let xb = eha_recorder::column_f64(&b, "sensor.x", "b").unwrap();
+    let xa = eha_log::column_f64(&a, "sensor.x", "a").unwrap();
+    let xb = eha_log::column_f64(&b, "sensor.x", "b").unwrap();
     assert_eq!(xa, xb);
     // The controller answered the recorded samples as it did live.
-    let ea = eha_recorder::column_f64(&a, "command.i_v", "a").unwrap();
-    let eb = eha_recorder::column_f64(&b, "command.i_v", "b").unwrap();
+    let ea = eha_log::column_f64(&a, "command.i_v", "a").unwrap();
+    let eb = eha_log::column_f64(&b, "command.i_v", "b").unwrap();
     assert_eq!(ea, eb);
 }
 
@@ -391,7 +391,7 @@ fn a_trip_latches_until_eha_reset() {
     let state = column_u32(&log, "status.state", "log").unwrap();
     let status_seq = column_u64(&log, "status.seq", "log").unwrap();
     let seq = column_u64(&log, "sensor.seq", "log").unwrap();
-    let i_meas = eha_recorder::column_f64(&log, "sensor.i_meas", "log").unwrap();
+    let i_meas = eha_log::column_f64(&log, "sensor.i_meas", "log").unwrap();
     let statuses: Vec<(u64, u32)> = status_seq
         .iter()
         .zip(&state)

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use common::*;
-use eha_recorder::{column_f64, column_u64, read_log};
+use eha_log::{column_f64, column_u64, read_log};
 
 fn ok(o: &std::process::Output) -> String {
     assert!(o.status.success(), "{}", stderr(o));
@@ -195,7 +195,7 @@ fn a_killed_recorder_restarts_into_a_new_file() {
     let s = summary(&dir);
     assert_eq!(s["ticks"], 25_000);
     assert_eq!(s["restarts"]["recorder"], 1);
-    let files = eha_recorder::log::log_files(&dir).unwrap();
+    let files = eha_log::log_files(&dir).unwrap();
     assert!(files.len() >= 3, "{files:?}");
     // The file open at the kill (if one was: files open lazily at a batch) has no footer: set
     // aside by the new recorder, so that the run folder reads back as a whole.
@@ -210,8 +210,8 @@ fn a_killed_recorder_restarts_into_a_new_file() {
         .count();
     assert!(partial <= 1, "{partial}");
     // Every file reads back; the first holds rows from tick 0, the last the end of the run.
-    let first = eha_recorder::log::read_file(&files[0]).unwrap();
-    let last = eha_recorder::log::read_file(files.last().unwrap()).unwrap();
+    let first = eha_log::read_file(&files[0]).unwrap();
+    let last = eha_log::read_file(files.last().unwrap()).unwrap();
     let seq_first = column_u64(&first, "sensor.seq", "first").unwrap();
     let seq_last = column_u64(&last, "sensor.seq", "last").unwrap();
     assert_eq!(seq_first[0], Some(0), "{files:?}");
@@ -530,10 +530,10 @@ fn a_full_disk_is_reported_and_the_closed_files_stay_readable() {
             .unwrap();
         let err = stderr(&o);
         assert_eq!(o.status.code(), Some(1), "{policy}: {err}");
-        let files = eha_recorder::log::log_files(&dir).unwrap();
+        let files = eha_log::log_files(&dir).unwrap();
         assert!(files.len() >= 2, "{policy}: {files:?}");
         for f in &files {
-            eha_recorder::log::read_file(f).unwrap_or_else(|e| panic!("{policy}: {e}"));
+            eha_log::read_file(f).unwrap_or_else(|e| panic!("{policy}: {e}"));
         }
         if policy == "continue" {
             assert!(err.contains("the log is incomplete"), "{err}");

@@ -6,10 +6,10 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use eha_controller::closed_loop;
-use eha_recorder::{column_f64, column_u64, read_log};
-use eha_rig::RigFile;
-use eha_rig::msg::StationState;
+
+use eha_config::RigFile;
+use eha_log::{column_f64, column_u64, read_log};
+use eha_msg::StationState;
 
 /// A lockstep run far longer than any test: it ends when the test stops or kills a stage.
 const UNTIL_STOPPED: &[&str] = &[
@@ -41,7 +41,7 @@ fn lockstep_run_equals_the_in_process_loop() {
     let seq = column_u64(&log, "sensor.seq", "log").unwrap();
     assert!(seq.iter().enumerate().all(|(i, s)| *s == Some(i as u64)));
     let rig = RigFile::load(&dir.join("rig.toml"), &[]).unwrap();
-    let reference = closed_loop::run(&rig, 10_000).unwrap();
+    let reference = eha_plant::run(&rig, 10_000).unwrap();
     for (name, want) in [
         (
             "telemetry.e",
@@ -626,7 +626,7 @@ fn a_stopped_recorder_pauses_lockstep_and_loses_no_row() {
             // The block in flight at the stall and those the station still held.
             let rows = s["recorded_rows"].as_u64().unwrap();
             assert_eq!(rows + s["seq_gaps"].as_u64().unwrap(), ticks, "{run}: {s}");
-            assert!(ticks - rows <= 2 * eha_rig::msg::BLOCK as u64, "{run}: {s}");
+            assert!(ticks - rows <= 2 * eha_msg::BLOCK as u64, "{run}: {s}");
         }
     }
 }
@@ -693,7 +693,7 @@ fn logs_rotate_and_export_to_csv() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let dir = w.out("run");
-    let files = eha_recorder::log::log_files(&dir).unwrap();
+    let files = eha_log::log_files(&dir).unwrap();
     assert!(files.len() > 2, "{files:?}");
     let log = read_log(&dir).unwrap();
     let x = column_f64(&log, "sensor.x", "log").unwrap();

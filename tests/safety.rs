@@ -7,9 +7,9 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use eha_recorder::{column_f64, column_u64, read_log};
-use eha_rig::bus::{Bus, Delivery, Role, hold};
-use eha_rig::msg::{CommandSample, SensorSample};
+use eha_bus::{Bus, Delivery, Role, hold};
+use eha_log::{column_f64, column_u64, read_log};
+use eha_msg::{CommandSample, SensorSample};
 
 /// The last tick the controller answered and the first tick from which the log shows 0 A
 /// applied to the end (the emulator's truth: the current over the tick before the sample).

@@ -6,8 +6,8 @@ mod common;
 use std::collections::BTreeMap;
 
 use common::*;
+use eha_config::RigFile;
 use eha_model::FrictionSets;
-use eha_rig::RigFile;
 
 /// study.csv as rows of named columns.
 fn table(dir: &std::path::Path) -> BTreeMap<String, BTreeMap<String, String>> {

@@ -8,7 +8,7 @@
 //! - `difference`: (x_n − x_{n−1})/Ts through a first-order low-pass at `cutoff_hz`; simple,
 //!   but it lags by about 1/(2π f_c).
 
-use eha_rig::config::{VelocityConfig, VelocityEstimatorKind};
+use eha_config::{VelocityConfig, VelocityEstimatorKind};
 
 #[derive(Debug, Clone)]
 pub struct VelocityEstimator {

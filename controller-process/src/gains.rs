@@ -1,7 +1,7 @@
 //! Pole placement for the error dynamics e⃛ + k₃ë + k₂ė + k₁e = 0 (Eq 14 corrected,
 //! physics.md §3.5).
 
-use eha_rig::config::Poles;
+use eha_config::Poles;
 
 /// Outer-loop gains: k₃ in 1/s, k₂ in 1/s², k₁ in 1/s³.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,10 +3,11 @@
 //! [`Controller::step`] is a pure function of the sample, the parameters and the controller's
 //! own state (estimator, previous current); it allocates nothing and measures no time.
 
+use eha_config::RigFile;
+use eha_config::{AccelSource, EstimateMode, LawKind, SignMode};
 use eha_model::{ActuatorParams, FrictionSets, LoadParams, ParamError};
-use eha_rig::config::{AccelSource, EstimateMode, LawKind, SignMode};
-use eha_rig::msg::sensor_flags;
-use eha_rig::{CommandSample, RigFile, SensorSample, TelemetrySample};
+use eha_msg::sensor_flags;
+use eha_msg::{CommandSample, SensorSample, TelemetrySample};
 
 use crate::estimator::VelocityEstimator;
 use crate::gains::Gains;

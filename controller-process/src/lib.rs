@@ -1,17 +1,29 @@
-//! `eha-controller`: control laws, reference trajectories and state estimation, as pure code
-//! (no bus, no I/O), plus the in-process closed loop.
+//! `eha-controller`: control laws, reference trajectories, state estimation and the controller
+//! stage's task, as pure code: no bus, no I/O, no iceoryx2 in the dependency tree.
 //!
-//! - [`law`]: the near input-output linearizing law (Eq 15 with physics.md §2-3) and a P law;
-//! - [`gains`]: pole placement for Eq 14;
+//! - [`law`]: the near input-output linearizing law (docs/physics.md, "The control law") and a
+//!   P law;
+//! - [`gains`]: pole placement for the error dynamics;
 //! - [`reference`](mod@reference): x_d(t) with analytic derivatives up to the jerk;
 //! - [`estimator`]: velocity from LVDT and accelerometer;
-//! - [`closed_loop`]: plant and law stepped together, tick by tick.
+//! - [`task`]: the law behind the controller loop's [`eha_msg::Task`] slot, tunable live.
 
-pub mod closed_loop;
 pub mod estimator;
 pub mod gains;
 pub mod law;
 pub mod reference;
+pub mod task;
 
-pub use closed_loop::{ClosedLoop, TickRecord};
 pub use law::Controller;
+pub use task::ControlTask;
+
+use eha_config::RigFile;
+use eha_model::{Plant, PlantState};
+
+/// The plant's state on the reference at t = 0: x = x_d(0), v = ẋ_d(0) and the load pressure
+/// that gives ẍ_d(0) against the plant's true friction (docs/physics.md, "Initial state").
+/// Where the launcher starts the emulator, so that nothing saturates at the first tick.
+pub fn initial_state(rig: &RigFile) -> PlantState {
+    let r = reference::Reference::new(&rig.reference).at(0.0);
+    Plant::equilibrium(&rig.actuator, &rig.plant, r.x, r.v, r.a)
+}

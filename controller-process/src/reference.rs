@@ -1,7 +1,7 @@
 //! Reference trajectories x_d(t) with analytic first three derivatives (ν of Eq 13 needs the
 //! jerk x⃛_d).
 
-use eha_rig::config::{ReferenceConfig, SineComponent};
+use eha_config::{ReferenceConfig, SineComponent};
 
 /// x_d and its derivatives at one instant: m, m/s, m/s², m/s³.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

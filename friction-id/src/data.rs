@@ -102,20 +102,20 @@ fn read_parquet(path: &Path, maps: &[Mapping]) -> Result<Vec<Vec<f64>>, FitError
     let origin = path.display().to_string();
     let names: Vec<(String, f64)> = FIELDS.iter().map(|f| column_name(f, maps)).collect();
     let wanted: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
-    let batches = eha_recorder::read_log_columns(path, Some(&wanted))
+    let batches = eha_log::read_log_columns(path, Some(&wanted))
         .map_err(|e| FitError::Input(e.to_string()))?;
     let mut out = Vec::new();
     for (field, (name, scale)) in FIELDS.iter().zip(&names) {
         let (name, scale) = (name.as_str(), *scale);
         let mut values: Vec<f64> =
             if *field == "sensor.t_ns" && maps.iter().all(|m| m.field != *field) {
-                eha_recorder::column_u64(&batches, name, &origin)
+                eha_log::column_u64(&batches, name, &origin)
                     .map_err(|e| FitError::Input(e.to_string()))?
                     .into_iter()
                     .map(|v| v.map_or(f64::NAN, |v| v as f64))
                     .collect()
             } else {
-                eha_recorder::column_f64(&batches, name, &origin)
+                eha_log::column_f64(&batches, name, &origin)
                     .map_err(|e| FitError::Input(e.to_string()))?
             };
         if scale != 1.0 {

@@ -16,8 +16,8 @@ pub mod sg;
 
 use std::path::PathBuf;
 
-use eha_rig::RigFile;
-use eha_rig::config::{FitQuality, FitSection, FrictionFile, FrictionFileSet};
+use eha_config::RigFile;
+use eha_config::{FitQuality, FitSection, FrictionFile, FrictionFileSet};
 
 pub use data::Mapping;
 pub use fit::{FitData, FitResult};

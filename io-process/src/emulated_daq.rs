@@ -12,11 +12,13 @@ use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
-use eha_model::{Plant, PlantState};
-use eha_rig::RigFile;
-use eha_rig::clock::{now_ns, sleep_until_ns, tight_timer_slack};
-use eha_rig::shutdown::Shutdown;
-use eha_rig::stats::{Quantiles, RunHistogram};
+use eha_bus::shutdown::Shutdown;
+use eha_config::RigFile;
+use eha_model::PlantState;
+use eha_msg::Backend;
+use eha_plant::Emulator;
+use eha_runtime::clock::{now_ns, sleep_until_ns, tight_timer_slack};
+use eha_runtime::stats::{Quantiles, RunHistogram};
 use serde::{Deserialize, Serialize};
 
 use crate::protocol::{InputFrame, OutputFrame, outputs, status};
@@ -53,7 +55,7 @@ pub fn run(
 ) -> std::io::Result<DaqReport> {
     let invalid =
         |e: eha_model::ParamError| std::io::Error::new(ErrorKind::InvalidInput, e.to_string());
-    let mut plant = Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, initial).map_err(invalid)?;
+    let mut plant = Emulator::new(rig, initial).map_err(invalid)?;
     let cal = rig.station.io.calibration;
     let channels = cal.inputs();
     let socket = UdpSocket::bind(opts.bind)?;
@@ -76,8 +78,7 @@ pub fn run(
         if !opts.lockstep {
             sleep_until_ns(t0 + k * ts);
         }
-        let truth = plant.truth();
-        let m = plant.measure(&truth);
+        let m = plant.read(k, k * ts).sensor;
         let values = [m.x, m.a, m.p_t, m.p_b, m.p_s, m.p_r, m.i_meas];
         let frame = InputFrame {
             seq: k as u32,
@@ -120,7 +121,7 @@ pub fn run(
             report.late += 1;
         }
         // The dump valve off takes the pressure off the servovalve: no flow.
-        plant.step(if dump { i_hold } else { 0.0 });
+        plant.write(if dump { i_hold } else { 0.0 });
         k += 1;
     }
     report.ticks = k;

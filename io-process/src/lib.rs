@@ -1,5 +1,5 @@
 //! `eha-io`: the hardware station. The station loop of `eha-rig` runs unchanged; what is
-//! hardware-specific sits behind its [`Backend`](eha_rig::station::Backend) trait:
+//! hardware-specific sits behind its [`Backend`](eha_runtime::station::Backend) trait:
 //!
 //! - [`udp::UdpDaq`]: a microcontroller or FPGA DAQ speaking [`protocol`] over UDP; the DAQ is
 //!   the clock master;
@@ -15,8 +15,8 @@ pub mod protocol;
 pub mod replay;
 pub mod udp;
 
-use eha_rig::config::{Calibration, ChannelCalibration};
-use eha_rig::msg::{SensorSample, fault, sensor_flags};
+use eha_config::{Calibration, ChannelCalibration};
+use eha_msg::{SensorSample, fault, sensor_flags};
 
 /// The range of a 16-bit converter.
 pub const COUNTS_MIN: i32 = -32_768;

@@ -4,9 +4,9 @@
 
 use std::path::Path;
 
-use eha_recorder::{LogError, column_f64, column_u32, column_u64, read_log};
-use eha_rig::msg::{SensorSample, sensor_flags};
-use eha_rig::station::{Backend, Reading};
+use eha_log::{LogError, column_f64, column_u32, column_u64, read_log};
+use eha_msg::{Backend, Reading};
+use eha_msg::{SensorSample, sensor_flags};
 
 pub struct Replay {
     rows: Vec<SensorSample>,

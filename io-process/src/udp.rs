@@ -6,10 +6,10 @@ use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
-use eha_rig::config::{IoConfig, RigFile};
-use eha_rig::msg::{SensorSample, fault};
-use eha_rig::shutdown::Shutdown;
-use eha_rig::station::{Backend, Reading};
+use eha_bus::shutdown::Shutdown;
+use eha_config::{IoConfig, RigFile};
+use eha_msg::{Backend, Reading};
+use eha_msg::{SensorSample, fault};
 use serde::{Deserialize, Serialize};
 
 use crate::protocol::{InputFrame, OutputFrame, Reject, outputs};
@@ -42,7 +42,7 @@ pub struct LinkStats {
 
 impl LinkStats {
     /// Why a station that never got a frame got none, for the one line it ends with.
-    pub fn never_heard(&self, cfg: &eha_rig::config::IoConfig, waited_s: f64) -> String {
+    pub fn never_heard(&self, cfg: &eha_config::IoConfig, waited_s: f64) -> String {
         let rejected: Vec<String> = [
             (
                 self.rejected_sender,

@@ -41,7 +41,7 @@ pub enum Cmd {
     /// Benchmarks that print their numbers.
     Bench {
         #[command(subcommand)]
-        cmd: BenchCmd,
+        cmd: eha_bench::BenchCmd,
     },
     /// Live view of a running rig in rerun (started by `eha up` when `[viewer]` asks for it).
     Viewer(ViewerArgs),
@@ -79,13 +79,13 @@ pub struct RigArgs {
 }
 
 /// The rig that every command runs when none is named.
-pub const DEFAULT_RIG: &str = "launch/emulator.toml";
+pub use eha_config::DEFAULT_RIG;
 
 fn rig_id(id: &str) -> Result<String, String> {
-    if eha_rig::config::rig_id_ok(id) {
+    if eha_config::rig_id_ok(id) {
         Ok(id.to_string())
     } else {
-        Err(format!("must be {}", eha_rig::config::RIG_ID_RULE))
+        Err(format!("must be {}", eha_config::RIG_ID_RULE))
     }
 }
 
@@ -248,87 +248,6 @@ pub enum LogCmd {
         #[arg(long, value_name = "FILE")]
         csv: PathBuf,
     },
-}
-
-#[derive(Subcommand, Debug)]
-pub enum BenchCmd {
-    /// Station-to-controller round trip over iceoryx2 and over Unix sockets, and the lockstep
-    /// real-time factor of the default rig.
-    Loop(BenchLoopArgs),
-    /// The loop's round-trip p99 with and without the viewer attached (the same rig, one run
-    /// each), and the viewer's resident memory over the run.
-    Viewer(BenchViewerArgs),
-    /// The hardware path at 5 kHz: DAQ input frame → io station → controller → output frame
-    /// back at the DAQ (launch/hil-udp.toml, the emulator playing the board).
-    Udp(BenchUdpArgs),
-    /// A long real-time run at 5 kHz: seq gaps, deadline misses, the round-trip histogram and
-    /// each stage's resident memory from warm-up to the end.
-    Soak(BenchSoakArgs),
-    /// The Unix-socket peer of `bench loop` (started by it).
-    #[command(hide = true)]
-    UdsPeer {
-        ours: PathBuf,
-        theirs: PathBuf,
-        rig: PathBuf,
-    },
-}
-
-#[derive(Args, Debug, Clone)]
-pub struct BenchViewerArgs {
-    /// Seconds per run.
-    #[arg(allow_negative_numbers = true, long, default_value_t = 20.0)]
-    pub seconds: f64,
-    /// Pairs of runs (without, then with the viewer), interleaved.
-    #[arg(allow_negative_numbers = true, long, default_value_t = 3)]
-    pub runs: u32,
-    /// Also write the results as JSON.
-    #[arg(long, value_name = "FILE")]
-    pub json: Option<PathBuf>,
-    /// Rig file.
-    #[arg(long, default_value = DEFAULT_RIG)]
-    pub rig: PathBuf,
-}
-
-#[derive(Args, Debug, Clone)]
-pub struct BenchUdpArgs {
-    /// Seconds of the run.
-    #[arg(allow_negative_numbers = true, long, default_value_t = 10.0)]
-    pub seconds: f64,
-    /// Also write the results as JSON.
-    #[arg(long, value_name = "FILE")]
-    pub json: Option<PathBuf>,
-    /// Rig file (a udp io station with the emulated DAQ board).
-    #[arg(long, default_value = "launch/hil-udp.toml")]
-    pub rig: PathBuf,
-}
-
-#[derive(Args, Debug, Clone)]
-pub struct BenchSoakArgs {
-    /// Length of the run, minutes.
-    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
-    pub minutes: f64,
-    /// Also write the results as JSON.
-    #[arg(long, value_name = "FILE")]
-    pub json: Option<PathBuf>,
-    /// Rig file (run in real time with the viewer off, as a lab's long test would).
-    #[arg(long, default_value = DEFAULT_RIG)]
-    pub rig: PathBuf,
-}
-
-#[derive(Args, Debug, Clone)]
-pub struct BenchLoopArgs {
-    /// Seconds per measurement.
-    #[arg(allow_negative_numbers = true, long, default_value_t = 5.0)]
-    pub seconds: f64,
-    /// Tick rate, Hz.
-    #[arg(allow_negative_numbers = true, long, default_value_t = 5000.0)]
-    pub rate: f64,
-    /// Also write the results as JSON.
-    #[arg(long, value_name = "FILE")]
-    pub json: Option<PathBuf>,
-    /// Rig file for the lockstep run.
-    #[arg(long, default_value = DEFAULT_RIG)]
-    pub rig: PathBuf,
 }
 
 #[cfg(test)]

@@ -1,12 +1,12 @@
 //! `eha friction-id fit`: identify friction from logged experiments and write the friction
 //! file that a rig file's `controller.estimate.file` names.
 
+use eha_config::ReferenceConfig;
+use eha_config::RigFile;
 use eha_friction_id::{Mapping, Model, Options};
-use eha_rig::RigFile;
-use eha_rig::config::ReferenceConfig;
 
 use crate::cli::FrictionFitArgs;
-use crate::exit::Failure;
+use eha_runtime::stage::Failure;
 
 fn usage(e: impl std::fmt::Display) -> Failure {
     Failure::Usage(e.to_string())
@@ -16,7 +16,7 @@ fn usage(e: impl std::fmt::Display) -> Failure {
 /// folder (the folder given, or the one of the log file given).
 fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
     if let Some(path) = &args.rig {
-        return crate::stages::load_rig_file(path, &[]);
+        return eha_runtime::stage::load_rig_file(path, &[]);
     }
     let first = &args.logs[0];
     if !first.exists() {
@@ -31,7 +31,7 @@ fn rig_for(args: &FrictionFitArgs) -> Result<RigFile, Failure> {
         _ => std::path::Path::new("."),
     };
     if folder.join("run.toml").exists() {
-        return eha_recorder::sidecar_rig(folder).map_err(Failure::Usage);
+        return eha_log::sidecar::rig(folder).map_err(Failure::Usage);
     }
     Err(Failure::Usage(format!(
         "{}: no run.toml beside the log; pass --rig RIG (its [actuator] gives the piston area and mass)",

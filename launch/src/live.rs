@@ -3,13 +3,14 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use eha_rig::bus::{Bus, BusError, Reader};
-use eha_rig::msg::tune_ops;
-use eha_rig::msg::{StationState, TuneReply, TuneRequest, fault, stage_kinds, stage_states};
-use eha_rig::{StageSample, StatusSample};
+use eha_bus::{Bus, BusError, Reader};
+use eha_msg::tune_ops;
+use eha_msg::{
+    Stage, StageSample, StationState, StatusSample, TuneReply, TuneRequest, fault, stage_states,
+};
 
 use crate::cli::{LiveArgs, SetArgs, StatusArgs};
-use crate::exit::Failure;
+use eha_runtime::stage::Failure;
 
 /// How long a tool waits for a running rig to answer.
 const PATIENCE: Duration = Duration::from_secs(3);
@@ -110,7 +111,7 @@ fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
             snap.last = Some((now, s));
         }
         while let Some(s) = stages.try_recv().map_err(runtime)? {
-            if let Some(p) = crate::child::proc_stat(s.pid) {
+            if let Some(p) = eha_runtime::child::proc_stat(s.pid) {
                 cpu0.entry(s.pid).or_insert(p.cpu_s);
             }
             snap.stages.insert(s.stage, s);
@@ -118,7 +119,7 @@ fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
         std::thread::sleep(Duration::from_millis(10));
     }
     for s in snap.stages.values() {
-        if let (Some(start), Some(p)) = (cpu0.get(&s.pid), crate::child::proc_stat(s.pid)) {
+        if let (Some(start), Some(p)) = (cpu0.get(&s.pid), eha_runtime::child::proc_stat(s.pid)) {
             let share = (p.cpu_s - start) / window.as_secs_f64();
             snap.cpu.insert(
                 s.pid,
@@ -144,7 +145,7 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
             });
         out += &format!(
             "  {:<11} {:>8}  {:<10} {:>8} {:>6} {:>9}\n",
-            stage_kinds::name(s.stage),
+            Stage::from_code(s.stage).map_or("?", Stage::name),
             s.pid,
             stage_states::name(s.state),
             s.restarts,
@@ -180,7 +181,8 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
         _ => {
             // A lockstep station sends nothing while the launcher holds it for a new recorder.
             let held = snap.stages.values().any(|s| {
-                s.state == stage_states::RESTARTING && stage_kinds::name(s.stage) == "recorder"
+                s.state == stage_states::RESTARTING
+                    && Stage::from_code(s.stage) == Some(Stage::Recorder)
             });
             out += &format!(
                 "  loop: no status from the station in {:.1} s{}\n",
@@ -199,7 +201,7 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
 pub fn status(args: &StatusArgs) -> Result<(), Failure> {
     let bus = open(&args.live, "status")?;
     let shutdown =
-        eha_rig::shutdown::Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
+        eha_bus::shutdown::Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     loop {
         let snap = snapshot(
             &bus,

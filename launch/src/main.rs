@@ -1,9 +1,6 @@
 //! `eha`: one binary for the launcher, the stages and the tools.
 
-mod bench;
-mod child;
 mod cli;
-mod exit;
 mod friction;
 mod live;
 mod stages;
@@ -12,8 +9,8 @@ mod summary;
 mod up;
 
 use clap::Parser;
-use cli::{BenchCmd, Cli, Cmd, FrictionCmd, LogCmd};
-use exit::Failure;
+use cli::{Cli, Cmd, FrictionCmd, LogCmd};
+use eha_runtime::stage::Failure;
 
 fn main() {
     // Die quietly when the reader of stdout goes away (`eha ... | head`), as Unix tools do.
@@ -62,24 +59,10 @@ fn main() {
         Cmd::Clean => clean(),
         Cmd::Log {
             cmd: LogCmd::Export { log, csv },
-        } => eha_recorder::export_csv(log, csv)
+        } => eha_log::export_csv(log, csv)
             .map(|rows| println!("wrote {rows} rows to {}", csv.display()))
             .map_err(|e| Failure::Usage(e.to_string())),
-        Cmd::Bench {
-            cmd: BenchCmd::Loop(args),
-        } => bench::bench_loop(args),
-        Cmd::Bench {
-            cmd: BenchCmd::Viewer(args),
-        } => bench::bench_viewer(args),
-        Cmd::Bench {
-            cmd: BenchCmd::Udp(args),
-        } => bench::bench_udp(args),
-        Cmd::Bench {
-            cmd: BenchCmd::Soak(args),
-        } => bench::bench_soak(args),
-        Cmd::Bench {
-            cmd: BenchCmd::UdsPeer { ours, theirs, rig },
-        } => bench::uds_peer(ours, theirs, rig),
+        Cmd::Bench { cmd } => eha_bench::run(cmd),
         Cmd::Viewer(args) => stages::viewer(args),
         Cmd::Plant(args) => stages::plant(args),
         Cmd::Io(args) => stages::io(args),
@@ -111,10 +94,9 @@ fn check(args: &cli::RigArgs) -> Result<(), Failure> {
 }
 
 fn clean() -> Result<(), Failure> {
-    let (cleaned, failed) =
-        eha_rig::bus::clean_dead_nodes().map_err(|e| Failure::Runtime(e.into()))?;
+    let (cleaned, failed) = eha_bus::clean_dead_nodes().map_err(|e| Failure::Runtime(e.into()))?;
     println!("removed the resources of {cleaned} dead node(s); {failed} could not be removed");
-    let locks = eha_rig::bus::remove_free_locks().map_err(|e| Failure::Runtime(e.into()))?;
+    let locks = eha_bus::remove_free_locks().map_err(|e| Failure::Runtime(e.into()))?;
     println!("removed {locks} rig lock file(s) that no process holds");
     if failed > 0 {
         return Err(Failure::Failed(format!(

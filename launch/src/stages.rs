@@ -2,29 +2,21 @@
 //! short main: read the rig file, open the bus, hand a task to an `eha-rig` loop, write its
 //! report. `eha up` starts them as child processes; they can also be started by hand.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use eha_controller::Controller;
+use eha_bus::shutdown::Shutdown;
+use eha_bus::{Bus, Role, hold};
+use eha_config::RigFile;
+use eha_controller::ControlTask;
+use eha_msg::Stage;
 use eha_plant::Emulator;
-use eha_rig::bus::{Bus, Role, hold};
-use eha_rig::config::ConfigError;
-use eha_rig::shutdown::Shutdown;
-use eha_rig::station::{self, StationOptions};
-use eha_rig::{RigFile, reactor};
+use eha_runtime::reactor;
+use eha_runtime::stage::{announce_ready, load_rig_file, positive};
+use eha_runtime::station::{self, StationOptions};
 
 use crate::cli::{RigArgs, StageArgs};
-use crate::exit::Failure;
-
-/// The line a stage prints on stdout when its ports are up (the launcher waits for it).
-pub const READY: &str = "eha-ready";
-
-pub fn announce_ready(stage: &str) {
-    let mut out = std::io::stdout().lock();
-    let _ = writeln!(out, "{READY} {stage}");
-    let _ = out.flush();
-}
+use eha_runtime::stage::Failure;
 
 /// The rig file of a stage: `RIG` with `--set` overrides and `--rig-id`.
 pub fn load_rig(args: &RigArgs) -> Result<RigFile, Failure> {
@@ -35,39 +27,15 @@ pub fn load_rig(args: &RigArgs) -> Result<RigFile, Failure> {
     load_rig_file(&args.rig, &overrides)
 }
 
-/// A rig file with overrides, or the usage error that names what is wrong; a missing default
-/// rig says where it is looked for (an installed `eha` run outside the repository).
-pub fn load_rig_file(path: &Path, overrides: &[String]) -> Result<RigFile, Failure> {
-    RigFile::load(path, overrides).map_err(|e| {
-        let missing = matches!(&e, ConfigError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound);
-        if missing && path == Path::new(crate::cli::DEFAULT_RIG) {
-            Failure::Usage(format!(
-                "{e} (the default rig, relative to the repository root: run there or name a rig file)"
-            ))
-        } else {
-            Failure::Usage(e.to_string())
-        }
-    })
-}
-
-/// The value of a numeric flag that must be finite and above 0 (`unit` ends the message: ` s`).
-pub fn positive(flag: &str, value: f64, unit: &str) -> Result<f64, Failure> {
-    if value.is_finite() && value > 0.0 {
-        Ok(value)
-    } else {
-        Err(Failure::Usage(format!("{flag} {value}: must be > 0{unit}")))
-    }
-}
-
 /// The run length: `--duration` or the rig's, s.
 pub fn run_duration(flag: Option<f64>, rig: &RigFile) -> Result<f64, Failure> {
     positive("--duration", flag.unwrap_or(rig.rig.duration), " s")
 }
 
 /// The rig file of stage `stage`, with the stage's real-time settings applied to this process.
-fn start_stage(args: &RigArgs, stage: &str) -> Result<RigFile, Failure> {
+fn start_stage(args: &RigArgs, stage: Stage) -> Result<RigFile, Failure> {
     let rig = load_rig(args)?;
-    eha_rig::rt::apply(stage, &rig.process(stage));
+    eha_runtime::rt::apply(stage.name(), &rig.process(stage));
     Ok(rig)
 }
 
@@ -84,20 +52,28 @@ fn out_dir(args: &StageArgs) -> PathBuf {
 
 /// `eha plant`: the emulator station (or, with `--daq`, the emulator as a DAQ board).
 pub fn plant(args: &StageArgs) -> Result<(), Failure> {
-    let rig = start_stage(&args.rig, if args.daq.is_some() { "daq" } else { "plant" })?;
+    let rig = start_stage(
+        &args.rig,
+        if args.daq.is_some() {
+            Stage::Daq
+        } else {
+            Stage::Plant
+        },
+    )?;
     let duration = run_duration(args.duration, &rig)?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
-    let initial = eha_controller::closed_loop::initial_state(&rig);
+    let initial = eha_controller::initial_state(&rig);
     if let Some(url) = &args.daq {
         return daq_board(args, &rig, &initial, url, &shutdown);
     }
     let _station = hold(&rig.rig.id, Role::Station).map_err(|e| Failure::Failed(e.to_string()))?;
     let mut emulator = Emulator::new(&rig, &initial).map_err(|e| Failure::Usage(e.to_string()))?;
-    let bus = Bus::open(&rig.rig.id, "plant").map_err(|e| Failure::Runtime(e.into()))?;
+    let bus =
+        Bus::open(&rig.rig.id, Stage::Plant.name()).map_err(|e| Failure::Runtime(e.into()))?;
     let ticks = rig.rig.ticks(duration);
     let opts = StationOptions::new(&rig, Some(ticks), args.lockstep);
     let report = station::run(&bus, &mut emulator, &opts, &shutdown, || {
-        announce_ready("plant")
+        announce_ready(Stage::Plant)
     })
     .map_err(|e| Failure::Runtime(e.into()))?;
     write_json(&out_dir(args), "station.json", &report).map_err(Failure::Runtime)?;
@@ -113,22 +89,21 @@ pub fn plant(args: &StageArgs) -> Result<(), Failure> {
 
 /// `eha controller`: the control law of the rig file on the bus.
 pub fn controller(args: &StageArgs) -> Result<(), Failure> {
-    let rig = start_stage(&args.rig, "controller")?;
+    let rig = start_stage(&args.rig, Stage::Controller)?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
-    let law = Controller::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
+    let mut task = ControlTask::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
     let _controller =
         hold(&rig.rig.id, Role::Controller).map_err(|e| Failure::Failed(e.to_string()))?;
-    let mut task = ControlTask { law, rig };
-    let rig = task.rig.clone();
-    let bus = Bus::open(&rig.rig.id, "controller").map_err(|e| Failure::Runtime(e.into()))?;
+    let bus =
+        Bus::open(&rig.rig.id, Stage::Controller.name()).map_err(|e| Failure::Runtime(e.into()))?;
     let report = reactor::run(
         &bus,
         rig.rig.ts_ns(),
-        rig.process("controller").wait,
+        rig.process(Stage::Controller).wait,
         args.lockstep,
         rig.station.detectors.tracking_error,
         &shutdown,
-        || announce_ready("controller"),
+        || announce_ready(Stage::Controller),
         &mut task,
     )
     .map_err(|e| Failure::Runtime(e.into()))?;
@@ -147,83 +122,12 @@ fn stopped_itself(shutdown: &Shutdown) -> Result<(), Failure> {
     }
 }
 
-/// The controller stage's task: the law, and the rig file its settings come from (a change by
-/// `eha set` is a new rig file, validated whole, then handed to the law).
-struct ControlTask {
-    law: Controller,
-    rig: RigFile,
-}
-
-impl reactor::Task for ControlTask {
-    fn step(
-        &mut self,
-        s: &eha_rig::SensorSample,
-        tel: &mut eha_rig::TelemetrySample,
-    ) -> eha_rig::CommandSample {
-        self.law.step(s, tel)
-    }
-
-    fn tune(&mut self, changes: &[String], tick: u64) -> Result<(), String> {
-        // An `eha set` change is not a `--set` flag: name the change alone.
-        let rig = self.rig.retuned(changes).map_err(|e| match e {
-            eha_rig::ConfigError::Override { arg, message } => format!("{arg}: {message}"),
-            e => e.to_string(),
-        })?;
-        self.law.retune(&rig, tick)?;
-        self.rig = rig;
-        Ok(())
-    }
-
-    fn settings(&self) -> (String, eha_rig::TuningSample) {
-        use eha_rig::config::{EstimateMode, Poles, ReferenceConfig};
-        let text = self
-            .rig
-            .tunables()
-            .iter()
-            .map(|(k, v)| format!("{k} = {v}\n"))
-            .collect();
-        let c = &self.rig.controller;
-        let (pole_1, pole_2, pole_3, pole_im) = match c.poles {
-            Poles::Real([a, b, c]) => (a, b, c, 0.0),
-            Poles::RealAndPair {
-                real,
-                pair_re,
-                pair_im,
-            } => (real, pair_re, pair_re, pair_im),
-        };
-        let (amplitude, frequency) = match self.rig.reference {
-            ReferenceConfig::Sine {
-                amplitude,
-                frequency,
-                ..
-            } => (amplitude, frequency),
-            _ => (f64::NAN, f64::NAN),
-        };
-        let sample = eha_rig::TuningSample {
-            seq: 0,
-            pole_1,
-            pole_2,
-            pole_3,
-            pole_im,
-            gamma: c.estimate.gamma,
-            estimate: match c.estimate.mode {
-                EstimateMode::None => 0,
-                EstimateMode::Viscous => 1,
-                EstimateMode::Nonlinear => 2,
-            },
-            p_gain: c.p_gain,
-            amplitude,
-            frequency,
-        };
-        (text, sample)
-    }
-}
-
 /// `eha recorder`: Parquet logs of everything on the bus.
 pub fn recorder(args: &StageArgs) -> Result<(), Failure> {
-    let rig = start_stage(&args.rig, "recorder")?;
+    let rig = start_stage(&args.rig, Stage::Recorder)?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
-    let bus = Bus::open(&rig.rig.id, "recorder").map_err(|e| Failure::Runtime(e.into()))?;
+    let bus =
+        Bus::open(&rig.rig.id, Stage::Recorder.name()).map_err(|e| Failure::Runtime(e.into()))?;
     let dir = out_dir(args);
     let opts = eha_recorder::RecorderOptions {
         out: dir.clone(),
@@ -231,9 +135,9 @@ pub fn recorder(args: &StageArgs) -> Result<(), Failure> {
         max_file_bytes: rig.recorder.max_file_bytes,
         max_file_rows: (rig.recorder.max_file_seconds / rig.rig.ts).ceil().max(1.0) as u64,
         batch_rows: rig.recorder.batch_rows,
-        stop_on_error: rig.recorder.on_error == eha_rig::config::RecorderOnError::Stop,
+        stop_on_error: rig.recorder.on_error == eha_config::RecorderOnError::Stop,
     };
-    let report = eha_recorder::run(&bus, &opts, &shutdown, || announce_ready("recorder"))
+    let report = eha_recorder::run(&bus, &opts, &shutdown, || announce_ready(Stage::Recorder))
         .map_err(|e| Failure::Runtime(e.into()))?;
     write_json(&dir, "recorder.json", &report).map_err(Failure::Runtime)?;
     tracing::info!(rows = report.rows, gaps = report.seq_gaps, "recorder done");
@@ -242,7 +146,7 @@ pub fn recorder(args: &StageArgs) -> Result<(), Failure> {
 
 /// `eha viewer`: the live view in rerun.
 pub fn viewer(args: &crate::cli::ViewerArgs) -> Result<(), Failure> {
-    use eha_rig::config::ViewerMode;
+    use eha_config::ViewerMode;
     use eha_viewer::live::{Options, Sink};
     let rig = load_rig(&args.rig)?;
     let dir = args.out.clone().unwrap_or_else(|| PathBuf::from("."));
@@ -263,13 +167,14 @@ pub fn viewer(args: &crate::cli::ViewerArgs) -> Result<(), Failure> {
     };
     let rate = positive("--rate", args.rate.unwrap_or(rig.viewer.rate), " Hz")?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
-    let bus = Bus::open(&rig.rig.id, "viewer").map_err(|e| Failure::Runtime(e.into()))?;
+    let bus =
+        Bus::open(&rig.rig.id, Stage::Viewer.name()).map_err(|e| Failure::Runtime(e.into()))?;
     let opts = Options {
         sink,
         rate_hz: rate,
         ts: rig.rig.ts,
     };
-    let report = eha_viewer::live::run(&bus, &opts, &shutdown, || announce_ready("viewer"))
+    let report = eha_viewer::live::run(&bus, &opts, &shutdown, || announce_ready(Stage::Viewer))
         .map_err(|e| Failure::Runtime(e.into()))?;
     if args.out.is_some() {
         write_json(&dir, "viewer.json", &report).map_err(Failure::Runtime)?;
@@ -300,31 +205,35 @@ fn daq_board(
         bind,
         lockstep: args.lockstep,
     };
-    let report = eha_io::emulated_daq::run(rig, initial, &opts, shutdown, || announce_ready("daq"))
-        .map_err(|e| {
-            Failure::Runtime(anyhow::anyhow!(
-                "DAQ board on {}: {e}",
-                rig.station.io.device
-            ))
-        })?;
+    let report =
+        eha_io::emulated_daq::run(rig, initial, &opts, shutdown, || announce_ready(Stage::Daq))
+            .map_err(|e| {
+                Failure::Runtime(anyhow::anyhow!(
+                    "DAQ board on {}: {e}",
+                    rig.station.io.device
+                ))
+            })?;
     write_json(&out_dir(args), "daq.json", &report).map_err(Failure::Runtime)
 }
 
 /// `eha io`: the hardware station.
 pub fn io(args: &StageArgs) -> Result<(), Failure> {
-    use eha_rig::config::IoBackend;
-    let rig = start_stage(&args.rig, "io")?;
+    use eha_config::IoBackend;
+    let rig = start_stage(&args.rig, Stage::Io)?;
     let duration = run_duration(args.duration, &rig)?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     // Before the DAQ is opened: a second station must not touch the actuator.
     let _station = hold(&rig.rig.id, Role::Station).map_err(|e| Failure::Failed(e.to_string()))?;
     let mut ticks = rig.rig.ticks(duration);
     let dir = out_dir(args);
-    let run = |backend: &mut dyn eha_rig::station::Backend, ticks: u64| {
-        let bus = Bus::open(&rig.rig.id, "io").map_err(|e| Failure::Runtime(e.into()))?;
+    let run = |backend: &mut dyn eha_msg::Backend, ticks: u64| {
+        let bus =
+            Bus::open(&rig.rig.id, Stage::Io.name()).map_err(|e| Failure::Runtime(e.into()))?;
         let opts = StationOptions::new(&rig, Some(ticks), args.lockstep);
-        let report = station::run(&bus, backend, &opts, &shutdown, || announce_ready("io"))
-            .map_err(|e| Failure::Runtime(e.into()))?;
+        let report = station::run(&bus, backend, &opts, &shutdown, || {
+            announce_ready(Stage::Io)
+        })
+        .map_err(|e| Failure::Runtime(e.into()))?;
         write_json(&dir, "station.json", &report).map_err(Failure::Runtime)?;
         stopped_itself(&shutdown)
     };
@@ -365,13 +274,13 @@ pub fn io(args: &StageArgs) -> Result<(), Failure> {
 
 /// `eha reset`: clears a latched trip of the running station.
 pub fn reset(args: &RigArgs) -> Result<(), Failure> {
-    use eha_rig::msg::{ControlSample, StationState, StatusSample, control_ops};
+    use eha_msg::{ControlSample, StationState, StatusSample, control_ops};
     use std::time::{Duration, Instant};
     let rig = load_rig(args)?;
-    let runtime = |e: eha_rig::bus::BusError| Failure::Runtime(e.into());
+    let runtime = |e: eha_bus::BusError| Failure::Runtime(e.into());
     let bus = Bus::open(&rig.rig.id, &format!("reset-{}", std::process::id())).map_err(runtime)?;
     let status = bus
-        .subscriber::<StatusSample>(64, false, eha_rig::bus::Reader::BestEffort)
+        .subscriber::<StatusSample>(64, false, eha_bus::Reader::BestEffort)
         .map_err(runtime)?;
     if status.publishers() == 0 {
         return Err(Failure::Failed(format!(
@@ -380,13 +289,13 @@ pub fn reset(args: &RigArgs) -> Result<(), Failure> {
         )));
     }
     let control = bus
-        .publisher::<ControlSample>(false, &eha_rig::bus::Delivery::Lossy)
+        .publisher::<ControlSample>(false, &eha_bus::Delivery::Lossy)
         .map_err(runtime)?;
     // The station refuses a reset without a controller; say why here. A controller killed
     // outside a launcher stays registered until its node is cleaned.
-    let _ = eha_rig::bus::clean_dead_nodes();
+    let _ = eha_bus::clean_dead_nodes();
     let controllers = bus
-        .publishers_of::<eha_rig::CommandSample>()
+        .publishers_of::<eha_msg::CommandSample>()
         .map_err(runtime)?;
     // The station publishes its status at about 100 Hz: 3 s without the answer is a station
     // that is not there or a fault that is still present (it trips again at once).

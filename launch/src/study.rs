@@ -6,13 +6,13 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use eha_rig::RigFile;
-use eha_rig::shutdown::Shutdown;
+use eha_bus::shutdown::Shutdown;
+use eha_config::RigFile;
 use eha_study::{InProcess, Runner, Trace, Window, report};
 
 use crate::cli::StudyArgs;
-use crate::exit::Failure;
 use crate::stages::load_rig;
+use eha_runtime::stage::Failure;
 
 /// What a runner returns for a case that a stop request cut short.
 const STOPPED: &str = "stopped by a signal";
@@ -48,7 +48,7 @@ impl Runner for Lockstep {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
-        let mut child = crate::child::tied_to_this_process(&mut cmd)
+        let mut child = eha_runtime::child::tied_to_this_process(&mut cmd)
             .spawn()
             .map_err(|e| format!("case {case}: starting eha up: {e}"))?;
         let mut stderr = child.stderr.take();
@@ -121,7 +121,7 @@ pub fn study(args: &StudyArgs) -> Result<(), Failure> {
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default();
-        let stamp = eha_rig::clock::utc_iso8601(now.as_secs()).replace([':', '-'], "");
+        let stamp = eha_log::sidecar::utc_iso8601(now.as_secs()).replace([':', '-'], "");
         PathBuf::from("runs").join(format!("{stamp}-study"))
     });
     std::fs::create_dir_all(&out).map_err(|e| Failure::Usage(format!("{}: {e}", out.display())))?;

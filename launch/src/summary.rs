@@ -5,11 +5,11 @@ use std::path::Path;
 use std::time::Duration;
 
 use anyhow::Context;
+use eha_config::RigFile;
+use eha_log::LogExtent;
 use eha_recorder::RecorderReport;
-use eha_recorder::log::LogExtent;
-use eha_rig::RigFile;
-use eha_rig::station::StationReport;
-use eha_rig::stats::Quantiles;
+use eha_runtime::station::StationReport;
+use eha_runtime::stats::Quantiles;
 use serde::Serialize;
 
 #[derive(Debug, Serialize)]
@@ -34,13 +34,14 @@ impl From<Quantiles> for Rtt {
 impl Rtt {
     /// The printed line, in µs.
     pub fn line(&self) -> String {
-        format!(
-            "round trip: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
-            self.p50 as f64 / 1e3,
-            self.p99 as f64 / 1e3,
-            self.p999 as f64 / 1e3,
-            self.max as f64 / 1e3
-        )
+        Quantiles {
+            p50: self.p50,
+            p99: self.p99,
+            p999: self.p999,
+            max: self.max,
+            count: 0,
+        }
+        .round_trip_line()
     }
 }
 
@@ -71,7 +72,7 @@ pub struct Summary {
     pub late_ticks: Option<u64>,
     pub max_lateness_ns: Option<u64>,
     /// Real time: how often the station moved its schedule by half a tick
-    /// ([`eha_rig::clock::PhaseGuard`]); `null` without the station's report.
+    /// ([`eha_runtime::clock::PhaseGuard`]); `null` without the station's report.
     pub phase_moves: Option<u64>,
     /// Lockstep: wall time the station was held while the recorder restarted, s; `null`
     /// without the station's report.
@@ -115,7 +116,9 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<Option<T>
 
 /// The recorder's report then has only the rows of the last recorder.
 fn recorder_restarted(restarts: &std::collections::BTreeMap<String, u32>) -> bool {
-    restarts.get("recorder").is_some_and(|&n| n > 0)
+    restarts
+        .get(eha_msg::Stage::Recorder.name())
+        .is_some_and(|&n| n > 0)
 }
 
 pub fn build(
@@ -141,9 +144,9 @@ pub fn build(
             last_seq: r.last_seq,
         }),
         (None, true) => {
-            eha_recorder::log::set_aside_footerless(out)?;
-            set_aside = eha_recorder::log::set_aside_files(out)?;
-            Some(eha_recorder::log::extent(out)?)
+            eha_log::set_aside_footerless(out)?;
+            set_aside = eha_log::set_aside_files(out)?;
+            Some(eha_log::extent(out)?)
         }
         (None, false) => None,
     };
@@ -249,7 +252,7 @@ pub fn print(s: &Summary, out: &Path) {
                 };
                 println!(
                     "  the schedule moved by half a tick {times}: {} (a stall of the machine at one phase, or load)",
-                    eha_rig::clock::PhaseGuard::rule()
+                    eha_runtime::clock::PhaseGuard::rule()
                 );
             }
         }

@@ -13,23 +13,24 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use eha_rig::RigFile;
-use eha_rig::bus::{Claim, Role, RoleLock, claim};
-use eha_rig::config::{RestartPolicy, StationKind, ViewerMode};
-use eha_rig::msg::control_ops;
-use eha_rig::shutdown::Shutdown;
+use eha_bus::shutdown::Shutdown;
+use eha_bus::{Claim, Role, RoleLock, claim};
+use eha_config::RigFile;
+use eha_config::{RestartPolicy, StationKind, ViewerMode};
+use eha_msg::{Stage, control_ops};
 
 use crate::cli::UpArgs;
-use crate::exit::Failure;
-use crate::stages::{READY, load_rig, run_duration};
+use crate::stages::{load_rig, run_duration};
 use crate::summary;
+use eha_runtime::stage::Failure;
+use eha_runtime::stage::READY;
 
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
 const POLL: Duration = Duration::from_millis(5);
 
 /// A running stage.
-struct Stage {
-    name: &'static str,
+struct Running {
+    stage: Stage,
     child: Child,
     restarts: u32,
     ready: mpsc::Receiver<()>,
@@ -72,38 +73,43 @@ struct Launcher {
 
 impl Launcher {
     /// Each stage's own flags besides the rig file and the run folder.
-    fn stage_args(&self, name: &str) -> Vec<String> {
+    fn stage_args(&self, stage: Stage) -> Vec<String> {
         let mut args = Vec::new();
-        if name == "plant" || name == "io" {
+        if stage.is_station() {
             args.extend(["--duration".to_string(), self.duration.to_string()]);
         }
-        if self.lockstep && ["plant", "io", "daq", "controller"].contains(&name) {
+        if self.lockstep && (stage.is_station() || matches!(stage, Stage::Daq | Stage::Controller))
+        {
             args.push("--lockstep".into());
         }
-        if name == "viewer" {
-            args.extend(self.viewer.iter().cloned());
-        }
-        if name == "daq" {
-            args.extend(["--daq".to_string(), format!("udp://{}", self.io_bind)]);
+        match stage {
+            Stage::Viewer => args.extend(self.viewer.iter().cloned()),
+            Stage::Daq => args.extend(["--daq".to_string(), format!("udp://{}", self.io_bind)]),
+            _ => {}
         }
         args
     }
 
-    fn spawn(&self, name: &'static str, restarts: u32) -> anyhow::Result<Stage> {
+    fn spawn(&self, stage: Stage, restarts: u32) -> anyhow::Result<Running> {
         let mut cmd = Command::new(&self.exe);
         // The emulated DAQ board is the plant emulator in another role.
-        cmd.arg(if name == "daq" { "plant" } else { name })
+        let subcommand = if stage == Stage::Daq {
+            Stage::Plant
+        } else {
+            stage
+        };
+        cmd.arg(subcommand.name())
             .arg(&self.rig_path)
             .arg("--out")
             .arg(&self.out)
-            .args(self.stage_args(name))
+            .args(self.stage_args(stage))
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
-        crate::child::tied_to_this_process(&mut cmd);
+        eha_runtime::child::tied_to_this_process(&mut cmd);
         let mut child = cmd
             .spawn()
-            .with_context(|| format!("starting stage {name}"))?;
+            .with_context(|| format!("starting stage {stage}"))?;
         let stdout = child.stdout.take().context("stage stdout")?;
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
@@ -115,8 +121,8 @@ impl Launcher {
                 }
             }
         });
-        Ok(Stage {
-            name,
+        Ok(Running {
+            stage,
             child,
             restarts,
             ready: rx,
@@ -127,12 +133,7 @@ impl Launcher {
 
     /// Starts a stage and waits for its ready line (or its early death); a stop request ends
     /// the wait, and the stage.
-    fn start(
-        &self,
-        name: &'static str,
-        restarts: u32,
-        shutdown: &Shutdown,
-    ) -> anyhow::Result<Stage> {
+    fn start(&self, name: Stage, restarts: u32, shutdown: &Shutdown) -> anyhow::Result<Running> {
         let mut stage = self.spawn(name, restarts)?;
         let t0 = Instant::now();
         loop {
@@ -169,7 +170,7 @@ fn describe(status: ExitStatus) -> String {
 
 /// SIGTERM (and SIGCONT, so that a stage stopped by SIGSTOP or job control can act on it),
 /// then SIGKILL after `grace`; always reaps.
-fn terminate(stage: &mut Stage, grace: Duration) -> Option<ExitStatus> {
+fn terminate(stage: &mut Running, grace: Duration) -> Option<ExitStatus> {
     if let Ok(Some(status)) = stage.child.try_wait() {
         return Some(status);
     }
@@ -187,17 +188,17 @@ fn terminate(stage: &mut Stage, grace: Duration) -> Option<ExitStatus> {
     }
     tracing::warn!(
         "stage {} did not stop within {grace:?}; killing it",
-        stage.name
+        stage.stage
     );
     let _ = stage.child.kill();
     stage.child.wait().ok()
 }
 
 /// The stage that is the rig's station (its end is the run's end).
-fn station_stage(rig: &RigFile) -> &'static str {
+fn station_stage(rig: &RigFile) -> Stage {
     match rig.station.kind {
-        StationKind::Emulator => "plant",
-        StationKind::Io => "io",
+        StationKind::Emulator => Stage::Plant,
+        StationKind::Io => Stage::Io,
     }
 }
 
@@ -242,13 +243,13 @@ fn default_out(rig: &RigFile) -> PathBuf {
     let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default();
-    let stamp = eha_rig::clock::utc_iso8601(now.as_secs()).replace([':', '-'], "");
+    let stamp = eha_log::sidecar::utc_iso8601(now.as_secs()).replace([':', '-'], "");
     PathBuf::from("runs").join(format!("{stamp}-{}", rig.rig.id))
 }
 
 fn prepare_out(out: &Path) -> Result<(), Failure> {
     if out.exists() {
-        let logs = eha_recorder::log::log_files(out).map_err(|e| Failure::Usage(e.to_string()))?;
+        let logs = eha_log::log_files(out).map_err(|e| Failure::Usage(e.to_string()))?;
         if !logs.is_empty() {
             return Err(Failure::Usage(format!(
                 "{} already holds a run's logs; choose another --out",
@@ -281,7 +282,7 @@ fn claim_rig(rig_id: &str) -> Result<RoleLock, Failure> {
             "rig `{rig_id}` is already running ({who}): stop it first (Ctrl-C on its eha up{how}), or give this one another --rig-id"
         ))
     };
-    let runtime = |e: eha_rig::bus::BusError| Failure::Runtime(e.into());
+    let runtime = |e: eha_bus::BusError| Failure::Runtime(e.into());
     let lock = match claim(rig_id, Role::Launcher).map_err(runtime)? {
         Claim::Ours(lock) => lock,
         Claim::Theirs(pid) => return Err(running(Role::Launcher, pid)),
@@ -305,7 +306,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     std::fs::write(&rig_path, rig.to_toml())
         .map_err(|e| Failure::Usage(format!("{}: {e}", rig_path.display())))?;
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
-    let _ = eha_rig::bus::clean_dead_nodes();
+    let _ = eha_bus::clean_dead_nodes();
 
     let (viewer, open_hint) = viewer_sink(&rig, &out);
     let launcher = Launcher {
@@ -350,22 +351,22 @@ type Restarts = std::collections::BTreeMap<String, u32>;
 /// often each stage was restarted.
 fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, Restarts) {
     let mut failures = Vec::new();
-    let mut stages: Vec<Stage> = Vec::new();
-    let mut order: Vec<&'static str> = Vec::new();
+    let mut stages: Vec<Running> = Vec::new();
+    let mut order: Vec<Stage> = Vec::new();
     if rig.recorder.enabled {
-        order.push("recorder");
+        order.push(Stage::Recorder);
     }
     if rig.viewer.mode != ViewerMode::Off {
-        order.push("viewer");
+        order.push(Stage::Viewer);
     }
-    order.push("controller");
+    order.push(Stage::Controller);
     let station = station_stage(rig);
     order.push(station);
     // The DAQ is the clock: it starts last, once the io station listens.
     if rig.station.kind == StationKind::Io && rig.station.io.emulated_daq {
-        order.push("daq");
+        order.push(Stage::Daq);
     }
-    for name in &order {
+    for &name in &order {
         match l.start(name, 0, shutdown) {
             Ok(s) => stages.push(s),
             Err(e) => {
@@ -396,7 +397,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
         let mut ended = None;
         let tell = |op| report.as_ref().is_some_and(|r| r.tell(op));
         for stage in stages.iter_mut().filter(|s| !s.gone) {
-            let name = stage.name;
+            let name = stage.stage;
             if let Some(restart) = stage.restart {
                 if Instant::now() < restart.at {
                     continue;
@@ -434,16 +435,16 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
             // A dead controller's last command must not stay on the valve while the launcher
             // restarts it or stops the rig: the station trips at its next tick (and latches,
             // so a restarted controller takes over only after `eha reset`).
-            let told = name == "controller" && tell(control_ops::CONTROLLER_DIED);
+            let told = name == Stage::Controller && tell(control_ops::CONTROLLER_DIED);
             let policy = rig.process(name);
             let restarts = stage.restarts;
             if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
                 // Lockstep waits for the new recorder: the ticks the dead one left in its queue
                 // are lost, none after them.
-                let resume = name == "recorder" && l.lockstep && tell(control_ops::PAUSE);
+                let resume = name == Stage::Recorder && l.lockstep && tell(control_ops::PAUSE);
                 // Its ports go now, not when its successor's node is created: a lockstep
                 // publisher waiting for room in its queue goes on to the pause.
-                let _ = eha_rig::bus::clean_dead_nodes();
+                let _ = eha_bus::clean_dead_nodes();
                 let backoff = policy.backoff * 2f64.powi(restarts as i32);
                 tracing::warn!(
                     "stage {name} died ({}); restarting in {backoff:.2} s ({}/{})",
@@ -456,7 +457,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                     at: Instant::now() + Duration::from_secs_f64(backoff),
                     resume,
                 });
-            } else if name == "viewer" {
+            } else if name == Stage::Viewer {
                 // Nothing depends on the viewer: the rig runs on without it.
                 tracing::warn!("stage viewer died ({}); the rig runs on", describe(status));
                 failures.push(format!("stage viewer died ({})", describe(status)));
@@ -466,9 +467,9 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
                 // a dead DAQ by its silence; give it that time before stopping it, so the log
                 // shows the trip rather than a stop.
                 let ticks = match name {
-                    "controller" if told => Some(0),
-                    "controller" => Some(rig.station.watchdog_misses),
-                    "daq" => Some(rig.station.io.silence_ticks),
+                    Stage::Controller if told => Some(0),
+                    Stage::Controller => Some(rig.station.watchdog_misses),
+                    Stage::Daq => Some(rig.station.io.silence_ticks),
                     _ => None,
                 };
                 if let Some(ticks) = ticks {
@@ -490,7 +491,7 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
     stop_all(&mut stages, &mut failures);
     let restarts = stages
         .iter()
-        .map(|s| (s.name.to_string(), s.restarts))
+        .map(|s| (s.stage.name().to_string(), s.restarts))
         .collect();
     (end, failures, restarts)
 }
@@ -499,17 +500,17 @@ const STAGE_REPORT_EVERY: Duration = Duration::from_millis(200);
 
 /// The launcher's `stages` topic, and its word to the station on `control`.
 struct StageReport {
-    _bus: eha_rig::bus::Bus,
-    publisher: eha_rig::bus::Publisher<eha_rig::StageSample>,
-    control: eha_rig::bus::Publisher<eha_rig::msg::ControlSample>,
+    _bus: eha_bus::Bus,
+    publisher: eha_bus::Publisher<eha_msg::StageSample>,
+    control: eha_bus::Publisher<eha_msg::ControlSample>,
     seq: std::cell::Cell<u64>,
 }
 
 impl StageReport {
     fn open(rig: &RigFile) -> Option<Self> {
-        let opened = eha_rig::bus::Bus::open(&rig.rig.id, "launcher").and_then(|bus| {
-            let publisher = bus.publisher(false, &eha_rig::bus::Delivery::Lossy)?;
-            let control = bus.publisher(false, &eha_rig::bus::Delivery::Lossy)?;
+        let opened = eha_bus::Bus::open(&rig.rig.id, "launcher").and_then(|bus| {
+            let publisher = bus.publisher(false, &eha_bus::Delivery::Lossy)?;
+            let control = bus.publisher(false, &eha_bus::Delivery::Lossy)?;
             Ok(Self {
                 _bus: bus,
                 publisher,
@@ -526,21 +527,21 @@ impl StageReport {
         }
     }
 
-    /// Gives the station `op` ([`eha_rig::msg::control_ops`]); whether the word went out.
+    /// Gives the station `op` ([`eha_msg::control_ops`]); whether the word went out.
     fn tell(&self, op: u32) -> bool {
-        let sample = eha_rig::msg::ControlSample { seq: 0, op };
+        let sample = eha_msg::ControlSample { seq: 0, op };
         self.control.subscribers() > 0 && self.control.send(&sample).is_ok()
     }
 
-    fn publish(&self, stages: &mut [Stage]) {
-        use eha_rig::msg::{stage_kinds, stage_states};
+    fn publish(&self, stages: &mut [Running]) {
+        use eha_msg::stage_states;
         let seq = self.seq.get() + 1;
         self.seq.set(seq);
         for s in stages.iter_mut() {
             let state = match s.child.try_wait() {
                 _ if s.restart.is_some() => stage_states::RESTARTING,
                 Ok(None)
-                    if crate::child::proc_stat(s.child.id())
+                    if eha_runtime::child::proc_stat(s.child.id())
                         .is_some_and(|p| matches!(p.state, 'T' | 't')) =>
                 {
                     stage_states::STOPPED
@@ -549,9 +550,9 @@ impl StageReport {
                 Ok(Some(status)) if status.success() => stage_states::EXITED,
                 _ => stage_states::FAILED,
             };
-            let _ = self.publisher.send(&eha_rig::StageSample {
+            let _ = self.publisher.send(&eha_msg::StageSample {
                 seq,
-                stage: stage_kinds::code(s.name),
+                stage: s.stage.code(),
                 pid: s.child.id(),
                 state,
                 restarts: s.restarts,
@@ -561,9 +562,9 @@ impl StageReport {
 }
 
 /// Station first, recorder last; every child reaped.
-fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
+fn stop_all(stages: &mut [Running], failures: &mut Vec<String>) {
     // A suspended recorder (SIGSTOP, job control) drains while the loop stages stop: their last
-    // sends wait a moment for room in its queues (`eha_rig::bus::STOP_PATIENCE`).
+    // sends wait a moment for room in its queues (`eha_bus::STOP_PATIENCE`).
     for s in stages.iter_mut() {
         if matches!(s.child.try_wait(), Ok(None)) {
             // SAFETY: kill(2) on our own child's pid, not yet reaped.
@@ -571,14 +572,14 @@ fn stop_all(stages: &mut [Stage], failures: &mut Vec<String>) {
         }
     }
     for (name, grace) in [
-        ("plant", Duration::from_secs(5)),
-        ("io", Duration::from_secs(5)),
-        ("daq", Duration::from_secs(5)),
-        ("controller", Duration::from_secs(5)),
-        ("viewer", Duration::from_secs(10)),
-        ("recorder", Duration::from_secs(60)),
+        (Stage::Plant, Duration::from_secs(5)),
+        (Stage::Io, Duration::from_secs(5)),
+        (Stage::Daq, Duration::from_secs(5)),
+        (Stage::Controller, Duration::from_secs(5)),
+        (Stage::Viewer, Duration::from_secs(10)),
+        (Stage::Recorder, Duration::from_secs(60)),
     ] {
-        for s in stages.iter_mut().filter(|s| s.name == name) {
+        for s in stages.iter_mut().filter(|s| s.stage == name) {
             // A stage that had already exited was judged by the supervisor.
             if !matches!(s.child.try_wait(), Ok(None)) {
                 continue;

@@ -1,10 +1,13 @@
-//! `eha-plant`: the actuator model ([`eha_model::Plant`]) behind the station's [`Backend`]
-//! trait, so that the station loop, the controller and the recorder cannot tell it from
-//! hardware.
+//! `eha-plant`: the actuator model ([`eha_model::Plant`]) behind the station's
+//! [`Backend`] slot, so that the station loop, the controller and the recorder cannot tell it
+//! from hardware. The plant is sampled here and nowhere else: the emulator station, the
+//! emulated DAQ board (`eha-io`) and the in-process rig ([`in_process`]) all step this one.
 
+use eha_config::RigFile;
+use eha_controller::ControlTask;
 use eha_model::{ParamError, Plant, PlantState};
-use eha_rig::station::{Backend, Reading};
-use eha_rig::{RigFile, SensorSample, TruthSample};
+use eha_msg::{Backend, Reading, SensorSample, TruthSample};
+use eha_runtime::in_process::{InProcess, TickRecord};
 
 /// The emulated actuator: samples through the sensor models, holds each command over a tick.
 pub struct Emulator {
@@ -19,6 +22,15 @@ impl Emulator {
             plant: Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, initial)?,
             safe: false,
         })
+    }
+
+    /// The emulator of `rig` started on its reference ([`eha_controller::initial_state`]).
+    pub fn on_reference(rig: &RigFile) -> Result<Self, ParamError> {
+        Self::new(rig, &eha_controller::initial_state(rig))
+    }
+
+    pub fn plant(&self) -> &Plant {
+        &self.plant
     }
 }
 
@@ -49,4 +61,37 @@ impl Backend for Emulator {
     fn resume(&mut self) {
         self.safe = false;
     }
+}
+
+/// The rig of `rig` in one thread: the emulator on the reference and the controller's task.
+pub type InProcessRig = InProcess<Emulator, ControlTask>;
+
+pub fn in_process(rig: &RigFile) -> Result<InProcessRig, ParamError> {
+    Ok(InProcess::new(
+        Emulator::on_reference(rig)?,
+        ControlTask::new(rig)?,
+        rig.rig.ts_ns(),
+    ))
+}
+
+/// Runs `ticks` ticks of the rig in process.
+pub fn run(rig: &RigFile, ticks: u64) -> Result<Vec<TickRecord>, ParamError> {
+    let mut rig = in_process(rig)?;
+    Ok((0..ticks).map(|_| rig.tick()).collect())
+}
+
+/// Simulated seconds per wall second of `rig`'s closed loop in this thread, the best of `runs`
+/// runs of `seconds` simulated: the ceiling of any multi-process run of the rig on this machine.
+pub fn realtime_factor(rig: &RigFile, seconds: f64, runs: usize) -> Result<f64, ParamError> {
+    let ticks = rig.rig.ticks(seconds);
+    let mut best = f64::INFINITY;
+    for _ in 0..runs.max(1) {
+        let mut cl = in_process(rig)?;
+        let t0 = std::time::Instant::now();
+        for _ in 0..ticks {
+            std::hint::black_box(cl.tick());
+        }
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    Ok(ticks as f64 * rig.rig.ts / best)
 }

@@ -4,18 +4,19 @@
 //!
 //! `cargo bench -p eha-recorder --bench write`
 
-use eha_recorder::log::RotatingWriter;
-use eha_recorder::table::{ColumnBuffers, Lanes, schema};
-use eha_rig::{RigFile, StatusSample};
+use eha_config::RigFile;
+use eha_log::RotatingWriter;
+use eha_log::table::{ColumnBuffers, Lanes, schema};
+use eha_msg::StatusSample;
 
 const TICKS: u64 = 300_000;
 const RUNS: usize = 5;
 
 fn main() {
     let rig = RigFile::default();
-    let rows = eha_controller::closed_loop::run(&rig, TICKS).expect("the default rig runs");
+    let rows = eha_plant::run(&rig, TICKS).expect("the default rig runs");
     let dir = std::env::temp_dir().join(format!("eha-recorder-bench-{}", std::process::id()));
-    let batch_rows = eha_rig::config::RecorderConfig::default().batch_rows;
+    let batch_rows = eha_config::RecorderConfig::default().batch_rows;
     let (mut best_cpu, mut best_wall, mut bytes) = (f64::INFINITY, f64::INFINITY, 0);
     for _ in 0..RUNS {
         let _ = std::fs::remove_dir_all(&dir);
@@ -23,7 +24,7 @@ fn main() {
         let mut lanes = Lanes::new(batch_rows);
         let mut columns = ColumnBuffers::default();
         let keep = vec![true; batch_rows];
-        let (cpu0, wall0) = (eha_rig::clock::cpu_time_s(), std::time::Instant::now());
+        let (cpu0, wall0) = (eha_runtime::clock::cpu_time_s(), std::time::Instant::now());
         for chunk in rows.chunks(batch_rows) {
             for (i, r) in chunk.iter().enumerate() {
                 lanes.put(i, r.sensor);
@@ -49,7 +50,7 @@ fn main() {
             lanes.clear(0..n);
         }
         let writer = writer.close().unwrap();
-        best_cpu = best_cpu.min(eha_rig::clock::cpu_time_s() - cpu0);
+        best_cpu = best_cpu.min(eha_runtime::clock::cpu_time_s() - cpu0);
         best_wall = best_wall.min(wall0.elapsed().as_secs_f64());
         bytes = writer.bytes;
     }

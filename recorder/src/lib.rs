@@ -1,37 +1,32 @@
 //! `eha-recorder`: subscribes to every topic of a rig (the per-tick ones as the blocks their
-//! publishers keep for the log, [`eha_rig::msg::Block`]), joins the samples of one tick into
+//! publishers keep for the log, [`eha_msg::Block`]), joins the samples of one tick into
 //! one row by `seq`, and writes Parquet logs (one column per field, `topic.field`).
 //!
 //! It is a subscriber with bounded queues: it can fall behind or die without ever slowing the
 //! loop. What it could not record is counted, not hidden: `seq_gaps` (ticks with no row) and,
 //! per topic, rows that lack that topic's sample.
 
-pub mod log;
-pub mod table;
-
 use std::ops::Range;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
-use eha_rig::bus::{Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::{Block, Payload, sensor_flags};
-use eha_rig::shutdown::Shutdown;
-use eha_rig::{
-    CommandSample, RigFile, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
+use eha_bus::shutdown::Shutdown;
+use eha_bus::{Bus, BusError, Reader, Subscriber};
+use eha_msg::{Block, Payload, sensor_flags};
+use eha_msg::{
+    CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
 };
 use serde::{Deserialize, Serialize};
 
-pub use log::{
-    LogError, column_f64, column_u32, column_u64, export_csv, read_log, read_log_columns,
-};
-use table::{Lanes, Logged, RowView};
+use eha_log::table::{self, Lanes, Logged, RowView};
+use eha_log::{LogError, files as log};
 
 /// Rows are written in `seq` order; a row waits at most this many ticks behind the newest
 /// sensor sample for its other topics before it is written as it is.
 const JOIN_WINDOW: u64 = 8192;
 /// The join's slots: the rows waiting to join and a batch being gathered.
 const RING: usize = 16_384;
-const _: () = assert!(RING >= 2 * eha_rig::config::MAX_BATCH_ROWS && RING as u64 > JOIN_WINDOW);
+const _: () = assert!(RING >= 2 * eha_config::MAX_BATCH_ROWS && RING as u64 > JOIN_WINDOW);
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
@@ -39,8 +34,6 @@ pub enum RecorderError {
     Bus(#[from] BusError),
     #[error(transparent)]
     Log(#[from] LogError),
-    #[error("run.toml: {0}")]
-    Sidecar(String),
 }
 
 /// What a recording holds; the stage writes it as `recorder.json`.
@@ -363,7 +356,7 @@ pub fn run(
         status,
         tuning,
     };
-    write_sidecar(
+    eha_log::sidecar::write(
         &opts.out,
         &opts.rig_toml,
         // Of a service this recorder has opened: it starts before the station creates the
@@ -435,7 +428,7 @@ pub fn run(
     if report.closed_rows > 0 {
         report.rms_error_m = (sum_e2 / report.closed_rows as f64).sqrt();
     }
-    report.cpu_s = eha_rig::clock::cpu_time_s();
+    report.cpu_s = eha_runtime::clock::cpu_time_s();
     Ok(report)
 }
 
@@ -460,74 +453,6 @@ fn drain_blocks<M: Logged>(
     out: &mut dyn Out,
 ) -> Result<usize, BusError> {
     sub.drain_rows(|s| joiner.take_row(*s, out))
-}
-
-/// `run.toml` beside the logs: the resolved rig file, versions, layouts and start time.
-fn write_sidecar(dir: &Path, rig_toml: &str, iceoryx2: &str) -> Result<(), RecorderError> {
-    std::fs::create_dir_all(dir).map_err(|source| LogError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
-    let path = dir.join("run.toml");
-    if path.exists() {
-        // A restarted recorder keeps the first sidecar of the run.
-        return Ok(());
-    }
-    let start = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap_or_default();
-    let mut layouts = toml::Table::new();
-    for (topic, layout) in [
-        (SensorSample::TOPIC, SensorSample::layout()),
-        (CommandSample::TOPIC, CommandSample::layout()),
-        (TelemetrySample::TOPIC, TelemetrySample::layout()),
-        (TruthSample::TOPIC, TruthSample::layout()),
-        (StatusSample::TOPIC, StatusSample::layout()),
-        (TuningSample::TOPIC, TuningSample::layout()),
-    ] {
-        layouts.insert(topic.into(), toml::Value::String(layout));
-    }
-    let mut versions = toml::Table::new();
-    versions.insert("eha".into(), env!("CARGO_PKG_VERSION").into());
-    versions.insert(
-        "parquet".into(),
-        parquet::file::properties::DEFAULT_CREATED_BY.into(),
-    );
-    versions.insert("iceoryx2".into(), iceoryx2.into());
-    let mut run = toml::Table::new();
-    run.insert(
-        "start_unix_s".into(),
-        toml::Value::Float(start.as_secs_f64()),
-    );
-    run.insert(
-        "start_utc".into(),
-        eha_rig::clock::utc_iso8601(start.as_secs()).into(),
-    );
-    run.insert("versions".into(), toml::Value::Table(versions));
-    run.insert("layouts".into(), toml::Value::Table(layouts));
-    let mut doc = toml::Table::new();
-    doc.insert("run".into(), toml::Value::Table(run));
-    let rig: toml::Table = toml::from_str(rig_toml).unwrap_or_default();
-    doc.insert("rig".into(), toml::Value::Table(rig));
-    let text = toml::to_string(&doc).map_err(|e| RecorderError::Sidecar(e.to_string()))?;
-    std::fs::write(&path, text).map_err(|source| LogError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
-    Ok(())
-}
-
-/// The rig a sidecar recorded.
-pub fn sidecar_rig(dir: &Path) -> Result<RigFile, String> {
-    let path = dir.join("run.toml");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let doc: toml::Table = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    let rig = doc
-        .get("rig")
-        .cloned()
-        .unwrap_or(toml::Value::Table(Default::default()));
-    let text = toml::to_string(&rig).map_err(|e| e.to_string())?;
-    RigFile::parse(&text, &path.display().to_string(), &[]).map_err(|e| e.to_string())
 }
 
 #[cfg(test)]

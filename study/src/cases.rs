@@ -1,7 +1,7 @@
 //! The cases of the robustness study (paper §V, Figs. 4 and 5) and the sweeps beyond it.
 
-use eha_rig::RigFile;
-use eha_rig::config::{AccelSource, EstimateMode, SignMode};
+use eha_config::RigFile;
+use eha_config::{AccelSource, EstimateMode, SignMode};
 
 /// Which comparison a case belongs to (a case can serve several).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

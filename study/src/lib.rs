@@ -14,7 +14,7 @@ pub mod trace;
 
 use std::path::Path;
 
-use eha_rig::RigFile;
+use eha_config::RigFile;
 
 pub use cases::{Case, Group, cases};
 pub use metrics::{Metrics, Window};
@@ -30,7 +30,7 @@ pub struct InProcess;
 
 impl Runner for InProcess {
     fn run(&mut self, _case: &str, rig: &RigFile, ticks: u64) -> Result<Trace, String> {
-        let records = eha_controller::closed_loop::run(rig, ticks).map_err(|e| e.to_string())?;
+        let records = eha_plant::run(rig, ticks).map_err(|e| e.to_string())?;
         Ok(Trace::from_records(&records))
     }
 }

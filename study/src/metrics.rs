@@ -1,8 +1,8 @@
 //! What the study measures of one run: errors after the start-up transient over whole cycles,
 //! near velocity reversals and elsewhere, currents, and the analytic bound of physics.md §3.7.
 
-use eha_rig::RigFile;
-use eha_rig::config::{AccelSource, ReferenceConfig};
+use eha_config::RigFile;
+use eha_config::{AccelSource, ReferenceConfig};
 
 use crate::trace::Trace;
 

@@ -143,9 +143,9 @@ pub fn fig5(path: &Path, results: &[CaseResult], w: &Window) -> PlotResult {
         format!(
             "estimate {} (peak {:.1} µm)",
             match r.rig.controller.estimate.mode {
-                eha_rig::config::EstimateMode::Nonlinear => "nonlinear",
-                eha_rig::config::EstimateMode::Viscous => "viscous",
-                eha_rig::config::EstimateMode::None => "none",
+                eha_config::EstimateMode::Nonlinear => "nonlinear",
+                eha_config::EstimateMode::Viscous => "viscous",
+                eha_config::EstimateMode::None => "none",
             },
             r.metrics.peak_error_m * 1e6
         )

@@ -3,11 +3,11 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use eha_rig::config::{AccelSource, EstimateMode, SignMode};
+use eha_config::{AccelSource, EstimateMode, SignMode};
 
 use crate::claims::Claim;
 use crate::{CaseResult, Group, Window};
-use eha_rig::RigFile;
+use eha_config::RigFile;
 
 pub const CSV_HEADER: &str = "case,plant_friction_scale,estimate,gamma,ts_s,sign_mode,accel_source,\
 peak_error_m,rms_error_m,peak_error_near_reversal_m,peak_error_elsewhere_m,peak_current_a,saturated_ticks";
@@ -163,9 +163,9 @@ pub fn markdown(results: &[CaseResult], claims: &[Claim], ctx: &Context) -> Stri
     s
 }
 
-fn reference(rig: &eha_rig::RigFile) -> String {
+fn reference(rig: &eha_config::RigFile) -> String {
     match &rig.reference {
-        eha_rig::config::ReferenceConfig::Sine {
+        eha_config::ReferenceConfig::Sine {
             amplitude,
             frequency,
             ..
@@ -174,13 +174,13 @@ fn reference(rig: &eha_rig::RigFile) -> String {
     }
 }
 
-fn pole_text(rig: &eha_rig::RigFile) -> String {
+fn pole_text(rig: &eha_config::RigFile) -> String {
     match rig.controller.poles {
-        eha_rig::config::Poles::Real([a, b, c]) if a == b && b == c => {
+        eha_config::Poles::Real([a, b, c]) if a == b && b == c => {
             format!("a triple closed-loop pole at {a} s⁻¹")
         }
-        eha_rig::config::Poles::Real([a, b, c]) => format!("closed-loop poles {a}, {b}, {c} s⁻¹"),
-        eha_rig::config::Poles::RealAndPair {
+        eha_config::Poles::Real([a, b, c]) => format!("closed-loop poles {a}, {b}, {c} s⁻¹"),
+        eha_config::Poles::RealAndPair {
             real,
             pair_re,
             pair_im,

@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use eha_controller::TickRecord;
-use eha_recorder::{LogError, column_f64, column_u32, column_u64, read_log};
+use eha_log::{LogError, column_f64, column_u32, column_u64, read_log};
+use eha_runtime::in_process::TickRecord;
 
 /// Columns of one run, one entry per tick. Units: s, m, m/s, A, N.
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -48,7 +48,7 @@ impl World {
     pub fn new(name: &str) -> Self {
         // A failed test's folders (kept to look at) and those of worlds held in a static
         // (never dropped) go once their process is gone.
-        let dir = eha_rig::scratch::fresh("eha-test-", name).unwrap();
+        let dir = eha_runtime::scratch::fresh("eha-test-", name).unwrap();
         Self {
             name: name.to_string(),
             prefix: format!("ehat{}{}_", std::process::id(), name.replace('-', "")),

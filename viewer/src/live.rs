@@ -5,10 +5,10 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use eha_rig::bus::{Bus, BusError, Reader, Subscriber};
-use eha_rig::msg::{Block, Message, Payload, StationState, fault};
-use eha_rig::shutdown::Shutdown;
-use eha_rig::{SensorSample, StatusSample, TelemetrySample, TruthSample};
+use eha_bus::shutdown::Shutdown;
+use eha_bus::{Bus, BusError, Reader, Subscriber};
+use eha_msg::{Block, Message, Payload, StationState, fault};
+use eha_msg::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
 use serde::{Deserialize, Serialize};
 
@@ -377,14 +377,14 @@ pub fn run(
     // controller first): from then on, what is queued and the file must not wait for a core
     // that nothing else wants, wherever the viewer's threads are.
     Shutdown::on_signal(|| {
-        if !eha_rig::clock::normal_priority() {
+        if !eha_runtime::clock::normal_priority() {
             tracing::warn!("viewer: not allowed to leave SCHED_IDLE; finishing at idle priority");
         }
     })
     .map_err(ViewerError::Signals)?;
     // While the loop runs the viewer must never take a core from it: it (and the threads
     // rerun starts for it below) run only when nothing else wants a core.
-    if !eha_rig::clock::idle_priority() {
+    if !eha_runtime::clock::idle_priority() {
         tracing::warn!("viewer: SCHED_IDLE refused; it runs at normal priority");
     }
     let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
@@ -476,7 +476,7 @@ pub fn run(
     }
     report.dropped = gaps.iter().map(|g| g.missed).sum();
     rec.flush_blocking().map_err(rr)?;
-    report.cpu_s = eha_rig::clock::cpu_time_s();
+    report.cpu_s = eha_runtime::clock::cpu_time_s();
     Ok(report)
 }
 

@@ -1,0 +1,83 @@
+//! The stages of a rig: one name for each, in rig files (`[process.<stage>]`), on the bus, in
+//! `eha status`, in reports and in the logs.
+
+/// A stage of the rig.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Stage {
+    /// The emulator station (`eha plant`).
+    Plant,
+    /// The hardware station (`eha io`).
+    Io,
+    /// The emulator playing the DAQ board of an io station (`eha plant --daq`).
+    Daq,
+    Controller,
+    Recorder,
+    Viewer,
+}
+
+impl Stage {
+    /// Every stage, in the order of their codes.
+    pub const ALL: [Stage; 6] = [
+        Stage::Plant,
+        Stage::Io,
+        Stage::Daq,
+        Stage::Controller,
+        Stage::Recorder,
+        Stage::Viewer,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Plant => "plant",
+            Stage::Io => "io",
+            Stage::Daq => "daq",
+            Stage::Controller => "controller",
+            Stage::Recorder => "recorder",
+            Stage::Viewer => "viewer",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Stage> {
+        Stage::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    /// The stage's code in [`StageSample::stage`](crate::StageSample::stage).
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    pub fn from_code(code: u32) -> Option<Stage> {
+        Stage::ALL.get(code as usize).copied()
+    }
+
+    /// The stages that own the clock and the valve.
+    pub fn is_station(self) -> bool {
+        matches!(self, Stage::Plant | Stage::Io)
+    }
+
+    /// `plant, io, daq, …`, for messages that list the allowed names.
+    pub fn names() -> String {
+        Stage::ALL.map(Stage::name).join(", ")
+    }
+}
+
+impl std::fmt::Display for Stage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_and_codes_go_both_ways() {
+        for s in Stage::ALL {
+            assert_eq!(Stage::from_name(s.name()), Some(s));
+            assert_eq!(Stage::from_code(s.code()), Some(s));
+        }
+        assert_eq!(Stage::from_name("bridge"), None);
+        assert_eq!(Stage::from_code(6), None);
+    }
+}
