@@ -32,7 +32,7 @@ fn num(t: &BTreeMap<String, BTreeMap<String, String>>, case: &str, col: &str) ->
         .unwrap_or_else(|_| panic!("{case}.{col}"))
 }
 
-/// max |F_plant(v) − F̂(v)| over the reference's velocity range, from the models (physics.md
+/// max |F_plant(v) − F̂(v)| over the reference's velocity range, from the models (docs/physics.md
 /// §3.7 uses the friction error over the operating range).
 fn max_friction_error(rig: &RigFile, plant_scale: f64, estimate: &str) -> f64 {
     let gamma = rig.plant.friction.gamma;
@@ -88,7 +88,7 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
     let rig = RigFile::load(&repo().join("launch/emulator.toml"), &[]).unwrap();
     let per_newton = 4.0 * (-2.0f64).exp() / (rig.actuator.m_p * 300.0 * 300.0);
 
-    // Every mismatch case stays below the analytic bound of physics.md §3.7.
+    // Every mismatch case stays below the analytic bound of docs/physics.md §3.7.
     for (case, scale, estimate) in [
         ("friction-x2", 2.0, "nonlinear"),
         ("friction-x0.5", 0.5, "nonlinear"),
@@ -111,7 +111,7 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
         );
         assert_eq!(num(&t, case, "saturated_ticks"), 0.0);
     }
-    // ±100 % friction: the bound is 0.34 mm (physics.md §7.10).
+    // ±100 % friction: the bound is 0.34 mm (docs/physics.md §7.10).
     assert!(num(&t, "friction-x2", "peak_error_m") <= 0.34e-3);
     assert!(num(&t, "friction-x0", "peak_error_m") <= 0.34e-3);
 

@@ -7,7 +7,7 @@ use crate::*;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LawKind {
-    /// The near input-output linearizing law (Eq 15, physics.md §3).
+    /// The near input-output linearizing law (Eq 15, docs/physics.md §3).
     NearIo,
     /// Proportional position control, for friction-identification experiments.
     P,
@@ -34,7 +34,7 @@ impl Default for Poles {
     }
 }
 
-/// How sgn(i_v) in g_F is chosen (physics.md §3.6).
+/// How sgn(i_v) in g_F is chosen (docs/physics.md §3.6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SignMode {
@@ -44,7 +44,7 @@ pub enum SignMode {
     Exact,
 }
 
-/// Where the ẍ of the law comes from (physics.md §3.4).
+/// Where the ẍ of the law comes from (docs/physics.md §3.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AccelSource {

@@ -11,7 +11,7 @@ pub enum RestartPolicy {
     OnFailure,
 }
 
-/// How a reactive stage waits for its next sample (DESIGN §4).
+/// How a reactive stage waits for its next sample (docs/design.md §4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum WaitStrategy {

@@ -181,7 +181,7 @@ impl IoConfig {
     }
 }
 
-/// The rig file's `[station]`: timing, watchdog and status of the clock master (DESIGN §4).
+/// The rig file's `[station]`: timing, watchdog and status of the clock master (docs/design.md §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StationConfig {

@@ -1,5 +1,5 @@
 //! Pole placement for the error dynamics e⃛ + k₃ë + k₂ė + k₁e = 0 (Eq 14 corrected,
-//! physics.md §3.5).
+//! docs/physics.md §3.5).
 
 use eha_config::Poles;
 
@@ -72,7 +72,7 @@ impl Gains {
 mod tests {
     use super::*;
 
-    /// physics.md §7.7.
+    /// docs/physics.md §7.7.
     #[test]
     fn triple_pole_at_minus_300() {
         let g = Gains::from_poles(&Poles::Real([-300.0; 3]));

@@ -13,7 +13,7 @@ use crate::estimator::VelocityEstimator;
 use crate::gains::Gains;
 use crate::reference::{RefPoint, Reference, Resume, Retarget};
 
-/// The controller's friction estimate F̂_f(v) and dF̂/dv (physics.md §3.3).
+/// The controller's friction estimate F̂_f(v) and dF̂/dv (docs/physics.md §3.3).
 #[derive(Debug, Clone)]
 pub struct FrictionEstimate {
     mode: EstimateMode,
@@ -45,7 +45,7 @@ struct Model {
 }
 
 impl Model {
-    /// f_F(x, v, p_L) = −β A c(x)(A v + C_L p_L), N/s (physics.md §3.2).
+    /// f_F(x, v, p_L) = −β A c(x)(A v + C_L p_L), N/s (docs/physics.md §3.2).
     fn f_big_f(&self, c: f64, v: f64, p_l: f64) -> f64 {
         let a = &self.act;
         -a.beta_e * a.a_p * c * (a.a_p * v + a.c_l * p_l)
@@ -214,7 +214,7 @@ impl Controller {
         }
     }
 
-    /// Eq 15 with the corrections of physics.md §2-3 (pseudo-code of §3.8).
+    /// Eq 15 with the corrections of docs/physics.md §2-3 (pseudo-code of §3.8).
     fn near_io(&mut self, s: &SensorSample, r: &RefPoint, tel: &mut TelemetrySample) -> f64 {
         let Law::NearIo {
             gains,

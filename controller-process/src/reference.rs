@@ -331,7 +331,7 @@ mod tests {
         Reference::new(&ReferenceConfig::default())
     }
 
-    /// physics.md §7.14.
+    /// docs/physics.md §7.14.
     #[test]
     fn paper_sine_peaks() {
         let r = paper();

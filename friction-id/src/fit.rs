@@ -1,4 +1,4 @@
-//! Bounded Levenberg–Marquardt fits of the friction models (physics.md §5.5).
+//! Bounded Levenberg–Marquardt fits of the friction models (docs/physics.md §5.5).
 //!
 //! - `static`: Eq 16 with velocity in the exponent, one fit per direction:
 //!   F = F_v v + sgn(v)(F_c + (F_s − F_c) exp(−(|v|/C_s)^δ)).
@@ -293,7 +293,7 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for MemoryProblem<'_> {
     }
 }
 
-/// A first guess for one direction (physics.md §5.5): F_v and F_c from a straight line through
+/// A first guess for one direction (docs/physics.md §5.5): F_v and F_c from a straight line through
 /// the faster half of the speeds, F_s from the slowest samples. C_s is not guessed: the fit
 /// starts from several values of it (see [`fit_static`]).
 fn initial(points: &[&Point], c_s: f64) -> [f64; 4] {

@@ -1,5 +1,5 @@
 //! `eha-friction-id`: identify piston friction from logged experiments (paper §IV,
-//! physics.md §5) and write the friction file the controller reads.
+//! docs/physics.md §5) and write the friction file the controller reads.
 //!
 //! 1. [`data`]: read the logs (Parquet from the recorder, or CSV);
 //! 2. [`sg`]: velocity by a Savitzky–Golay derivative of the LVDT;
@@ -67,7 +67,7 @@ pub struct Options {
 /// Below this many samples in a direction the fit is refused.
 pub const MIN_SAMPLES: usize = 200;
 
-/// Default speed threshold, m/s: below it pre-sliding and sticking dominate (physics.md §5.4).
+/// Default speed threshold, m/s: below it pre-sliding and sticking dominate (docs/physics.md §5.4).
 pub const V_MIN: f64 = 1.5e-3;
 
 /// Default travel left out after each start or reversal, m (a few pre-sliding displacements

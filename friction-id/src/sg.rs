@@ -4,7 +4,7 @@
 use nalgebra::{DMatrix, DVector};
 
 /// Default window (samples) and polynomial order: 31 samples = 6 ms at 5 kHz, order 3
-/// (physics.md §5.2 recommends order 3 over 21-51 samples at 1 kHz).
+/// (docs/physics.md §5.2 recommends order 3 over 21-51 samples at 1 kHz).
 pub const WINDOW: usize = 31;
 pub const ORDER: usize = 3;
 

@@ -1,4 +1,4 @@
-//! Piston friction (paper §IV, physics.md §2.1, §3.3 and §4).
+//! Piston friction (paper §IV, docs/physics.md §2.1, §3.3 and §4).
 //!
 //! One parameter set per direction ([`StribeckSet`], the ± superscripts of Eq 16). The same
 //! functions serve the plant (its truth) and the controller (its estimate), so an estimate with
@@ -9,7 +9,7 @@ use std::f64::consts::FRAC_2_PI;
 
 use crate::params::{Check, ParamError, join};
 
-/// One direction's coefficients of Eq 16 (with velocity in the exponent, physics.md §2.1).
+/// One direction's coefficients of Eq 16 (with velocity in the exponent, docs/physics.md §2.1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StribeckSet {
@@ -97,7 +97,7 @@ impl StribeckSet {
     }
 
     /// Eqs 17-18 applied to Eq 16: sgn(v) ≈ s(v) = (2/π)atan(γv), |v| ≈ v·s(v).
-    /// Returns (F̂, dF̂/dv) in N and N·s/m; the derivative is analytic (physics.md §3.3).
+    /// Returns (F̂, dF̂/dv) in N and N·s/m; the derivative is analytic (docs/physics.md §3.3).
     pub fn smooth(&self, gamma: f64, v: f64) -> (f64, f64) {
         let gv = gamma * v;
         let s = FRAC_2_PI * gv.atan();
@@ -126,7 +126,7 @@ impl StribeckSet {
 }
 
 /// The two directions: `up` for v ≥ 0, `down` for v < 0. The switch by sgn(v) keeps the smooth
-/// form continuous at v = 0 because s(0) = 0 (physics.md §2.6).
+/// form continuous at v = 0 because s(0) = 0 (docs/physics.md §2.6).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FrictionSets {
@@ -191,7 +191,7 @@ pub enum FrictionLaw {
     Lugre,
 }
 
-/// LuGre bristle dynamics with a lagged Stribeck velocity (physics.md §4.1-4.2).
+/// LuGre bristle dynamics with a lagged Stribeck velocity (docs/physics.md §4.1-4.2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LugreParams {
@@ -237,7 +237,7 @@ pub struct PlantFriction {
     pub model: FrictionLaw,
     /// Multiplies F_v, F_c and F_s of both directions (1 nominal, 2 = +100 %, 0 = none).
     pub scale: f64,
-    /// Smoothing γ of Eqs 17-18 for the `smooth` law, s/m (physics.md §2.5).
+    /// Smoothing γ of Eqs 17-18 for the `smooth` law, s/m (docs/physics.md §2.5).
     pub gamma: f64,
     pub up: StribeckSet,
     pub down: StribeckSet,
@@ -412,7 +412,7 @@ mod tests {
         ((a - b) / b).abs()
     }
 
-    /// physics.md §7.5, exact values of the corrected Eq 16 (up set).
+    /// docs/physics.md §7.5, exact values of the corrected Eq 16 (up set).
     #[test]
     fn eq16_matches_reference_values() {
         let s = FrictionSets::default();
@@ -424,7 +424,7 @@ mod tests {
         }
     }
 
-    /// physics.md §7.5, smoothed values with γ = 500 s/m, both directions.
+    /// docs/physics.md §7.5, smoothed values with γ = 500 s/m, both directions.
     #[test]
     fn smooth_matches_reference_values() {
         let s = FrictionSets::default();
@@ -512,7 +512,7 @@ mod tests {
         assert_eq!(zero.law(), FrictionLaw::None);
     }
 
-    /// physics.md §7.6: the LuGre steady state equals Eq 16.
+    /// docs/physics.md §7.6: the LuGre steady state equals Eq 16.
     #[test]
     fn lugre_steady_sliding_equals_eq16() {
         let cfg = PlantFriction {

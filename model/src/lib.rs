@@ -1,6 +1,6 @@
 //! `eha-model`: the physics of a servovalve-driven symmetric cylinder, with no I/O.
 //!
-//! - [`params`]: actuator, valve rating and load parameters (physics.md §6) with validation;
+//! - [`params`]: actuator, valve rating and load parameters (docs/physics.md §6) with validation;
 //! - [`valve`]: saturation, spool dynamics and orifice flows (Eq 4 and its per-land form);
 //! - [`friction`]: Eq 16 (corrected), its smooth form Eqs 17-18 with dF̂/dv, LuGre with memory;
 //! - [`plant`]: the three- and four-state hydraulics (Eqs 1-7) stepped under a zero-order hold;

@@ -1,4 +1,4 @@
-//! Physical parameters of the actuator (physics.md §1 and §6) and their validation.
+//! Physical parameters of the actuator (docs/physics.md §1 and §6) and their validation.
 //!
 //! Names follow the paper's symbols so that a field maps to an equation: `a_p` is A_p, `v_b0`
 //! is V_b at the centre, `c_l` is C_L, and so on. Units are SI throughout and stated once here.
@@ -114,7 +114,7 @@ impl ValveRating {
     }
 }
 
-/// The symmetric (double-rod) cylinder, its oil and its supply (physics.md §6).
+/// The symmetric (double-rod) cylinder, its oil and its supply (docs/physics.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActuatorParams {
@@ -202,13 +202,13 @@ impl ActuatorParams {
         (self.v_b0 + self.a_p * x, self.v_t0 - self.a_p * x)
     }
 
-    /// Capacitance factor c(x) = 1/(V_b + A x) + 1/(V_t − A x), 1/m³ (physics.md §3.1).
+    /// Capacitance factor c(x) = 1/(V_b + A x) + 1/(V_t − A x), 1/m³ (docs/physics.md §3.1).
     pub fn capacitance(&self, x: f64) -> f64 {
         let (vb, vt) = self.volumes(x);
         1.0 / vb + 1.0 / vt
     }
 
-    /// Hydraulic natural frequency ω_h(x) = sqrt(β A² c(x) / m), rad/s (physics.md §7.1).
+    /// Hydraulic natural frequency ω_h(x) = sqrt(β A² c(x) / m), rad/s (docs/physics.md §7.1).
     pub fn hydraulic_frequency(&self, x: f64) -> f64 {
         (self.beta_e * self.a_p * self.a_p * self.capacitance(x) / self.m_p).sqrt()
     }

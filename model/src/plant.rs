@@ -278,7 +278,7 @@ impl Plant {
     }
 
     /// The steady state that moves at velocity v with acceleration a through position x
-    /// (physics.md §3.6: start on the reference so the controller does not saturate at t = 0).
+    /// (docs/physics.md §3.6: start on the reference so the controller does not saturate at t = 0).
     pub fn equilibrium(
         act: &ActuatorParams,
         cfg: &PlantConfig,

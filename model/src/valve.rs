@@ -83,7 +83,7 @@ pub fn signed_sqrt(y: f64) -> f64 {
 
 /// Flows into the bottom and into the top chamber (q_b, q_t), m³/s, of a matched, critically
 /// centred four-way valve at spool current `i`: each land is a turbulent orifice
-/// q = C_v·i·sgn(Δp)·sqrt(|Δp|) (physics.md §3.6, plant side).
+/// q = C_v·i·sgn(Δp)·sqrt(|Δp|) (docs/physics.md §3.6, plant side).
 pub fn land_flows(c_v: f64, i: f64, p_b: f64, p_t: f64, p_s: f64, p_r: f64) -> (f64, f64) {
     if i >= 0.0 {
         (
@@ -110,7 +110,7 @@ mod tests {
     use super::*;
     use crate::params::ActuatorParams;
 
-    /// physics.md §7.4: q_L(i, p_L) = −q_L(−i, −p_L), and the rated flow is recovered.
+    /// docs/physics.md §7.4: q_L(i, p_L) = −q_L(−i, −p_L), and the rated flow is recovered.
     #[test]
     fn load_flow_is_odd_and_recovers_rated_flow() {
         let a = ActuatorParams::default();

@@ -1,5 +1,5 @@
 //! The reactive loop of a controller: one command for every sensor sample, with the wait
-//! strategy of DESIGN §4. The law is a closure; this loop owns waiting, timing and publishing.
+//! strategy of docs/design.md §4. The task owns its law; this loop owns waiting, timing and publishing.
 
 use std::time::Duration;
 

@@ -75,7 +75,7 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
         .all(|r| r.metrics.peak_error_m - nominal <= r.metrics.bound_m);
     out.push(Claim {
         claim: "Friction uncertainty changes the tracking error by no more than the analytic bound \
-                ‖h‖₁/m · max|F_f − F̂_f| (physics.md §3.7), on top of the perfect-knowledge error.",
+                ‖h‖₁/m · max|F_f − F̂_f| (docs/physics.md §3.7), on top of the perfect-knowledge error.",
         verdict: Verdict::of(&[(within, String::new())]),
         evidence: mismatch
             .iter()
@@ -137,7 +137,7 @@ pub fn judge(results: &[CaseResult]) -> Vec<Claim> {
         out.push(Claim {
             claim: "\"When there is more friction in the actuator than estimated ..., slightly higher \
                     control current is required\" (every Fig. 4 case within 2 % of the nominal \
-                    peak current, physics.md §7.11).",
+                    peak current, docs/physics.md §7.11).",
             verdict: Verdict::of(&[
                 (
                     i2 > i1,

@@ -1,5 +1,5 @@
 //! What the study measures of one run: errors after the start-up transient over whole cycles,
-//! near velocity reversals and elsewhere, currents, and the analytic bound of physics.md §3.7.
+//! near velocity reversals and elsewhere, currents, and the analytic bound of docs/physics.md §3.7.
 
 use eha_config::RigFile;
 use eha_config::{AccelSource, ReferenceConfig};
@@ -67,7 +67,7 @@ pub struct Metrics {
 }
 
 /// ‖h‖₁ of h(t), the impulse response of (s + b₀)/(s³ + k₃s² + k₂s + k₁): the error per unit
-/// of friction error, e = −(1/m)·h * ΔF (physics.md §3.7). With the accelerometer b₀ = 0 and a
+/// of friction error, e = −(1/m)·h * ΔF (docs/physics.md §3.7). With the accelerometer b₀ = 0 and a
 /// triple pole at −p it is 4e⁻²/p²; with the model-based acceleration b₀ = k₃ and it is 3/p².
 pub fn error_gain_l1(k1: f64, k2: f64, k3: f64, b0: f64) -> f64 {
     // y''' + k3 y'' + k2 y' + k1 y = δ(t), h = y' + b0 y. Integrate from y''(0+) = 1.
@@ -94,7 +94,7 @@ pub fn error_gain_l1(k1: f64, k2: f64, k3: f64, b0: f64) -> f64 {
 
 /// The bound on the friction-induced error per newton of friction error, m/N. With the
 /// model-based acceleration the error equation is e⃛ + k₃ë + k₂ė + k₁e = −(ΔḞ + k₃ΔF)/m
-/// (physics.md §3.4), hence b₀ = k₃.
+/// (docs/physics.md §3.4), hence b₀ = k₃.
 pub fn bound_per_newton(rig: &RigFile) -> f64 {
     let g = eha_controller::gains::Gains::from_poles(&rig.controller.poles);
     let b0 = match rig.controller.accel_source {
@@ -162,7 +162,7 @@ mod tests {
         let got = error_gain_l1(p * p * p, 3.0 * p * p, 3.0 * p, 0.0);
         let want = 4.0 * (-2.0f64).exp() / (p * p);
         assert!((got - want).abs() / want < 1e-3, "{got} vs {want}");
-        // physics.md §3.7: 5.47e-7 m/N for 11 kg; 3.03e-6 m/N with the model-based ẍ.
+        // docs/physics.md §3.7: 5.47e-7 m/N for 11 kg; 3.03e-6 m/N with the model-based ẍ.
         assert!((want / 11.0 - 5.47e-7).abs() < 0.01e-7);
         let model = error_gain_l1(p * p * p, 3.0 * p * p, 3.0 * p, 3.0 * p) / 11.0;
         assert!((model - 3.03e-6).abs() < 0.01e-6, "{model}");

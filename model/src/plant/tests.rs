@@ -1,4 +1,4 @@
-//! physics.md §7 checks 1-4 on the plant alone.
+//! docs/physics.md §7 checks 1-4 on the plant alone.
 
 use super::*;
 use crate::friction::{FrictionLaw, StribeckSet};
@@ -117,7 +117,7 @@ fn hydraulic_damping() {
 }
 
 /// Independent root-solve of C_v i sqrt((p_s − p_R − p_L)/2) = A v + C_L p_L with
-/// p_L = (F_f(v) + m g)/A (physics.md §7.3).
+/// p_L = (F_f(v) + m g)/A (docs/physics.md §7.3).
 fn steady_velocity(act: &ActuatorParams, friction: &Friction, i: f64) -> (f64, f64) {
     let c_v = act.valve.c_v();
     let residual = |v: f64| {
@@ -158,7 +158,7 @@ fn open_loop_steady_velocity() {
     let cfg = PlantConfig::default();
     let i = 0.1 * act.valve.i_r;
     let (v_ref, p_l_ref) = steady_velocity(&act, &Friction::new(&cfg.friction), i);
-    // physics.md quotes 0.087089 m/s from C_v rounded to 6.822e-6; the exact C_v of the rating
+    // docs/physics.md quotes 0.087089 m/s from C_v rounded to 6.822e-6; the exact C_v of the rating
     // gives 0.087084 m/s.
     assert!((v_ref - 0.087089).abs() / 0.087089 < 1e-4, "{v_ref}");
     assert!((p_l_ref - 0.3965e6).abs() < 100.0, "{p_l_ref}");
