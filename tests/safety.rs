@@ -7,7 +7,7 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use eha_bus::{Bus, Delivery, Role, hold};
+use eha_bus::{Bus, Role, hold};
 use eha_log::{column_f64, column_u64, read_log};
 use eha_msg::{CommandSample, SensorSample};
 
@@ -202,10 +202,8 @@ fn a_controller_answering_one_tick_in_four_trips_the_miss_rate() {
     unsafe { std::env::set_var("EHA_IOX2_PREFIX", &w.prefix) };
     let _lock = hold(&id, Role::Controller).unwrap();
     let bus = Bus::open(&id, "sparse-controller").unwrap();
-    let mut sensor = bus.newest_reader::<SensorSample>(true).unwrap();
-    let command = bus
-        .publisher::<CommandSample>(false, &Delivery::Lossy)
-        .unwrap();
+    let mut sensor = bus.newest_reader::<SensorSample>().wake().create().unwrap();
+    let command = bus.publisher::<CommandSample>().create().unwrap();
     let start = std::time::Instant::now();
     while plant.try_wait().unwrap().is_none() && start.elapsed() < Duration::from_secs(60) {
         match sensor.try_recv() {

@@ -28,6 +28,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 
 use eha_msg::{Block, Message, Payload, TuneReply, TuneRequest};
 
+mod builders;
 mod lock;
 mod ports;
 pub mod shutdown;
@@ -35,6 +36,7 @@ pub mod shutdown;
 mod tests;
 mod tune;
 
+pub use builders::*;
 pub use lock::*;
 pub use ports::*;
 pub use tune::*;

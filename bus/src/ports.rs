@@ -60,7 +60,7 @@ pub const PREPARE_AFTER_NS: u64 = 500;
 impl Bus {
     /// A publisher of `M`. With `wake`, every send also notifies the topic's event so that a
     /// blocked reader wakes up.
-    pub fn publisher<M: Payload>(
+    pub(crate) fn open_publisher<M: Payload>(
         &self,
         wake: bool,
         delivery: &Delivery,
@@ -114,7 +114,7 @@ impl Bus {
 
     /// A subscriber of `M` with a queue of `buffer` samples (at most [`Payload::QUEUE`]). With
     /// `wake`, it can block until the publisher notifies.
-    pub fn subscriber<M: Payload>(
+    pub(crate) fn open_subscriber<M: Payload>(
         &self,
         buffer: usize,
         wake: bool,
@@ -145,7 +145,10 @@ impl Bus {
     /// `sensor`: a controller answers the newest tick, and every sample reaches the log in
     /// blocks). Half the cost of a publisher's send and a subscriber's receive: no queue, no
     /// loan to take back. With `wake`, every send notifies the topic's event.
-    pub fn newest_writer<M: Message>(&self, wake: bool) -> Result<NewestWriter<M>, BusError> {
+    pub(crate) fn open_newest_writer<M: Message>(
+        &self,
+        wake: bool,
+    ) -> Result<NewestWriter<M>, BusError> {
         let board = self.board::<M>()?;
         let writer = board
             .writer_builder()
@@ -163,7 +166,10 @@ impl Bus {
     }
 
     /// A reader of a topic's newest sample. With `wake`, it can block until the writer notifies.
-    pub fn newest_reader<M: Message>(&self, wake: bool) -> Result<NewestReader<M>, BusError> {
+    pub(crate) fn open_newest_reader<M: Message>(
+        &self,
+        wake: bool,
+    ) -> Result<NewestReader<M>, BusError> {
         let board = self.board::<M>()?;
         let reader = board
             .reader_builder()
@@ -181,34 +187,14 @@ impl Bus {
             _board: board,
         })
     }
-
-    /// A reader of the log's blocks of `M` (the recorder's, the viewer's), with the longest
-    /// queue the topic has.
-    pub fn block_reader<M: Message>(
-        &self,
-        reader: Reader,
-    ) -> Result<Subscriber<Block<M>>, BusError> {
-        self.subscriber(Block::<M>::QUEUE, false, reader)
-    }
-
-    /// A writer of `M`'s blocks for the log's readers.
-    pub fn block_writer<M: Message>(
-        &self,
-        delivery: &Delivery,
-    ) -> Result<BlockWriter<M>, BusError> {
-        Ok(BlockWriter {
-            block: Box::default(),
-            publisher: self.publisher(false, delivery)?,
-        })
-    }
 }
 
 /// Collects the samples of one topic and publishes them [`eha_msg::BLOCK`] at a time
 /// ([`Block`]) for the log's readers. What it holds when it is dropped is sent then, so a
 /// stage that ends, by a stop or by an error, leaves its last rows in the log.
 pub struct BlockWriter<M: Message> {
-    block: Box<Block<M>>,
-    publisher: Publisher<Block<M>>,
+    pub(crate) block: Box<Block<M>>,
+    pub(crate) publisher: Publisher<Block<M>>,
 }
 
 impl<M: Message> BlockWriter<M> {

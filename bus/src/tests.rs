@@ -95,11 +95,12 @@ fn free_locks_are_removed_and_held_ones_kept() {
 fn lossless_readers_are_told_apart_by_their_port_name() {
     let bus = test_bus("readers");
     let viewer = bus
-        .subscriber::<StatusSample>(1, false, Reader::BestEffort)
+        .subscriber::<StatusSample>()
+        .buffer(1)
+        .reader(Reader::BestEffort)
+        .create()
         .unwrap();
-    let recorder = bus
-        .subscriber::<StatusSample>(1, false, Reader::Every)
-        .unwrap();
+    let recorder = bus.subscriber::<StatusSample>().buffer(1).create().unwrap();
     let readers = Readers::new(Arc::new(bus.service::<StatusSample>().unwrap()));
     let (v, r) = (viewer.port.id().value(), recorder.port.id().value());
     assert!(readers.best_effort(v));
@@ -121,12 +122,8 @@ fn lossless_readers_are_told_apart_by_their_port_name() {
 #[test]
 fn a_prepared_sample_is_sent_by_the_next_send() {
     let bus = test_bus("prepare");
-    let reader = bus
-        .subscriber::<StatusSample>(8, false, Reader::Every)
-        .unwrap();
-    let publisher = bus
-        .publisher::<StatusSample>(false, &Delivery::Lossy)
-        .unwrap();
+    let reader = bus.subscriber::<StatusSample>().buffer(8).create().unwrap();
+    let publisher = bus.publisher::<StatusSample>().create().unwrap();
     publisher.prepare().unwrap();
     publisher.send(&status(1)).unwrap();
     assert_eq!(seqs(&reader), [1]);
@@ -150,20 +147,20 @@ fn a_newest_reader_gets_the_newest_sample_once() {
         ..Default::default()
     };
     let bus = test_bus("newest");
-    let mut early = bus.newest_reader::<SensorSample>(false).unwrap();
+    let mut early = bus.newest_reader::<SensorSample>().create().unwrap();
     assert_eq!(early.try_recv().map(|s| s.seq), None);
-    let writer = bus.newest_writer::<SensorSample>(false).unwrap();
+    let writer = bus.newest_writer::<SensorSample>().create().unwrap();
     writer.send(&sample(0)).unwrap();
     assert_eq!(early.try_recv().map(|s| s.seq), Some(0));
     assert_eq!(early.try_recv().map(|s| s.seq), None);
     writer.send(&sample(1)).unwrap();
     writer.send(&sample(2)).unwrap();
-    let mut late = bus.newest_reader::<SensorSample>(false).unwrap();
+    let mut late = bus.newest_reader::<SensorSample>().create().unwrap();
     assert_eq!(early.try_recv().map(|s| s.seq), Some(2));
     assert_eq!(early.try_recv().map(|s| s.seq), None);
     assert_eq!(late.try_recv().map(|s| s.seq), None);
     drop(writer);
-    let writer = bus.newest_writer::<SensorSample>(false).unwrap();
+    let writer = bus.newest_writer::<SensorSample>().create().unwrap();
     writer.send(&sample(3)).unwrap();
     assert_eq!(early.try_recv().map(|s| s.seq), Some(3));
     assert_eq!(late.try_recv().map(|s| s.seq), Some(3));
@@ -175,8 +172,8 @@ fn a_newest_reader_gets_the_newest_sample_once() {
 fn a_block_writer_sends_full_blocks_and_what_is_left() {
     use eha_msg::BLOCK;
     let bus = test_bus("blocks");
-    let reader = bus.block_reader::<StatusSample>(Reader::Every).unwrap();
-    let mut writer = bus.block_writer::<StatusSample>(&Delivery::Lossy).unwrap();
+    let reader = bus.block_reader::<StatusSample>().create().unwrap();
+    let mut writer = bus.block_writer::<StatusSample>().create().unwrap();
     let rows = |reader: &Subscriber<Block<StatusSample>>| {
         let mut blocks = Vec::new();
         while let Some(b) = reader.try_recv().unwrap() {
@@ -210,7 +207,7 @@ fn a_block_writer_sends_full_blocks_and_what_is_left() {
     drop(writer);
     assert_eq!(rows(&reader), [vec![end + 3]]);
     // Two blocks drained at once, in order, as rows.
-    let mut writer = bus.block_writer::<StatusSample>(&Delivery::Lossy).unwrap();
+    let mut writer = bus.block_writer::<StatusSample>().create().unwrap();
     let next = end + 4;
     for seq in next..next + BLOCK as u64 + 2 {
         writer.push(&status(seq)).unwrap();
@@ -229,14 +226,17 @@ fn a_block_writer_sends_full_blocks_and_what_is_left() {
 fn a_full_best_effort_queue_drops_only_for_that_reader() {
     let bus = test_bus("best-effort");
     let publisher = bus
-        .publisher::<StatusSample>(false, &Delivery::Lossless(Shutdown::never()))
+        .publisher::<StatusSample>()
+        .delivery(&Delivery::Lossless(Shutdown::never()))
+        .create()
         .unwrap();
     let viewer = bus
-        .subscriber::<StatusSample>(1, false, Reader::BestEffort)
+        .subscriber::<StatusSample>()
+        .buffer(1)
+        .reader(Reader::BestEffort)
+        .create()
         .unwrap();
-    let recorder = bus
-        .subscriber::<StatusSample>(8, false, Reader::Every)
-        .unwrap();
+    let recorder = bus.subscriber::<StatusSample>().buffer(8).create().unwrap();
     for seq in 0..4 {
         publisher.send(&status(seq)).unwrap();
     }
@@ -288,17 +288,17 @@ impl Message for OtherSensor {
 fn a_layout_mismatch_is_refused_with_both_layouts() {
     let id = format!("layout-{}", std::process::id());
     let bus = Bus::open(&id, "a").unwrap();
-    let _ours = bus.newest_writer::<SensorSample>(false).unwrap();
-    let _our_blocks = bus.block_writer::<SensorSample>(&Delivery::Lossy).unwrap();
+    let _ours = bus.newest_writer::<SensorSample>().create().unwrap();
+    let _our_blocks = bus.block_writer::<SensorSample>().create().unwrap();
     let other = Bus::open(&id, "b").unwrap();
     let refusals = [
         (
-            other.newest_reader::<OtherSensor>(false).err(),
+            other.newest_reader::<OtherSensor>().create().err(),
             SensorSample::fingerprint(),
             OtherSensor::fingerprint(),
         ),
         (
-            other.block_reader::<OtherSensor>(Reader::Every).err(),
+            other.block_reader::<OtherSensor>().create().err(),
             Block::<SensorSample>::fingerprint(),
             Block::<OtherSensor>::fingerprint(),
         ),
@@ -313,18 +313,17 @@ fn a_layout_mismatch_is_refused_with_both_layouts() {
         assert!(!err.contains('\n'));
     }
     // The same layout connects.
-    assert!(other.newest_reader::<SensorSample>(false).is_ok());
-    assert!(other.block_reader::<SensorSample>(Reader::Every).is_ok());
+    assert!(other.newest_reader::<SensorSample>().create().is_ok());
+    assert!(other.block_reader::<SensorSample>().create().is_ok());
     // A build that sends `sensor` as a queue (one from before it was a blackboard) is
     // refused too, not left to miss every tick.
     let id = format!("layout-kind-{}", std::process::id());
     let queued = Bus::open(&id, "a").unwrap();
-    let _theirs = queued
-        .publisher::<SensorSample>(false, &Delivery::Lossy)
-        .unwrap();
+    let _theirs = queued.publisher::<SensorSample>().create().unwrap();
     let err = match Bus::open(&id, "b")
         .unwrap()
-        .newest_reader::<SensorSample>(false)
+        .newest_reader::<SensorSample>()
+        .create()
     {
         Err(e) => e.to_string(),
         Ok(_) => panic!("a blackboard reader opened beside a queue of the same name"),

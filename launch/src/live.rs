@@ -90,10 +90,16 @@ struct Snapshot {
 
 fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
     let status = bus
-        .subscriber::<StatusSample>(256, false, Reader::BestEffort)
+        .subscriber::<StatusSample>()
+        .buffer(256)
+        .reader(Reader::BestEffort)
+        .create()
         .map_err(runtime)?;
     let stages = bus
-        .subscriber::<StageSample>(64, false, Reader::BestEffort)
+        .subscriber::<StageSample>()
+        .buffer(64)
+        .reader(Reader::BestEffort)
+        .create()
         .map_err(runtime)?;
     let mut snap = Snapshot {
         stages: BTreeMap::new(),

@@ -280,7 +280,10 @@ pub fn reset(args: &RigArgs) -> Result<(), Failure> {
     let runtime = |e: eha_bus::BusError| Failure::Runtime(e.into());
     let bus = Bus::open(&rig.rig.id, &format!("reset-{}", std::process::id())).map_err(runtime)?;
     let status = bus
-        .subscriber::<StatusSample>(64, false, eha_bus::Reader::BestEffort)
+        .subscriber::<StatusSample>()
+        .buffer(64)
+        .reader(eha_bus::Reader::BestEffort)
+        .create()
         .map_err(runtime)?;
     if status.publishers() == 0 {
         return Err(Failure::Failed(format!(
@@ -288,9 +291,7 @@ pub fn reset(args: &RigArgs) -> Result<(), Failure> {
             bus.service_name("status")
         )));
     }
-    let control = bus
-        .publisher::<ControlSample>(false, &eha_bus::Delivery::Lossy)
-        .map_err(runtime)?;
+    let control = bus.publisher::<ControlSample>().create().map_err(runtime)?;
     // The station refuses a reset without a controller; say why here. A controller killed
     // outside a launcher stays registered until its node is cleaned.
     let _ = eha_bus::clean_dead_nodes();

@@ -509,8 +509,8 @@ struct StageReport {
 impl StageReport {
     fn open(rig: &RigFile) -> Option<Self> {
         let opened = eha_bus::Bus::open(&rig.rig.id, "launcher").and_then(|bus| {
-            let publisher = bus.publisher(false, &eha_bus::Delivery::Lossy)?;
-            let control = bus.publisher(false, &eha_bus::Delivery::Lossy)?;
+            let publisher = bus.publisher().create()?;
+            let control = bus.publisher().create()?;
             Ok(Self {
                 _bus: bus,
                 publisher,

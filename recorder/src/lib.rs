@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use eha_bus::shutdown::Shutdown;
-use eha_bus::{Bus, BusError, Reader, Subscriber};
+use eha_bus::{Bus, BusError, Subscriber};
 use eha_msg::{Block, Payload, sensor_flags};
 use eha_msg::{
     CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
@@ -342,12 +342,12 @@ pub fn run(
     // of every sample it gets. The controller's telemetry blocks have boundaries of their own,
     // and the controller may have skipped the first ticks it gets, so the log starts at the
     // first tick it has whole ([`Joiner::starts_log`]).
-    let tuning = bus.subscriber(64, false, Reader::Every)?;
-    let status = bus.subscriber(StatusSample::QUEUE, false, Reader::Every)?;
-    let truth = bus.block_reader(Reader::Every)?;
-    let telemetry = bus.block_reader(Reader::Every)?;
-    let command = bus.block_reader(Reader::Every)?;
-    let sensor = bus.block_reader(Reader::Every)?;
+    let tuning = bus.subscriber().buffer(64).create()?;
+    let status = bus.subscriber().buffer(StatusSample::QUEUE).create()?;
+    let truth = bus.block_reader().create()?;
+    let telemetry = bus.block_reader().create()?;
+    let command = bus.block_reader().create()?;
+    let sensor = bus.block_reader().create()?;
     let ports = Ports {
         sensor,
         command,

@@ -67,11 +67,20 @@ pub fn run(
 ) -> Result<ReactorReport, BusError> {
     let _shield = eha_bus::shutdown::shield().ok();
     let delivery = &Delivery::for_mode(lockstep, shutdown);
-    let mut sensor = bus.newest_reader::<SensorSample>(true)?;
-    let command = bus.publisher::<CommandSample>(false, delivery)?;
+    let mut sensor = bus.newest_reader::<SensorSample>().wake().create()?;
+    let command = bus
+        .publisher::<CommandSample>()
+        .delivery(delivery)
+        .create()?;
     // The controller's inside view is for the log's readers only: it goes out in blocks.
-    let mut telemetry = bus.block_writer::<TelemetrySample>(delivery)?;
-    let tuning = bus.publisher::<TuningSample>(false, delivery)?;
+    let mut telemetry = bus
+        .block_writer::<TelemetrySample>()
+        .delivery(delivery)
+        .create()?;
+    let tuning = bus
+        .publisher::<TuningSample>()
+        .delivery(delivery)
+        .create()?;
     let server = bus.tune_server()?;
     let (_, mut settings) = task.settings();
     settings.seq = 0;

@@ -201,15 +201,22 @@ fn run_inner(
     let _shield = eha_bus::shutdown::shield().ok();
     let delivery = Delivery::for_mode(opts.lockstep, shutdown);
     let mut ports = Ports {
-        sensor: bus.newest_writer::<SensorSample>(true)?,
-        status: bus.publisher::<StatusSample>(false, &delivery)?,
-        command: bus.subscriber::<CommandSample>(64, false, Reader::Every)?,
-        control: bus.subscriber::<ControlSample>(16, false, Reader::BestEffort)?,
+        sensor: bus.newest_writer::<SensorSample>().wake().create()?,
+        status: bus
+            .publisher::<StatusSample>()
+            .delivery(&delivery)
+            .create()?,
+        command: bus.subscriber::<CommandSample>().buffer(64).create()?,
+        control: bus
+            .subscriber::<ControlSample>()
+            .buffer(16)
+            .reader(Reader::BestEffort)
+            .create()?,
         log: StationLog {
-            sensor: bus.block_writer(&delivery)?,
-            command: bus.block_writer(&delivery)?,
+            sensor: bus.block_writer().delivery(&delivery).create()?,
+            command: bus.block_writer().delivery(&delivery).create()?,
             truth: if backend.has_truth() {
-                Some(bus.block_writer(&delivery)?)
+                Some(bus.block_writer().delivery(&delivery).create()?)
             } else {
                 None
             },
@@ -662,7 +669,7 @@ mod tests {
         fn telling(launcher: &Bus, at: u64, op: u32) -> Self {
             Self {
                 at,
-                tell: Some((launcher.publisher(false, &Delivery::Lossy).unwrap(), op)),
+                tell: Some((launcher.publisher().create().unwrap(), op)),
                 ..Default::default()
             }
         }
@@ -699,11 +706,11 @@ mod tests {
     fn the_log_sends_samples_before_the_commands_that_answer_them() {
         let id = format!("log-{}", std::process::id());
         let bus = Bus::open(&id, "station").unwrap();
-        let sensors = bus.block_reader::<SensorSample>(Reader::Every).unwrap();
-        let commands = bus.block_reader::<CommandSample>(Reader::Every).unwrap();
+        let sensors = bus.block_reader::<SensorSample>().create().unwrap();
+        let commands = bus.block_reader::<CommandSample>().create().unwrap();
         let mut log = StationLog {
-            sensor: bus.block_writer(&Delivery::Lossy).unwrap(),
-            command: bus.block_writer(&Delivery::Lossy).unwrap(),
+            sensor: bus.block_writer().create().unwrap(),
+            command: bus.block_writer().create().unwrap(),
             truth: None,
             due: false,
         };
@@ -771,7 +778,7 @@ mod tests {
         let done = Arc::new(AtomicBool::new(false));
         let controller = controller(id.clone(), Delivery::Lossy, usize::MAX, done.clone());
         let mut backend = Watch {
-            log: bus.block_reader(Reader::Every).unwrap(),
+            log: bus.block_reader().create().unwrap(),
             seen_at_20: None,
         };
         let report = run(
@@ -823,8 +830,12 @@ mod tests {
             let bus = Bus::open(&id, "controller").unwrap();
             // Subscribed before the station can start (it waits for the command publisher),
             // so sample 0 is not missed.
-            let mut sensor = bus.newest_reader::<SensorSample>(false).unwrap();
-            let command = bus.publisher::<CommandSample>(false, &delivery).unwrap();
+            let mut sensor = bus.newest_reader::<SensorSample>().create().unwrap();
+            let command = bus
+                .publisher::<CommandSample>()
+                .delivery(&delivery)
+                .create()
+                .unwrap();
             let mut answered = 0;
             while !done.load(Ordering::Relaxed) {
                 match sensor.try_recv() {
@@ -927,7 +938,7 @@ mod tests {
             let run_done = done.clone();
             let resume = std::thread::spawn(move || {
                 let bus = Bus::open(&resume_id, "resumer").unwrap();
-                let control = bus.publisher(false, &Delivery::Lossy).unwrap();
+                let control = bus.publisher().create().unwrap();
                 while !run_done.load(Ordering::Relaxed) {
                     std::thread::sleep(std::time::Duration::from_millis(20));
                     let word = ControlSample {
@@ -962,10 +973,8 @@ mod tests {
         let controller_id = id.clone();
         let controller = std::thread::spawn(move || {
             let bus = Bus::open(&controller_id, "controller").unwrap();
-            let mut sensor = bus.newest_reader::<SensorSample>(false).unwrap();
-            let command = bus
-                .publisher::<CommandSample>(false, &Delivery::Lossy)
-                .unwrap();
+            let mut sensor = bus.newest_reader::<SensorSample>().create().unwrap();
+            let command = bus.publisher::<CommandSample>().create().unwrap();
             let mut answered = 0;
             while answered < 20 {
                 if let Some(s) = sensor.try_recv() {

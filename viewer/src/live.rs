@@ -389,11 +389,26 @@ pub fn run(
     }
     let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
     let ports = Ports {
-        sensor: bus.block_reader(Reader::BestEffort).map_err(bus_err)?,
-        telemetry: bus.block_reader(Reader::BestEffort).map_err(bus_err)?,
-        truth: bus.block_reader(Reader::BestEffort).map_err(bus_err)?,
+        sensor: bus
+            .block_reader()
+            .reader(Reader::BestEffort)
+            .create()
+            .map_err(bus_err)?,
+        telemetry: bus
+            .block_reader()
+            .reader(Reader::BestEffort)
+            .create()
+            .map_err(bus_err)?,
+        truth: bus
+            .block_reader()
+            .reader(Reader::BestEffort)
+            .create()
+            .map_err(bus_err)?,
         status: bus
-            .subscriber(StatusSample::QUEUE, false, Reader::BestEffort)
+            .subscriber()
+            .buffer(StatusSample::QUEUE)
+            .reader(Reader::BestEffort)
+            .create()
             .map_err(bus_err)?,
     };
     let rec = open(&opts.sink)?;
