@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use eha_config::RigFile;
 use eha_log::{LogError, column_f64, column_u32, column_u64, read_log};
 use eha_msg::{Backend, Reading};
 use eha_msg::{SensorSample, sensor_flags};
@@ -14,6 +15,21 @@ pub struct Replay {
 }
 
 impl Replay {
+    /// The replay of `rig`'s `station.io.replay_log`, refused (one line) if it was recorded at
+    /// another Ts than the rig runs at.
+    pub fn for_rig(rig: &RigFile) -> Result<Self, String> {
+        let log = rig.station.io.replay_log.clone().unwrap_or_default();
+        let replay = Self::open(&log).map_err(|e| e.to_string())?;
+        match replay.recorded_ts() {
+            Some(ts) if (ts - rig.rig.ts).abs() > 1e-3 * rig.rig.ts => Err(format!(
+                "station.io.replay_log {}: recorded at Ts = {ts} s, the rig runs at rig.ts = {} s",
+                log.display(),
+                rig.rig.ts
+            )),
+            _ => Ok(replay),
+        }
+    }
+
     pub fn open(log: &Path) -> Result<Self, LogError> {
         let batches = read_log(log)?;
         let origin = log.display().to_string();

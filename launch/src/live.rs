@@ -9,7 +9,8 @@ use eha_msg::{
     Stage, StageSample, StationState, StatusSample, TuneReply, TuneRequest, fault, stage_states,
 };
 
-use crate::cli::{LiveArgs, SetArgs, StatusArgs};
+use crate::cli::{LiveArgs, RigArgs, SetArgs, StatusArgs};
+use crate::stages::load_rig;
 use eha_runtime::stage::Failure;
 
 /// How long a tool waits for a running rig to answer.
@@ -230,4 +231,81 @@ pub fn status(args: &StatusArgs) -> Result<(), Failure> {
             return Ok(());
         }
     }
+}
+
+/// `eha reset`: clears a latched trip of the running station.
+pub fn reset(args: &RigArgs) -> Result<(), Failure> {
+    use eha_msg::{ControlSample, control_ops};
+    use std::time::{Duration, Instant};
+    let rig = load_rig(args)?;
+    let runtime = |e: eha_bus::BusError| Failure::Runtime(e.into());
+    let bus = Bus::open(&rig.rig.id, &format!("reset-{}", std::process::id())).map_err(runtime)?;
+    let status = bus
+        .subscriber::<StatusSample>()
+        .buffer(64)
+        .reader(eha_bus::Reader::BestEffort)
+        .create()
+        .map_err(runtime)?;
+    if status.publishers() == 0 {
+        return Err(Failure::Failed(format!(
+            "no station runs on {}",
+            bus.service_name("status")
+        )));
+    }
+    let control = bus.publisher::<ControlSample>().create().map_err(runtime)?;
+    // The station refuses a reset without a controller; say why here. A controller killed
+    // outside a launcher stays registered until its node is cleaned.
+    let _ = eha_bus::clean_dead_nodes();
+    let controllers = bus
+        .publishers_of::<eha_msg::CommandSample>()
+        .map_err(runtime)?;
+    // The station publishes its status at about 100 Hz: 3 s without the answer is a station
+    // that is not there or a fault that is still present (it trips again at once).
+    let t0 = Instant::now();
+    let mut sent = false;
+    while t0.elapsed() < Duration::from_secs(3) {
+        while let Some(s) = status.try_recv().map_err(runtime)? {
+            match (StationState::from_u32(s.state), sent) {
+                (Some(StationState::Running), false) => {
+                    println!("the station of rig {} is not tripped", rig.rig.id);
+                    return Ok(());
+                }
+                (Some(StationState::Tripped), false) if controllers == 0 => {
+                    return Err(Failure::Failed(format!(
+                        "no controller is connected to rig {}: the station stays in its safe state (reset once one runs)",
+                        rig.rig.id
+                    )));
+                }
+                (Some(StationState::Tripped), false) if control.subscribers() > 0 => {
+                    control
+                        .send(&ControlSample {
+                            seq: s.seq,
+                            op: control_ops::RESET,
+                        })
+                        .map_err(runtime)?;
+                    sent = true;
+                }
+                (Some(StationState::Running), true) => {
+                    println!(
+                        "station of rig {} running again at tick {}",
+                        rig.rig.id, s.seq
+                    );
+                    return Ok(());
+                }
+                _ => {}
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Err(Failure::Failed(if sent {
+        format!(
+            "the station of rig {} did not resume within 3 s (is the fault still there?)",
+            rig.rig.id
+        )
+    } else {
+        format!(
+            "no status from the station of rig {} within 3 s",
+            rig.rig.id
+        )
+    }))
 }

@@ -66,7 +66,7 @@ fn main() {
         Cmd::Viewer(args) => stages::viewer(args),
         Cmd::Plant(args) => stages::plant(args),
         Cmd::Io(args) => stages::io(args),
-        Cmd::Reset(args) => stages::reset(args),
+        Cmd::Reset(args) => live::reset(args),
         Cmd::Set(args) => live::set(args),
         Cmd::Get(args) => live::get(args),
         Cmd::Status(args) => live::status(args),

@@ -385,39 +385,3 @@ pub mod fault {
         }
     }
 }
-
-impl SensorSample {
-    /// The sample of a (valid) measurement taken at tick `seq`.
-    pub fn from_measurement(seq: u64, t_ns: u64, m: &eha_model::Measurement) -> Self {
-        Self {
-            seq,
-            t_ns,
-            x: m.x,
-            a: m.a,
-            p_t: m.p_t,
-            p_b: m.p_b,
-            p_s: m.p_s,
-            p_r: m.p_r,
-            i_meas: m.i_meas,
-            flags: sensor_flags::ALL,
-        }
-    }
-}
-
-impl TruthSample {
-    pub fn from_truth(seq: u64, t: &eha_model::TrueState) -> Self {
-        Self {
-            seq,
-            x: t.x,
-            v: t.v,
-            a: t.a,
-            p_t: t.p_t,
-            p_b: t.p_b,
-            p_s: t.p_s,
-            f_friction: t.f_friction,
-            z: t.z,
-            spool: t.spool,
-            i_applied: t.i_applied,
-        }
-    }
-}

@@ -5,8 +5,8 @@
 
 use eha_config::RigFile;
 use eha_controller::ControlTask;
-use eha_model::{ParamError, Plant, PlantState};
-use eha_msg::{Backend, Reading, SensorSample, TruthSample};
+use eha_model::{Measurement, ParamError, Plant, PlantState, TrueState};
+use eha_msg::{Backend, Reading, SensorSample, TruthSample, sensor_flags};
 use eha_runtime::in_process::{InProcess, TickRecord};
 
 /// The emulated actuator: samples through the sensor models, holds each command over a tick.
@@ -39,8 +39,8 @@ impl Backend for Emulator {
         let truth = self.plant.truth();
         let measurement = self.plant.measure(&truth);
         Reading {
-            sensor: SensorSample::from_measurement(seq, t_ns, &measurement),
-            truth: Some(TruthSample::from_truth(seq, &truth)),
+            sensor: sensor_sample(seq, t_ns, &measurement),
+            truth: Some(truth_sample(seq, &truth)),
             fault: 0,
             end: false,
         }
@@ -94,4 +94,37 @@ pub fn realtime_factor(rig: &RigFile, seconds: f64, runs: usize) -> Result<f64, 
         best = best.min(t0.elapsed().as_secs_f64());
     }
     Ok(ticks as f64 * rig.rig.ts / best)
+}
+
+/// The sample of a (valid) measurement taken at tick `seq`.
+pub fn sensor_sample(seq: u64, t_ns: u64, m: &Measurement) -> SensorSample {
+    SensorSample {
+        seq,
+        t_ns,
+        x: m.x,
+        a: m.a,
+        p_t: m.p_t,
+        p_b: m.p_b,
+        p_s: m.p_s,
+        p_r: m.p_r,
+        i_meas: m.i_meas,
+        flags: sensor_flags::ALL,
+    }
+}
+
+/// The plant's true state at tick `seq`, for the log.
+pub fn truth_sample(seq: u64, t: &TrueState) -> TruthSample {
+    TruthSample {
+        seq,
+        x: t.x,
+        v: t.v,
+        a: t.a,
+        p_t: t.p_t,
+        p_b: t.p_b,
+        p_s: t.p_s,
+        f_friction: t.f_friction,
+        z: t.z,
+        spool: t.spool,
+        i_applied: t.i_applied,
+    }
 }

@@ -72,7 +72,7 @@ fn exact_linearization_error_dynamics() {
     for seq in 0..(0.04 / rig.rig.ts) as u64 {
         let truth = plant.truth();
         let m = plant.measure(&truth);
-        let s = SensorSample::from_measurement(seq, 0, &m);
+        let s = eha_plant::sensor_sample(seq, 0, &m);
         let mut tel = TelemetrySample::default();
         let cmd = ctrl.step(&s, &mut tel);
         let t = seq as f64 * rig.rig.ts;
@@ -171,7 +171,7 @@ fn hold_position() {
     let mut last = 0.0;
     for seq in 0..rig.rig.ticks(1.0) {
         let truth = plant.truth();
-        let s = SensorSample::from_measurement(seq, 0, &plant.measure(&truth));
+        let s = eha_plant::sensor_sample(seq, 0, &plant.measure(&truth));
         let cmd = ctrl.step(&s, &mut TelemetrySample::default());
         plant.step(cmd.i_v);
         last = cmd.i_v;
@@ -264,7 +264,7 @@ fn after_a_trip_the_controller_rejoins_the_reference_without_a_slam() {
         for seq in 0..end {
             let held = (trip..reset).contains(&seq);
             let m = plant.measure(&plant.truth());
-            let mut s = SensorSample::from_measurement(seq, seq * ts_ns, &m);
+            let mut s = eha_plant::sensor_sample(seq, seq * ts_ns, &m);
             if held && flag_safe {
                 s.flags |= sensor_flags::SAFE;
             }
@@ -325,7 +325,7 @@ fn retuning_blends_a_new_reference_in_and_keeps_tracking() {
             assert!(refused.contains("blends in"), "{refused}");
         }
         let m = plant.measure(&plant.truth());
-        let s = SensorSample::from_measurement(seq, seq * ts_ns, &m);
+        let s = eha_plant::sensor_sample(seq, seq * ts_ns, &m);
         let mut tel = TelemetrySample::default();
         let c = law.step(&s, &mut tel);
         plant.step(c.i_v);

@@ -8,6 +8,8 @@
 
 use std::ops::Range;
 use std::path::PathBuf;
+
+use eha_config::RigFile;
 use std::time::Duration;
 
 use eha_bus::shutdown::Shutdown;
@@ -328,6 +330,21 @@ pub struct RecorderOptions {
     pub batch_rows: usize,
     /// After a failed write: stop (an error, the rig stops) or go on without a log.
     pub stop_on_error: bool,
+}
+
+impl RecorderOptions {
+    /// The recorder of `rig`, writing into `out`.
+    pub fn new(rig: &RigFile, out: PathBuf) -> Self {
+        let r = &rig.recorder;
+        Self {
+            out,
+            rig_toml: rig.to_toml(),
+            max_file_bytes: r.max_file_bytes,
+            max_file_rows: (r.max_file_seconds / rig.rig.ts).ceil().max(1.0) as u64,
+            batch_rows: r.batch_rows,
+            stop_on_error: r.on_error == eha_config::RecorderOnError::Stop,
+        }
+    }
 }
 
 /// Records until `shutdown`, then drains the queues and closes the files cleanly.

@@ -8,11 +8,14 @@ use serde::{Deserialize, Serialize};
 use crate::clock::now_ns;
 use crate::stats::{Quantiles, RunHistogram, Window};
 use eha_bus::shutdown::Shutdown;
-use eha_bus::{Bus, BusError, Delivery, PREPARE_AFTER_NS, Publisher, TuneServer, iox_error};
-use eha_config::WaitStrategy;
+use eha_bus::{
+    BlockWriter, Bus, BusError, Delivery, NewestReader, PREPARE_AFTER_NS, Publisher, TuneServer,
+    iox_error,
+};
+use eha_config::{RigFile, WaitStrategy};
 use eha_msg::{
-    CommandSample, SensorSample, Task, TelemetrySample, TuneReply, TuningSample, command_flags,
-    sensor_flags, tune_ops,
+    CommandSample, SensorSample, Stage, Task, TelemetrySample, TuneReply, TuningSample,
+    command_flags, sensor_flags, tune_ops,
 };
 
 /// How long to block between shutdown checks when no sample comes.
@@ -48,142 +51,213 @@ pub struct ReactorReport {
     pub guard_ns: u64,
 }
 
+/// How a controller runs: its tick, its wait strategy, lockstep or not, and the tracking
+/// error (m) over which its commands carry [`command_flags::TRACKING_ERROR`].
+#[derive(Debug, Clone)]
+pub struct ReactorOptions {
+    pub ts_ns: u64,
+    pub wait: WaitStrategy,
+    pub lockstep: bool,
+    pub tracking_error: f64,
+}
+
+impl ReactorOptions {
+    /// The controller of `rig`.
+    pub fn new(rig: &RigFile, lockstep: bool) -> Self {
+        Self {
+            ts_ns: rig.rig.ts_ns(),
+            wait: rig.process(Stage::Controller).wait,
+            lockstep,
+            tracking_error: rig.station.detectors.tracking_error,
+        }
+    }
+}
+
 /// Answers every sensor sample with `task.step` until shutdown; between two steps, answers
 /// `eha set` / `eha get` (a change takes effect at the next tick, and the new settings are
-/// published on `tuning` with that tick). In `lockstep` no sample is lost and none is waited
+/// published on `tuning` with that tick). In lockstep no sample is lost and none is waited
 /// for on the clock. Whatever the task, a command whose tick has a tracking error
-/// |x − x_d| over `tracking_error` (m) carries [`command_flags::TRACKING_ERROR`], on which the
-/// station's detector acts.
-#[allow(clippy::too_many_arguments)]
+/// |x − x_d| over `opts.tracking_error` carries [`command_flags::TRACKING_ERROR`], on which
+/// the station's detector acts.
 pub fn run(
     bus: &Bus,
-    ts_ns: u64,
-    wait: WaitStrategy,
-    lockstep: bool,
-    tracking_error: f64,
+    opts: &ReactorOptions,
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
     task: &mut impl Task,
 ) -> Result<ReactorReport, BusError> {
     let _shield = eha_bus::shutdown::shield().ok();
-    let delivery = &Delivery::for_mode(lockstep, shutdown);
-    let mut sensor = bus.newest_reader::<SensorSample>().wake().create()?;
-    let command = bus
-        .publisher::<CommandSample>()
-        .delivery(delivery)
-        .create()?;
-    // The controller's inside view is for the log's readers only: it goes out in blocks.
-    let mut telemetry = bus
-        .block_writer::<TelemetrySample>()
-        .delivery(delivery)
-        .create()?;
-    let tuning = bus
-        .publisher::<TuningSample>()
-        .delivery(delivery)
-        .create()?;
-    let server = bus.tune_server()?;
-    let (_, mut settings) = task.settings();
-    settings.seq = 0;
-    tuning.send(&settings)?;
+    let mut reactor = Reactor::open(bus, opts, shutdown, task)?;
     on_ready();
-
-    let mut report = ReactorReport::default();
-    let mut compute = RunHistogram::default();
-    let mut telem = TelemetrySample::default();
-    let mut last_arrival: Option<u64> = None;
-    // Consecutive samples that came faster than Ts/2: a sustained run of them is lockstep (a
-    // burst after a late tick is not), for a controller that was not told.
-    let mut fast_streak = 0u32;
-    let mut last_seq: Option<u64> = None;
-    let started = now_ns();
     crate::clock::tight_timer_slack();
-    let mut guard = GUARD_START_NS;
-    let mut overshoot = Window::new(GUARD_WINDOW);
-    let mut sleeps = 0usize;
-    let mut prepared = false;
-    let mut sent_at = 0;
     while !shutdown.requested() {
-        if let Some(s) = sensor.try_recv() {
-            let t0 = now_ns();
-            let mut cmd = task.step(&s, &mut telem);
-            let dt = now_ns() - t0;
-            cmd.flags |= tracking_flag(&s, &telem, tracking_error);
-            telem.compute_ns = dt;
-            command.send(&cmd)?;
-            telemetry.push(&telem)?;
-            sent_at = now_ns();
-            prepared = false;
-            compute.record(dt);
-            report.samples += 1;
-            if let Some(prev) = last_seq
-                && s.seq > prev + 1
-            {
-                report.skipped += s.seq - prev - 1;
-            }
-            last_seq = Some(s.seq);
-            if let Some(prev) = last_arrival {
-                if t0 - prev < ts_ns / 2 {
-                    fast_streak = fast_streak.saturating_add(1);
-                } else {
-                    fast_streak = 0;
-                }
-            }
-            last_arrival = Some(t0);
-            // A person's request waits at most a few ms; the loop pays for the poll rarely.
-            if s.seq.is_multiple_of(TUNE_POLL_TICKS) {
-                answer_tuning(&server, &tuning, task, s.seq + 1)?;
-            }
+        if let Some(s) = reactor.sensor.try_recv() {
+            reactor.answer(&s, task)?;
             continue;
         }
-        if last_seq.is_none() {
-            answer_tuning(&server, &tuning, task, 0)?;
+        if reactor.last_seq.is_none() {
+            answer_tuning(&reactor.server, &reactor.tuning, task, 0)?;
         }
-        // The station takes the command within a µs; loaning after that takes it back here.
-        if !prepared && now_ns() >= sent_at + PREPARE_AFTER_NS {
-            command.prepare()?;
-            prepared = true;
+        reactor.idle()?;
+    }
+    reactor.finish()
+}
+
+/// The controller's ports and what its loop carries from one sample to the next.
+struct Reactor<'a> {
+    opts: &'a ReactorOptions,
+    sensor: NewestReader<SensorSample>,
+    command: Publisher<CommandSample>,
+    telemetry: BlockWriter<TelemetrySample>,
+    tuning: Publisher<TuningSample>,
+    server: TuneServer,
+    report: ReactorReport,
+    compute: RunHistogram,
+    telem: TelemetrySample,
+    last_arrival: Option<u64>,
+    /// Consecutive samples that came faster than Ts/2: a sustained run of them is lockstep (a
+    /// burst after a late tick is not), for a controller that was not told.
+    fast_streak: u32,
+    last_seq: Option<u64>,
+    started: u64,
+    /// Spin-then-block wakes this long before the expected sample.
+    guard: u64,
+    overshoot: Window,
+    sleeps: usize,
+    /// The next command's loan is taken.
+    prepared: bool,
+    sent_at: u64,
+}
+
+impl<'a> Reactor<'a> {
+    fn open(
+        bus: &Bus,
+        opts: &'a ReactorOptions,
+        shutdown: &Shutdown,
+        task: &mut impl Task,
+    ) -> Result<Self, BusError> {
+        let delivery = &Delivery::for_mode(opts.lockstep, shutdown);
+        let sensor = bus.newest_reader().wake().create()?;
+        let command = bus.publisher().delivery(delivery).create()?;
+        // The controller's inside view is for the log's readers only: it goes out in blocks.
+        let telemetry = bus.block_writer().delivery(delivery).create()?;
+        let tuning = bus.publisher().delivery(delivery).create()?;
+        let server = bus.tune_server()?;
+        let (_, mut settings) = task.settings();
+        settings.seq = 0;
+        tuning.send(&settings)?;
+        Ok(Self {
+            opts,
+            sensor,
+            command,
+            telemetry,
+            tuning,
+            server,
+            report: ReactorReport::default(),
+            compute: RunHistogram::default(),
+            telem: TelemetrySample::default(),
+            last_arrival: None,
+            fast_streak: 0,
+            last_seq: None,
+            started: now_ns(),
+            guard: GUARD_START_NS,
+            overshoot: Window::new(GUARD_WINDOW),
+            sleeps: 0,
+            prepared: false,
+            sent_at: 0,
+        })
+    }
+
+    /// One step: the command of sample `s`, its telemetry, and between steps a tuning request.
+    fn answer(&mut self, s: &SensorSample, task: &mut impl Task) -> Result<(), BusError> {
+        let t0 = now_ns();
+        let mut cmd = task.step(s, &mut self.telem);
+        let dt = now_ns() - t0;
+        cmd.flags |= tracking_flag(s, &self.telem, self.opts.tracking_error);
+        self.telem.compute_ns = dt;
+        self.command.send(&cmd)?;
+        self.telemetry.push(&self.telem)?;
+        self.sent_at = now_ns();
+        self.prepared = false;
+        self.compute.record(dt);
+        self.report.samples += 1;
+        if let Some(prev) = self.last_seq
+            && s.seq > prev + 1
+        {
+            self.report.skipped += s.seq - prev - 1;
         }
-        match wait {
-            WaitStrategy::Spin => std::hint::spin_loop(),
-            WaitStrategy::Block => sensor.wait(IDLE)?,
-            WaitStrategy::SpinThenBlock => {
-                let now = now_ns();
-                match last_arrival {
-                    None if now - started < START_SPIN_NS => std::hint::spin_loop(),
-                    // Samples come faster than Ts (lockstep): keep polling, and after a few µs
-                    // let another process on this core run between polls. Told, from the first
-                    // sample: until a streak of fast ones, a controller sleeps on the clock for
-                    // most of Ts after each (the first 1000 ticks of a lockstep run took 15 ms
-                    // where 3 ms would do).
-                    Some(t)
-                        if (lockstep || fast_streak >= LOCKSTEP_STREAK)
-                            && now < t + LATE_TICKS * ts_ns =>
-                    {
-                        crate::clock::poll_pause(now - t)
-                    }
-                    // Real time: sleep through most of the gap on the clock (a sample never
-                    // comes much before its tick), then poll around the expected arrival.
-                    Some(t) if t + ts_ns > now + guard => {
-                        let wake = t + ts_ns - guard;
-                        crate::clock::sleep_until_ns(wake);
-                        overshoot.record(now_ns().saturating_sub(wake));
-                        sleeps += 1;
-                        if sleeps.is_multiple_of(GUARD_WINDOW) {
-                            let (_, _, max) = overshoot.quantiles();
-                            guard = (max + GUARD_MARGIN_NS).min(GUARD_MAX_NS);
-                        }
-                    }
-                    Some(t) if now < t + (1 + LATE_TICKS) * ts_ns => std::hint::spin_loop(),
-                    _ => sensor.wait(IDLE)?,
-                }
+        self.last_seq = Some(s.seq);
+        if let Some(prev) = self.last_arrival {
+            if t0 - prev < self.opts.ts_ns / 2 {
+                self.fast_streak = self.fast_streak.saturating_add(1);
+            } else {
+                self.fast_streak = 0;
             }
         }
+        self.last_arrival = Some(t0);
+        // A person's request waits at most a few ms; the loop pays for the poll rarely.
+        if s.seq.is_multiple_of(TUNE_POLL_TICKS) {
+            answer_tuning(&self.server, &self.tuning, task, s.seq + 1)?;
+        }
+        Ok(())
     }
-    telemetry.flush()?;
-    report.compute_ns = compute.quantiles();
-    report.cpu_s = crate::clock::cpu_time_s();
-    report.guard_ns = guard;
-    Ok(report)
+
+    /// Between samples: the next command's loan, then the wait strategy.
+    fn idle(&mut self) -> Result<(), BusError> {
+        // The station takes the command within a µs; loaning after that takes it back here.
+        if !self.prepared && now_ns() >= self.sent_at + PREPARE_AFTER_NS {
+            self.command.prepare()?;
+            self.prepared = true;
+        }
+        match self.opts.wait {
+            WaitStrategy::Spin => std::hint::spin_loop(),
+            WaitStrategy::Block => self.sensor.wait(IDLE)?,
+            WaitStrategy::SpinThenBlock => self.spin_then_block()?,
+        }
+        Ok(())
+    }
+
+    fn spin_then_block(&mut self) -> Result<(), BusError> {
+        let ts_ns = self.opts.ts_ns;
+        let now = now_ns();
+        match self.last_arrival {
+            None if now - self.started < START_SPIN_NS => std::hint::spin_loop(),
+            // Samples come faster than Ts (lockstep): keep polling, and after a few µs let
+            // another process on this core run between polls. Told, from the first sample:
+            // until a streak of fast ones, a controller sleeps on the clock for most of Ts
+            // after each (the first 1000 ticks of a lockstep run took 15 ms where 3 ms would
+            // do).
+            Some(t)
+                if (self.opts.lockstep || self.fast_streak >= LOCKSTEP_STREAK)
+                    && now < t + LATE_TICKS * ts_ns =>
+            {
+                crate::clock::poll_pause(now - t)
+            }
+            // Real time: sleep through most of the gap on the clock (a sample never comes much
+            // before its tick), then poll around the expected arrival.
+            Some(t) if t + ts_ns > now + self.guard => {
+                let wake = t + ts_ns - self.guard;
+                crate::clock::sleep_until_ns(wake);
+                self.overshoot.record(now_ns().saturating_sub(wake));
+                self.sleeps += 1;
+                if self.sleeps.is_multiple_of(GUARD_WINDOW) {
+                    let (_, _, max) = self.overshoot.quantiles();
+                    self.guard = (max + GUARD_MARGIN_NS).min(GUARD_MAX_NS);
+                }
+            }
+            Some(t) if now < t + (1 + LATE_TICKS) * ts_ns => std::hint::spin_loop(),
+            _ => self.sensor.wait(IDLE)?,
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<ReactorReport, BusError> {
+        self.telemetry.flush()?;
+        self.report.compute_ns = self.compute.quantiles();
+        self.report.cpu_s = crate::clock::cpu_time_s();
+        self.report.guard_ns = self.guard;
+        Ok(self.report)
+    }
 }
 
 /// [`command_flags::TRACKING_ERROR`] when the tick's tracking error is over `limit`. Not while
