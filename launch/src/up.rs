@@ -352,6 +352,22 @@ type Restarts = std::collections::BTreeMap<String, u32>;
 fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, Restarts) {
     let mut failures = Vec::new();
     let mut stages: Vec<Running> = Vec::new();
+    if let Err(end) = start_all(l, rig, shutdown, &mut stages) {
+        stop_all(&mut stages, &mut failures);
+        return (end, failures, Restarts::new());
+    }
+    let end = supervise(l, rig, shutdown, &mut stages, &mut failures);
+    stop_all(&mut stages, &mut failures);
+    let restarts = stages
+        .iter()
+        .map(|s| (s.stage.name().to_string(), s.restarts))
+        .collect();
+    (end, failures, restarts)
+}
+
+/// The stages in the order they start: the readers first (they lose nothing), then the
+/// controller, then the station, whose first tick waits for the controller.
+fn start_order(rig: &RigFile) -> Vec<Stage> {
     let mut order: Vec<Stage> = Vec::new();
     if rig.recorder.enabled {
         order.push(Stage::Recorder);
@@ -360,140 +376,163 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
         order.push(Stage::Viewer);
     }
     order.push(Stage::Controller);
-    let station = station_stage(rig);
-    order.push(station);
+    order.push(station_stage(rig));
     // The DAQ is the clock: it starts last, once the io station listens.
     if rig.station.kind == StationKind::Io && rig.station.io.emulated_daq {
         order.push(Stage::Daq);
     }
-    for &name in &order {
+    order
+}
+
+fn start_all(
+    l: &Launcher,
+    rig: &RigFile,
+    shutdown: &Shutdown,
+    stages: &mut Vec<Running>,
+) -> Result<(), End> {
+    for name in start_order(rig) {
         match l.start(name, 0, shutdown) {
             Ok(s) => stages.push(s),
-            Err(e) => {
-                stop_all(&mut stages, &mut failures);
-                let end = if shutdown.requested() {
-                    End::Signal
-                } else {
-                    End::Failed(format!("{e:#}"))
-                };
-                return (end, failures, Restarts::new());
-            }
+            Err(_) if shutdown.requested() => return Err(End::Signal),
+            Err(e) => return Err(End::Failed(format!("{e:#}"))),
         }
     }
+    Ok(())
+}
 
+/// Watches the stages until the run ends: the station's exit, a stop request, or a stage that
+/// died beyond its restart policy.
+fn supervise(
+    l: &Launcher,
+    rig: &RigFile,
+    shutdown: &Shutdown,
+    stages: &mut [Running],
+    failures: &mut Vec<String>,
+) -> End {
     // What `eha status` shows of the stages; a rig runs without it if it cannot be opened.
     let report = StageReport::open(rig);
+    let tell = |op| report.as_ref().is_some_and(|r| r.tell(op));
     let mut last_report = Instant::now();
-    let end = loop {
+    loop {
         if shutdown.requested() {
-            break End::Signal;
+            return End::Signal;
         }
         if last_report.elapsed() >= STAGE_REPORT_EVERY {
             last_report = Instant::now();
             if let Some(r) = &report {
-                r.publish(&mut stages);
+                r.publish(stages);
             }
         }
-        let mut ended = None;
-        let tell = |op| report.as_ref().is_some_and(|r| r.tell(op));
         for stage in stages.iter_mut().filter(|s| !s.gone) {
-            let name = stage.stage;
-            if let Some(restart) = stage.restart {
-                if Instant::now() < restart.at {
-                    continue;
-                }
-                match l.start(name, stage.restarts + 1, shutdown) {
-                    Ok(s) => *stage = s,
-                    Err(_) if shutdown.requested() => {
-                        ended = Some(End::Signal);
-                        break;
-                    }
-                    Err(e) => {
-                        ended = Some(End::Failed(format!("restart of {name} failed: {e:#}")));
-                        break;
-                    }
-                }
-                if restart.resume && !tell(control_ops::RESUME) {
-                    ended = Some(End::Failed(
-                        "the station could not be told to resume lockstep".into(),
-                    ));
-                    break;
-                }
-                continue;
-            }
-            let Ok(Some(status)) = stage.child.try_wait() else {
-                continue;
-            };
-            if name == station {
-                ended = Some(if status.success() {
-                    End::Completed
-                } else {
-                    End::Failed(format!("the station stopped ({})", describe(status)))
-                });
-                break;
-            }
-            // A dead controller's last command must not stay on the valve while the launcher
-            // restarts it or stops the rig: the station trips at its next tick (and latches,
-            // so a restarted controller takes over only after `eha reset`).
-            let told = name == Stage::Controller && tell(control_ops::CONTROLLER_DIED);
-            let policy = rig.process(name);
-            let restarts = stage.restarts;
-            if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
-                // Lockstep waits for the new recorder: the ticks the dead one left in its queue
-                // are lost, none after them.
-                let resume = name == Stage::Recorder && l.lockstep && tell(control_ops::PAUSE);
-                // Its ports go now, not when its successor's node is created: a lockstep
-                // publisher waiting for room in its queue goes on to the pause.
-                let _ = eha_bus::clean_dead_nodes();
-                let backoff = policy.backoff * 2f64.powi(restarts as i32);
-                tracing::warn!(
-                    "stage {name} died ({}); restarting in {backoff:.2} s ({}/{})",
-                    describe(status),
-                    restarts + 1,
-                    policy.max_restarts
-                );
-                failures.push(format!("stage {name} died ({})", describe(status)));
-                stage.restart = Some(Restart {
-                    at: Instant::now() + Duration::from_secs_f64(backoff),
-                    resume,
-                });
-            } else if name == Stage::Viewer {
-                // Nothing depends on the viewer: the rig runs on without it.
-                tracing::warn!("stage viewer died ({}); the rig runs on", describe(status));
-                failures.push(format!("stage viewer died ({})", describe(status)));
-                stage.gone = true;
+            let end = if let Some(restart) = stage.restart {
+                restart_when_due(l, stage, restart, shutdown, &tell)
+            } else if let Ok(Some(status)) = stage.child.try_wait() {
+                on_exit(l, rig, stage, status, failures, &tell)
             } else {
-                // The station trips on a dead controller when told (or on its watchdog), and on
-                // a dead DAQ by its silence; give it that time before stopping it, so the log
-                // shows the trip rather than a stop.
-                let ticks = match name {
-                    Stage::Controller if told => Some(0),
-                    Stage::Controller => Some(rig.station.watchdog_misses),
-                    Stage::Daq => Some(rig.station.io.silence_ticks),
-                    _ => None,
-                };
-                if let Some(ticks) = ticks {
-                    let ticks = ticks as f64 + 5.0;
-                    std::thread::sleep(Duration::from_secs_f64(ticks * rig.rig.ts + 0.05));
-                }
-                ended = Some(End::Failed(format!(
-                    "stage {name} died ({})",
-                    describe(status)
-                )));
-                break;
+                None
+            };
+            if let Some(end) = end {
+                return end;
             }
-        }
-        if let Some(end) = ended {
-            break end;
         }
         std::thread::sleep(POLL);
+    }
+}
+
+/// A stage waiting out its backoff is started again once it is due.
+fn restart_when_due(
+    l: &Launcher,
+    stage: &mut Running,
+    restart: Restart,
+    shutdown: &Shutdown,
+    tell: &dyn Fn(u32) -> bool,
+) -> Option<End> {
+    if Instant::now() < restart.at {
+        return None;
+    }
+    let name = stage.stage;
+    match l.start(name, stage.restarts + 1, shutdown) {
+        Ok(s) => *stage = s,
+        Err(_) if shutdown.requested() => return Some(End::Signal),
+        Err(e) => return Some(End::Failed(format!("restart of {name} failed: {e:#}"))),
+    }
+    if restart.resume && !tell(control_ops::RESUME) {
+        return Some(End::Failed(
+            "the station could not be told to resume lockstep".into(),
+        ));
+    }
+    None
+}
+
+/// A stage exited: the station's exit ends the run; another stage is restarted by its policy,
+/// or left out (the viewer), or ends the run.
+fn on_exit(
+    l: &Launcher,
+    rig: &RigFile,
+    stage: &mut Running,
+    status: ExitStatus,
+    failures: &mut Vec<String>,
+    tell: &dyn Fn(u32) -> bool,
+) -> Option<End> {
+    let name = stage.stage;
+    if name == station_stage(rig) {
+        return Some(if status.success() {
+            End::Completed
+        } else {
+            End::Failed(format!("the station stopped ({})", describe(status)))
+        });
+    }
+    // A dead controller's last command must not stay on the valve while the launcher restarts
+    // it or stops the rig: the station trips at its next tick (and latches, so a restarted
+    // controller takes over only after `eha reset`).
+    let told = name == Stage::Controller && tell(control_ops::CONTROLLER_DIED);
+    let policy = rig.process(name);
+    let restarts = stage.restarts;
+    if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
+        // Lockstep waits for the new recorder: the ticks the dead one left in its queue are
+        // lost, none after them.
+        let resume = name == Stage::Recorder && l.lockstep && tell(control_ops::PAUSE);
+        // Its ports go now, not when its successor's node is created: a lockstep publisher
+        // waiting for room in its queue goes on to the pause.
+        let _ = eha_bus::clean_dead_nodes();
+        let backoff = policy.backoff * 2f64.powi(restarts as i32);
+        tracing::warn!(
+            "stage {name} died ({}); restarting in {backoff:.2} s ({}/{})",
+            describe(status),
+            restarts + 1,
+            policy.max_restarts
+        );
+        failures.push(format!("stage {name} died ({})", describe(status)));
+        stage.restart = Some(Restart {
+            at: Instant::now() + Duration::from_secs_f64(backoff),
+            resume,
+        });
+        return None;
+    }
+    if name == Stage::Viewer {
+        // Nothing depends on the viewer: the rig runs on without it.
+        tracing::warn!("stage viewer died ({}); the rig runs on", describe(status));
+        failures.push(format!("stage viewer died ({})", describe(status)));
+        stage.gone = true;
+        return None;
+    }
+    // The station trips on a dead controller when told (or on its watchdog), and on a dead
+    // DAQ by its silence; give it that time before stopping it, so the log shows the trip
+    // rather than a stop.
+    let ticks = match name {
+        Stage::Controller if told => Some(0),
+        Stage::Controller => Some(rig.station.watchdog_misses),
+        Stage::Daq => Some(rig.station.io.silence_ticks),
+        _ => None,
     };
-    stop_all(&mut stages, &mut failures);
-    let restarts = stages
-        .iter()
-        .map(|s| (s.stage.name().to_string(), s.restarts))
-        .collect();
-    (end, failures, restarts)
+    if let Some(ticks) = ticks {
+        let ticks = ticks as f64 + 5.0;
+        std::thread::sleep(Duration::from_secs_f64(ticks * rig.rig.ts + 0.05));
+    }
+    Some(End::Failed(format!(
+        "stage {name} died ({})",
+        describe(status)
+    )))
 }
 
 const STAGE_REPORT_EVERY: Duration = Duration::from_millis(200);
