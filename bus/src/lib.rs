@@ -1,11 +1,27 @@
-//! The shared-memory bus: one iceoryx2 node per process, one builder per service.
+//! `eha-bus`: the shared-memory bus, one iceoryx2 node per process, one builder chain per port
+//! kind ([`Bus::publisher`], [`Bus::subscriber`], [`Bus::newest_writer`],
+//! [`Bus::newest_reader`], [`Bus::block_writer`], [`Bus::block_reader`]), which build each
+//! service with the same settings in every process (iceoryx2 treats them as minimums and
+//! refuses mismatches) and check the layout fingerprint of the message type before connecting.
+//! Service names are `eha/<rig-id>/<topic>`; the event service that wakes blocked readers is
+//! `eha/<rig-id>/<topic>/event`. It knows nothing of hydraulics.
 //!
-//! Every process opens a topic through [`Bus::publisher`] or [`Bus::subscriber`] (a queue), or
-//! through [`Bus::newest_writer`] or [`Bus::newest_reader`] (a blackboard that holds the newest
-//! sample), which build the service with the same settings (iceoryx2 treats them as minimums
-//! and refuses mismatches) and check the layout fingerprint of the message type before
-//! connecting. Service names are `eha/<rig-id>/<topic>`; the event service that wakes blocked
-//! readers is `eha/<rig-id>/<topic>/event`.
+//! How the rig's topics use the ports:
+//! - `sensor` is a blackboard of one entry that holds the newest sample ([`NewestWriter`],
+//!   [`NewestReader`]): a controller answers the newest tick and skips older ones it was too
+//!   late for. It costs about half of a queue's send and receive (no loan to take back), and
+//!   lockstep loses nothing by it, since the station sends sample n + 1 only after command n.
+//! - `command` is a queue, so that a late answer still reaches the log.
+//! - The log's readers take blocks of 64 rows (`<topic>/block`, [`BlockWriter`]): a receive
+//!   costs a reader the same for a block as for a sample, and on two cores whatever a reader
+//!   spends is taken from the loop. A block leaves when it is full and when its stage stops, so
+//!   a killed stage's log lacks at most its last 64 rows. Readers take a block's rows where
+//!   they lie in shared memory ([`Subscriber::drain_rows`]).
+//! - In lockstep a publisher waits for room in a [`Reader::Every`] subscriber's queue
+//!   ([`Delivery::Lossless`]); a [`Reader::BestEffort`] one (the viewer) is never waited for.
+//!
+//! [`hold`] keeps a part of a rig id for the life of a process; [`shutdown`] takes the
+//! stop signals on a thread of its own, never in a loop's wait.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

@@ -1,5 +1,5 @@
-//! `eha-io`: the hardware station. The station loop of `eha-rig` runs unchanged; what is
-//! hardware-specific sits behind its [`Backend`](eha_runtime::station::Backend) trait:
+//! `eha-io`: the io process's backends. The station loop (`eha_runtime::station`) runs
+//! unchanged; what is hardware-specific sits behind its [`Backend`](eha_msg::Backend) slot:
 //!
 //! - [`udp::UdpDaq`]: a microcontroller or FPGA DAQ speaking [`protocol`] over UDP; the DAQ is
 //!   the clock master;
