@@ -16,7 +16,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use eha_config::DEFAULT_RIG;
 use eha_controller::Controller;
-use eha_msg::{CommandSample, SensorSample, TelemetrySample};
+use eha_msg::{CommandSample, SensorSample, Stage, TelemetrySample};
 use eha_runtime::clock::{PhaseGuard, now_ns, sleep_until_ns, tight_timer_slack};
 use eha_runtime::stats::{Quantiles, RunHistogram};
 use serde::Serialize;
@@ -457,7 +457,7 @@ pub fn bench_loop(args: &LoopArgs) -> Result<(), Failure> {
         // CPU time of a reader over the run (its start, some 20 ms, included), per tick; none
         // for a reader the rig file does not run.
         let cpu_per_tick = |dir: &Path,
-                            stage: &str,
+                            stage: Stage,
                             runs: bool,
                             station: &serde_json::Value|
          -> anyhow::Result<Option<f64>> {
@@ -504,8 +504,8 @@ pub fn bench_loop(args: &LoopArgs) -> Result<(), Failure> {
                 let station = run_rig(&args.rig, &dir, &up)?;
                 runs.push(factor(&station));
                 if name == "default" {
-                    recorder_cpu.extend(cpu_per_tick(&dir, "recorder", records, &station)?);
-                    viewer_cpu.extend(cpu_per_tick(&dir, "viewer", views, &station)?);
+                    recorder_cpu.extend(cpu_per_tick(&dir, Stage::Recorder, records, &station)?);
+                    viewer_cpu.extend(cpu_per_tick(&dir, Stage::Viewer, views, &station)?);
                 }
             }
         }
@@ -586,7 +586,7 @@ fn rss_bytes(pid: i32) -> Option<u64> {
 }
 
 /// The pid of the stage `stage` of the run in `dir`.
-fn stage_pid(dir: &Path, stage: &str) -> Option<i32> {
+fn stage_pid(dir: &Path, stage: Stage) -> Option<i32> {
     let needle = dir.display().to_string();
     for e in std::fs::read_dir("/proc").ok()?.filter_map(|e| e.ok()) {
         let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
@@ -665,7 +665,7 @@ pub fn bench_viewer(args: &ViewerArgs) -> Result<(), Failure> {
             let mut pid = None;
             while child.try_wait()?.is_none() {
                 if pid.is_none() {
-                    pid = stage_pid(&dir, "viewer");
+                    pid = stage_pid(&dir, Stage::Viewer);
                 }
                 if let Some(bytes) = pid.and_then(rss_bytes) {
                     let t = t0.elapsed().as_secs_f64();
@@ -859,13 +859,13 @@ pub fn bench_soak(args: &SoakArgs) -> Result<(), Failure> {
         )?
         .spawn()?;
         let t0 = std::time::Instant::now();
-        let stages = ["recorder", "controller", "plant"];
-        let mut pids: std::collections::BTreeMap<&str, i32> = Default::default();
+        let stages = [Stage::Recorder, Stage::Controller, Stage::Plant];
+        let mut pids: std::collections::BTreeMap<Stage, i32> = Default::default();
         let mut rss: std::collections::BTreeMap<String, (u64, u64)> = Default::default();
         let mut warm = false;
         while child.try_wait()?.is_none() {
             for s in stages {
-                if !pids.contains_key(s)
+                if !pids.contains_key(&s)
                     && let Some(p) = stage_pid(&dir, s)
                 {
                     pids.insert(s, p);
@@ -874,7 +874,7 @@ pub fn bench_soak(args: &SoakArgs) -> Result<(), Failure> {
             let after_warm_up = t0.elapsed() >= SOAK_WARM_UP;
             for (s, pid) in &pids {
                 if let Some(bytes) = rss_bytes(*pid) {
-                    let e = rss.entry(s.to_string()).or_insert((bytes, bytes));
+                    let e = rss.entry(s.name().to_string()).or_insert((bytes, bytes));
                     if after_warm_up && !warm {
                         e.0 = bytes;
                     }

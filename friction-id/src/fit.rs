@@ -613,7 +613,7 @@ impl<P: Problem> Gram<P> {
         let mut rc = DVector::zeros(p + 1);
         for k in 0..p {
             let lambda = eigen.eigenvalues[k];
-            if !(lambda > largest * 1e-14) {
+            if lambda.partial_cmp(&(largest * 1e-14)) != Some(std::cmp::Ordering::Greater) {
                 continue;
             }
             let v = eigen.eigenvectors.column(k);

@@ -381,10 +381,8 @@ mod tests {
     #[test]
     fn the_counter_wraps_without_a_loss() {
         let (mut daq, board) = link();
-        let mut tick = 1;
-        for seq in [u32::MAX - 1, u32::MAX, 0, 1] {
+        for (tick, seq) in (1..).zip([u32::MAX - 1, u32::MAX, 0, 1]) {
             assert_eq!(read_after(&mut daq, &board, &[seq], tick), tick);
-            tick += 1;
         }
         assert_eq!((daq.stats.lost, daq.stats.stale), (0, 0));
     }

@@ -226,10 +226,13 @@ mod tests {
         assert_eq!(d.warned, 0);
     }
 
+    /// A tick's sample, valve current, miss and command flags, from the tick number.
+    type TickOf = Box<dyn FnMut(u64) -> (SensorSample, f64, bool, u32)>;
+
     #[test]
     fn each_detector_trips_with_its_name() {
         let cfg = Config::default();
-        let cases: [(u32, Box<dyn FnMut(u64) -> (SensorSample, f64, bool, u32)>); 6] = [
+        let cases: [(u32, TickOf); 6] = [
             (
                 fault::TRACKING_ERROR,
                 Box::new(|_| (sensor(0.0), 0.0, false, command_flags::TRACKING_ERROR)),
@@ -263,7 +266,8 @@ mod tests {
         ];
         for (bit, tick) in cases {
             let mut d = Detectors::new(&cfg, TS, 0.05);
-            let (at, bits) = first_trip(&mut d, 5_000, tick).expect(&fault::describe(bit));
+            let (at, bits) = first_trip(&mut d, 5_000, tick)
+                .unwrap_or_else(|| panic!("{}", fault::describe(bit)));
             assert_eq!(bits, bit, "{} at {at}", fault::describe(bits));
         }
     }

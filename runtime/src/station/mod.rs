@@ -9,7 +9,7 @@
 //! a non-finite command or a safe request from the controller trip the station: the valve goes
 //! to its safe state and stays there (the trip latches).
 //!
-//! A tick is a handful of phases of [`Station`]: pace, take the launcher's word, sample,
+//! A tick is a handful of phases of the private `Station`: pace, take the launcher's word, sample,
 //! publish, await the command, judge (watchdog and detectors), trip, write, status.
 
 use serde::{Deserialize, Serialize};
