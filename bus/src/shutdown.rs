@@ -1,5 +1,5 @@
 //! SIGINT/SIGTERM through signal-hook: a flag the loops poll at every tick. iceoryx2's own
-//! signal handling is disabled on every node (see [`crate::bus::Bus::open`]).
+//! signal handling is disabled on every node (see [`crate::Bus::open`]).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -116,7 +116,7 @@ const WRITE_BUFFER: usize = 1 << 20;
 /// The open log file's writer.
 type FileWriter = SerializedFileWriter<Gathered>;
 
-/// The log file behind a 1 MiB buffer that only [`Gathered::hand_over`] empties. Parquet
+/// The log file behind a 1 MiB buffer that only `Gathered::hand_over` empties. Parquet
 /// hands its pages to the file 8 KiB at a time and flushes its sink after every column chunk
 /// (60 a row group); each such write call cost the kernel's page cache its per-call work,
 /// which was a quarter of the writer's CPU. So the bytes of a row group reach the kernel
