@@ -67,6 +67,19 @@ fn each_layer_builds_without_the_layers_above_it() {
             &["eha-bus"],
             &["eha-controller", "eha-plant", "rerun", "parquet"],
         ),
+        // A user's controller crate gets the messages, the bus and the controller runtime.
+        (
+            "eha-sdk",
+            &["eha-msg", "eha-bus", "eha-runtime"],
+            &[
+                "eha-plant",
+                "eha-recorder",
+                "eha-log",
+                "rerun",
+                "parquet",
+                "eha-launch",
+            ],
+        ),
     ];
     for (package, needed, banned) in rules {
         let t = tree(package);

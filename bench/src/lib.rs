@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use eha_config::DEFAULT_RIG;
-use eha_controller::Controller;
+use eha_controller::Law;
 use eha_msg::{CommandSample, SensorSample, Stage, TelemetrySample};
 use eha_runtime::clock::{PhaseGuard, now_ns, sleep_until_ns, tight_timer_slack};
 use eha_runtime::stats::{Quantiles, RunHistogram};
@@ -362,7 +362,7 @@ fn uds_round_trip(rig_path: &Path, rate: f64, seconds: f64) -> anyhow::Result<(Q
 /// `eha bench uds-peer OURS THEIRS RIG`: answers each sensor datagram with the rig's law.
 pub fn uds_peer(ours: &Path, theirs: &Path, rig: &Path) -> Result<(), Failure> {
     let rig = load_rig_file(rig, &[])?;
-    let mut law = Controller::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
+    let mut law = Law::new(&rig).map_err(|e| Failure::Usage(e.to_string()))?;
     let mut run = || -> anyhow::Result<()> {
         let sock = UnixDatagram::bind(ours)?;
         sock.connect(theirs)?;

@@ -11,6 +11,8 @@ pub enum LawKind {
     NearIo,
     /// Proportional position control, for friction-identification experiments.
     P,
+    /// A program of the user's, `controller.command`, in the controller's place.
+    External,
 }
 
 /// Closed-loop poles of the error dynamics (Eq 14), 1/s: three real, or one real and a pair.
@@ -137,6 +139,10 @@ impl Default for VelocityConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
     pub law: LawKind,
+    /// `law = "external"`: the program and its arguments; `eha up` adds the rig file and the
+    /// run folder, as for `eha controller`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub command: Vec<String>,
     pub poles: Poles,
     pub sign_mode: SignMode,
     pub accel_source: AccelSource,
@@ -162,6 +168,7 @@ impl Default for ControllerConfig {
     fn default() -> Self {
         Self {
             law: LawKind::NearIo,
+            command: Vec::new(),
             poles: Poles::default(),
             sign_mode: SignMode::Previous,
             accel_source: AccelSource::Accelerometer,
@@ -186,6 +193,22 @@ impl ControllerConfig {
                 allowed: allowed.into(),
             })
         };
+        match (self.law, self.command.first()) {
+            (LawKind::External, None) => {
+                return err(
+                    "command",
+                    f64::NAN,
+                    "a program and its arguments for law = \"external\", e.g. [\"target/release/my-controller\"]",
+                );
+            }
+            (LawKind::External, Some(p)) if p.trim().is_empty() => {
+                return err("command", f64::NAN, "a program name, not an empty string");
+            }
+            (LawKind::NearIo | LawKind::P, Some(_)) => {
+                return err("command", f64::NAN, "given only with law = \"external\"");
+            }
+            _ => {}
+        }
         match self.poles {
             Poles::Real(p) => {
                 for (k, p) in p.iter().enumerate() {

@@ -37,6 +37,15 @@ pub fn rig_id_ok(id: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
+/// `--rig-id ID` checked as a command-line value.
+pub fn rig_id_arg(id: &str) -> Result<String, String> {
+    if rig_id_ok(id) {
+        Ok(id.to_string())
+    } else {
+        Err(format!("must be {RIG_ID_RULE}"))
+    }
+}
+
 impl RigSection {
     pub fn validate(&self) -> Result<(), ParamError> {
         let bad = |key: &str, value: f64, allowed: &str| ParamError {

@@ -1,6 +1,6 @@
 //! The control laws: one sensor sample in, one valve command and its telemetry out.
 //!
-//! [`Controller::step`] is a pure function of the sample, the parameters and the controller's
+//! [`Law::step`] is a pure function of the sample, the parameters and the controller's
 //! own state (estimator, previous current); it allocates nothing and measures no time.
 
 use eha_config::RigFile;
@@ -65,7 +65,7 @@ impl Model {
 }
 
 #[derive(Debug, Clone)]
-enum Law {
+enum Form {
     NearIo {
         gains: Gains,
         sign_mode: SignMode,
@@ -81,8 +81,8 @@ enum Law {
 
 /// A configured controller with its state.
 #[derive(Debug, Clone)]
-pub struct Controller {
-    law: Law,
+pub struct Law {
+    law: Form,
     model: Model,
     reference: Reference,
     velocity: VelocityEstimator,
@@ -94,12 +94,12 @@ pub struct Controller {
     retarget: Option<Retarget>,
 }
 
-impl Controller {
+impl Law {
     pub fn new(rig: &RigFile) -> Result<Self, ParamError> {
         rig.validate()?;
         let c = &rig.controller;
         let law = match c.law {
-            LawKind::NearIo => Law::NearIo {
+            LawKind::NearIo => Form::NearIo {
                 gains: Gains::from_poles(&c.poles),
                 sign_mode: c.sign_mode,
                 accel: c.accel_source,
@@ -110,10 +110,17 @@ impl Controller {
                     c.estimate.gamma,
                 ),
             },
-            LawKind::P => Law::P {
+            LawKind::P => Form::P {
                 gain: c.p_gain,
                 feedforward: c.feedforward,
             },
+            LawKind::External => {
+                return Err(ParamError {
+                    key: "controller.law".into(),
+                    value: f64::NAN,
+                    allowed: "a built-in law (near-io, p) for eha controller; law = \"external\" runs controller.command".into(),
+                });
+            }
         };
         Ok(Self {
             law,
@@ -139,7 +146,7 @@ impl Controller {
     /// A reference change while the previous one still blends in is refused (the blend would
     /// start from a trajectory the actuator is not on).
     pub fn retune(&mut self, rig: &RigFile, tick: u64) -> Result<(), String> {
-        let new = Controller::new(rig).map_err(|e| e.to_string())?;
+        let new = Law::new(rig).map_err(|e| e.to_string())?;
         let t = tick as f64 * self.ts;
         let new_reference = new.reference != self.reference;
         if new_reference && let Some(end) = self.retarget.as_ref().and_then(|r| r.end(t)) {
@@ -179,8 +186,8 @@ impl Controller {
             None => self.resume = None,
         }
         let i = match &self.law {
-            Law::NearIo { .. } => self.near_io(s, &r, tel),
-            Law::P { gain, feedforward } => {
+            Form::NearIo { .. } => self.near_io(s, &r, tel),
+            Form::P { gain, feedforward } => {
                 let (gain, feedforward) = (*gain, *feedforward);
                 self.p_law(s, &r, gain, feedforward, tel)
             }
@@ -216,7 +223,7 @@ impl Controller {
 
     /// Eq 15 with the corrections of docs/physics.md §2-3 (pseudo-code of §3.8).
     fn near_io(&mut self, s: &SensorSample, r: &RefPoint, tel: &mut TelemetrySample) -> f64 {
-        let Law::NearIo {
+        let Form::NearIo {
             gains,
             sign_mode,
             accel,

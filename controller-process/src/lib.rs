@@ -1,21 +1,22 @@
-//! `eha-controller`: control laws, reference trajectories, state estimation and the controller
-//! stage's task, as pure code: no bus, no I/O, no iceoryx2 in the dependency tree.
+//! `eha-controller`: the built-in control laws, reference trajectories, state estimation and
+//! the rig file's controller, as pure code: no bus, no I/O, no iceoryx2 in the dependency tree.
 //!
 //! - [`law`]: the near input-output linearizing law (docs/physics.md, "The control law") and a
 //!   P law;
 //! - [`gains`]: pole placement for the error dynamics;
 //! - [`reference`](mod@reference): x_d(t) with analytic derivatives up to the jerk;
 //! - [`estimator`]: velocity from LVDT and accelerometer;
-//! - [`task`]: the law behind the controller loop's [`eha_msg::Task`] slot, tunable live.
+//! - [`rig_controller`]: the law of the rig file's `[controller]` as an [`eha_msg::Controller`]
+//!   like any other, tunable live.
 
 pub mod estimator;
 pub mod gains;
 pub mod law;
 pub mod reference;
-pub mod task;
+pub mod rig_controller;
 
-pub use law::Controller;
-pub use task::ControlTask;
+pub use law::Law;
+pub use rig_controller::RigController;
 
 use eha_config::RigFile;
 use eha_model::{Plant, PlantState};

@@ -74,25 +74,17 @@ pub struct RigArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Rig id (service names are eha/<ID>/<topic>); overrides rig.id.
-    #[arg(long, value_name = "ID", value_parser = rig_id)]
+    #[arg(long, value_name = "ID", value_parser = eha_config::rig_id_arg)]
     pub rig_id: Option<String>,
 }
 
 /// The rig that every command runs when none is named.
 pub use eha_config::DEFAULT_RIG;
 
-fn rig_id(id: &str) -> Result<String, String> {
-    if eha_config::rig_id_ok(id) {
-        Ok(id.to_string())
-    } else {
-        Err(format!("must be {}", eha_config::RIG_ID_RULE))
-    }
-}
-
 #[derive(Args, Debug, Clone)]
 pub struct LiveArgs {
     /// The running rig's id (rig.id of its rig file).
-    #[arg(long, value_name = "ID", default_value = "default", value_parser = rig_id)]
+    #[arg(long, value_name = "ID", default_value = "default", value_parser = eha_config::rig_id_arg)]
     pub rig_id: String,
 }
 

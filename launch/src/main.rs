@@ -80,6 +80,7 @@ fn main() {
 
 fn check(args: &cli::RigArgs) -> Result<(), Failure> {
     let rig = stages::load_rig(args)?;
+    up::external_controller(&rig)?;
     println!(
         "{}: ok (rig {}, Ts {} s, {} s, station {:?}, law {:?}, reference {})",
         args.rig.display(),

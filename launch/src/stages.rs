@@ -9,10 +9,9 @@ use anyhow::Context;
 use eha_bus::shutdown::Shutdown;
 use eha_bus::{Bus, Role, RoleLock, hold};
 use eha_config::{IoBackend, RigFile};
-use eha_controller::ControlTask;
+use eha_controller::RigController;
 use eha_msg::{Backend, Stage};
 use eha_plant::Emulator;
-use eha_runtime::reactor::{self, ReactorOptions};
 use eha_runtime::stage::{Failure, announce_ready, load_rig_file, positive};
 use eha_runtime::station::{self, StationOptions};
 
@@ -157,19 +156,19 @@ fn run_station(
     stopped_itself(shutdown)
 }
 
-/// `eha controller`: the control law of the rig file on the bus.
+/// `eha controller`: the law of the rig file's `[controller]`, through the SDK's path, as a
+/// user's controller runs.
 pub fn controller(args: &StageArgs) -> Result<(), Failure> {
-    let (rig, shutdown) = start(&args.rig, Stage::Controller)?;
-    let mut task = ControlTask::new(&rig).map_err(usage)?;
-    let _controller = hold_role(&rig, Role::Controller)?;
-    let bus = open_bus(&rig, Stage::Controller)?;
-    let opts = ReactorOptions::new(&rig, args.lockstep);
-    let ready = || announce_ready(Stage::Controller);
-    let report = reactor::run(&bus, &opts, &shutdown, ready, &mut task).map_err(runtime)?;
-    if let Some(dir) = &args.out {
-        write_json(dir, "controller.json", &report)?;
-    }
-    stopped_itself(&shutdown)
+    let args = eha_sdk::Args {
+        rig: args.rig.rig.clone(),
+        set: args.rig.set.clone(),
+        rig_id: args.rig.rig_id.clone(),
+        lockstep: args.lockstep,
+        out: args.out.clone(),
+    };
+    eha_sdk::run(&args, |rig| {
+        RigController::new(rig).map_err(|e| e.to_string())
+    })
 }
 
 /// `eha recorder`: Parquet logs of everything on the bus.

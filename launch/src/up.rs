@@ -69,6 +69,8 @@ struct Launcher {
     viewer: Vec<String>,
     /// Where the io station listens, for the emulated DAQ board.
     io_bind: String,
+    /// `law = "external"`: the controller's program (resolved) and its arguments.
+    external: Option<(PathBuf, Vec<String>)>,
 }
 
 impl Launcher {
@@ -90,16 +92,32 @@ impl Launcher {
         args
     }
 
+    /// The program of `stage`: `eha` and its subcommand, or an external controller's program
+    /// with its own arguments; the rig file and the flags follow either way.
+    fn command(&self, stage: Stage) -> Command {
+        match (&self.external, stage) {
+            (Some((program, args)), Stage::Controller) => {
+                let mut cmd = Command::new(program);
+                cmd.args(args);
+                cmd
+            }
+            _ => {
+                let mut cmd = Command::new(&self.exe);
+                // The emulated DAQ board is the plant emulator in another role.
+                let subcommand = if stage == Stage::Daq {
+                    Stage::Plant
+                } else {
+                    stage
+                };
+                cmd.arg(subcommand.name());
+                cmd
+            }
+        }
+    }
+
     fn spawn(&self, stage: Stage, restarts: u32) -> anyhow::Result<Running> {
-        let mut cmd = Command::new(&self.exe);
-        // The emulated DAQ board is the plant emulator in another role.
-        let subcommand = if stage == Stage::Daq {
-            Stage::Plant
-        } else {
-            stage
-        };
-        cmd.arg(subcommand.name())
-            .arg(&self.rig_path)
+        let mut cmd = self.command(stage);
+        cmd.arg(&self.rig_path)
             .arg("--out")
             .arg(&self.out)
             .args(self.stage_args(stage))
@@ -192,6 +210,48 @@ fn terminate(stage: &mut Running, grace: Duration) -> Option<ExitStatus> {
     );
     let _ = stage.child.kill();
     stage.child.wait().ok()
+}
+
+/// `law = "external"`: the controller's program, found as a shell would (a name with a `/`
+/// from the working directory, a bare name on PATH) and checked to be an executable file,
+/// with its arguments; before anything starts.
+pub fn external_controller(rig: &RigFile) -> Result<Option<(PathBuf, Vec<String>)>, Failure> {
+    if rig.controller.law != eha_config::LawKind::External {
+        return Ok(None);
+    }
+    let Some((program, args)) = rig.controller.command.split_first() else {
+        return Err(Failure::Usage("controller.command: empty".into()));
+    };
+    let path = find_program(program).ok_or_else(|| {
+        Failure::Usage(format!(
+            "controller.command: {program}: not found (a path from the working directory, or a name on PATH)"
+        ))
+    })?;
+    if !is_executable(&path) {
+        return Err(Failure::Usage(format!(
+            "controller.command: {}: not an executable file",
+            path.display()
+        )));
+    }
+    Ok(Some((path, args.to_vec())))
+}
+
+fn find_program(program: &str) -> Option<PathBuf> {
+    if program.contains('/') {
+        let path = PathBuf::from(program);
+        return path
+            .exists()
+            .then(|| std::path::absolute(&path).unwrap_or(path));
+    }
+    let dirs = std::env::var_os("PATH")?;
+    std::env::split_paths(&dirs)
+        .map(|d| d.join(program))
+        .find(|p| is_executable(p))
+}
+
+fn is_executable(path: &Path) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::metadata(path).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
 }
 
 /// The stage that is the rig's station (its end is the run's end).
@@ -299,6 +359,7 @@ fn claim_rig(rig_id: &str) -> Result<RoleLock, Failure> {
 pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let rig = load_rig(&args.rig)?;
     let duration = run_duration(args.duration, &rig)?;
+    let external = external_controller(&rig)?;
     let _id = claim_rig(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;
@@ -317,6 +378,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
         duration,
         viewer,
         io_bind: rig.station.io.bind.clone(),
+        external,
     };
     let wall = Instant::now();
     let (end, failures, restarts) = run(&launcher, &rig, &shutdown);

@@ -1,6 +1,6 @@
 //! `eha-msg`: the fixed-layout samples that stages exchange (ARCHITECTURE.md, "Processes and
 //! data flow"), the stage names, and the two slots a stage plugs into: the station's
-//! [`Backend`] (hardware or its model) and the controller's [`Task`].
+//! [`Backend`] (hardware or its model) and the controller's [`Controller`].
 //!
 //! Every message is declared once through the `message!` macro, which also yields its field
 //! list: the layout fingerprint, the recorder's columns (`topic.field`) and the CSV header all
@@ -13,14 +13,14 @@
 #[macro_use]
 mod layout;
 mod backend;
+mod controller;
 mod samples;
 mod stage;
-mod task;
 #[cfg(test)]
 mod tests;
 
 pub use backend::{Backend, Reading};
+pub use controller::Controller;
 pub use layout::*;
 pub use samples::*;
 pub use stage::Stage;
-pub use task::Task;

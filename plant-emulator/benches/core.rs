@@ -6,7 +6,7 @@
 use std::hint::black_box;
 
 use eha_config::RigFile;
-use eha_controller::Controller;
+use eha_controller::Law;
 use eha_controller::initial_state;
 use eha_model::Plant;
 use eha_msg::{SensorSample, TelemetrySample};
@@ -34,7 +34,7 @@ fn plant_tick(bencher: divan::Bencher) {
 #[divan::bench]
 fn controller_step(bencher: divan::Bencher) {
     let rig = RigFile::default();
-    let mut ctrl = Controller::new(&rig).unwrap();
+    let mut ctrl = Law::new(&rig).unwrap();
     let a = &rig.actuator;
     let mut tel = TelemetrySample::default();
     let mut seq = 0u64;

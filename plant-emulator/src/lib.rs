@@ -4,7 +4,7 @@
 //! emulated DAQ board (`eha-io`) and the in-process rig ([`in_process`]) all step this one.
 
 use eha_config::RigFile;
-use eha_controller::ControlTask;
+use eha_controller::RigController;
 use eha_model::{Measurement, ParamError, Plant, PlantState, TrueState};
 use eha_msg::{Backend, Reading, SensorSample, TruthSample, sensor_flags};
 use eha_runtime::in_process::{InProcess, TickRecord};
@@ -64,12 +64,12 @@ impl Backend for Emulator {
 }
 
 /// The rig of `rig` in one thread: the emulator on the reference and the controller's task.
-pub type InProcessRig = InProcess<Emulator, ControlTask>;
+pub type InProcessRig = InProcess<Emulator, RigController>;
 
 pub fn in_process(rig: &RigFile) -> Result<InProcessRig, ParamError> {
     Ok(InProcess::new(
         Emulator::on_reference(rig)?,
-        ControlTask::new(rig)?,
+        RigController::new(rig)?,
         rig.rig.ts_ns(),
     ))
 }

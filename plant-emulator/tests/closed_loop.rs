@@ -3,7 +3,7 @@
 
 use eha_config::RigFile;
 use eha_config::{EstimateMode, ReferenceConfig, SignMode};
-use eha_controller::{Controller, initial_state};
+use eha_controller::{Law, initial_state};
 use eha_model::{FrictionLaw, HydraulicModel};
 use eha_msg::{SensorSample, TelemetrySample};
 use eha_runtime::in_process::TickRecord;
@@ -66,7 +66,7 @@ fn exact_linearization_error_dynamics() {
     let e0 = 10e-6;
     let init = eha_model::Plant::equilibrium(&rig.actuator, &rig.plant, e0, 0.0, 0.0);
     let mut plant = eha_model::Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, &init).unwrap();
-    let mut ctrl = Controller::new(&rig).unwrap();
+    let mut ctrl = Law::new(&rig).unwrap();
     let p = 300.0;
     let mut worst: f64 = 0.0;
     for seq in 0..(0.04 / rig.rig.ts) as u64 {
@@ -132,7 +132,7 @@ fn sign_modes_agree() {
 fn clamped_square_root_is_finite() {
     let rig = paper();
     let a = &rig.actuator;
-    let mut ctrl = Controller::new(&rig).unwrap();
+    let mut ctrl = Law::new(&rig).unwrap();
     let p_l = 1.1 * (a.p_s - a.p_r);
     for x in [-0.01, 0.0, 0.01] {
         let s = SensorSample {
@@ -167,7 +167,7 @@ fn hold_position() {
     rig.reference = ReferenceConfig::Constant { position: 0.0 };
     let init = eha_model::Plant::equilibrium(&rig.actuator, &rig.plant, 0.001, 0.0, 0.0);
     let mut plant = eha_model::Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, &init).unwrap();
-    let mut ctrl = Controller::new(&rig).unwrap();
+    let mut ctrl = Law::new(&rig).unwrap();
     let mut last = 0.0;
     for seq in 0..rig.rig.ticks(1.0) {
         let truth = plant.truth();
@@ -259,7 +259,7 @@ fn after_a_trip_the_controller_rejoins_the_reference_without_a_slam() {
     let resumed = |flag_safe: bool| {
         let mut plant =
             Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, &initial_state(&rig)).unwrap();
-        let mut law = Controller::new(&rig).unwrap();
+        let mut law = Law::new(&rig).unwrap();
         let (mut peak_i, mut late_e) = (0.0f64, 0.0f64);
         for seq in 0..end {
             let held = (trip..reset).contains(&seq);
@@ -304,7 +304,7 @@ fn retuning_blends_a_new_reference_in_and_keeps_tracking() {
     let end = rig.rig.ticks(3.5);
     let mut plant =
         Plant::new(&rig.actuator, &rig.plant, rig.rig.ts, &initial_state(&rig)).unwrap();
-    let mut law = Controller::new(&rig).unwrap();
+    let mut law = Law::new(&rig).unwrap();
     let tuned = rig
         .retuned(&[
             "reference.amplitude=0.01".into(),

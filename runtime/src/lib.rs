@@ -2,7 +2,7 @@
 //!
 //! - [`station`]: the clock master's loop (pacing, deadline, watchdog, safe state, status),
 //!   around an [`eha_msg::Backend`];
-//! - [`reactor`]: the controller's loop with its wait strategy, around an [`eha_msg::Task`];
+//! - [`reactor`]: the controller's loop with its wait strategy, around an [`eha_msg::Controller`];
 //! - [`in_process`]: a backend and a task stepped in one thread, in the station's order (the
 //!   reference the multi-process rig is checked against);
 //! - [`detect`]: the station's limit and error detectors;

@@ -1,5 +1,5 @@
 //! The reactive loop of a controller: one command for every sensor sample, with the wait
-//! strategy of docs/design.md §4. The task owns its law; this loop owns waiting, timing and publishing.
+//! strategy of docs/design.md §4. The controller owns its law; this loop owns waiting, timing and publishing.
 
 use std::time::Duration;
 
@@ -14,7 +14,7 @@ use eha_bus::{
 };
 use eha_config::{RigFile, WaitStrategy};
 use eha_msg::{
-    CommandSample, SensorSample, Stage, Task, TelemetrySample, TuneReply, TuningSample,
+    CommandSample, Controller, SensorSample, Stage, TelemetrySample, TuneReply, TuningSample,
     command_flags, sensor_flags, tune_ops,
 };
 
@@ -73,10 +73,10 @@ impl ReactorOptions {
     }
 }
 
-/// Answers every sensor sample with `task.step` until shutdown; between two steps, answers
+/// Answers every sensor sample with `controller.step` until shutdown; between two steps, answers
 /// `eha set` / `eha get` (a change takes effect at the next tick, and the new settings are
 /// published on `tuning` with that tick). In lockstep no sample is lost and none is waited
-/// for on the clock. Whatever the task, a command whose tick has a tracking error
+/// for on the clock. Whatever the controller, a command whose tick has a tracking error
 /// |x − x_d| over `opts.tracking_error` carries [`command_flags::TRACKING_ERROR`], on which
 /// the station's detector acts.
 pub fn run(
@@ -84,19 +84,19 @@ pub fn run(
     opts: &ReactorOptions,
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
-    task: &mut impl Task,
+    controller: &mut impl Controller,
 ) -> Result<ReactorReport, BusError> {
     let _shield = eha_bus::shutdown::shield().ok();
-    let mut reactor = Reactor::open(bus, opts, shutdown, task)?;
+    let mut reactor = Reactor::open(bus, opts, shutdown, controller)?;
     on_ready();
     crate::clock::tight_timer_slack();
     while !shutdown.requested() {
         if let Some(s) = reactor.sensor.try_recv() {
-            reactor.answer(&s, task)?;
+            reactor.answer(&s, controller)?;
             continue;
         }
         if reactor.last_seq.is_none() {
-            answer_tuning(&reactor.server, &reactor.tuning, task, 0)?;
+            answer_tuning(&reactor.server, &reactor.tuning, controller, 0)?;
         }
         reactor.idle()?;
     }
@@ -134,7 +134,7 @@ impl<'a> Reactor<'a> {
         bus: &Bus,
         opts: &'a ReactorOptions,
         shutdown: &Shutdown,
-        task: &mut impl Task,
+        controller: &mut impl Controller,
     ) -> Result<Self, BusError> {
         let delivery = &Delivery::for_mode(opts.lockstep, shutdown);
         let sensor = bus.newest_reader().wake().create()?;
@@ -143,7 +143,7 @@ impl<'a> Reactor<'a> {
         let telemetry = bus.block_writer().delivery(delivery).create()?;
         let tuning = bus.publisher().delivery(delivery).create()?;
         let server = bus.tune_server()?;
-        let (_, mut settings) = task.settings();
+        let (_, mut settings) = controller.settings();
         settings.seq = 0;
         tuning.send(&settings)?;
         Ok(Self {
@@ -169,11 +169,17 @@ impl<'a> Reactor<'a> {
     }
 
     /// One step: the command of sample `s`, its telemetry, and between steps a tuning request.
-    fn answer(&mut self, s: &SensorSample, task: &mut impl Task) -> Result<(), BusError> {
+    fn answer(
+        &mut self,
+        s: &SensorSample,
+        controller: &mut impl Controller,
+    ) -> Result<(), BusError> {
         let t0 = now_ns();
-        let mut cmd = task.step(s, &mut self.telem);
+        let mut cmd = controller.step(s, &mut self.telem);
         let dt = now_ns() - t0;
         cmd.flags |= tracking_flag(s, &self.telem, self.opts.tracking_error);
+        // The loop owns the tick and the timing, whatever the controller wrote there.
+        self.telem.seq = s.seq;
         self.telem.compute_ns = dt;
         self.command.send(&cmd)?;
         self.telemetry.push(&self.telem)?;
@@ -197,7 +203,7 @@ impl<'a> Reactor<'a> {
         self.last_arrival = Some(t0);
         // A person's request waits at most a few ms; the loop pays for the poll rarely.
         if s.seq.is_multiple_of(TUNE_POLL_TICKS) {
-            answer_tuning(&self.server, &self.tuning, task, s.seq + 1)?;
+            answer_tuning(&self.server, &self.tuning, controller, s.seq + 1)?;
         }
         Ok(())
     }
@@ -261,7 +267,7 @@ impl<'a> Reactor<'a> {
 }
 
 /// [`command_flags::TRACKING_ERROR`] when the tick's tracking error is over `limit`. Not while
-/// the station is tripped (the controller follows the actuator then), nor for a task that
+/// the station is tripped (the controller follows the actuator then), nor for a controller that
 /// gives no finite reference.
 fn tracking_flag(s: &SensorSample, tel: &TelemetrySample, limit: f64) -> u32 {
     let live = s.flags & sensor_flags::SAFE == 0 && s.flags & sensor_flags::X != 0;
@@ -276,7 +282,7 @@ fn tracking_flag(s: &SensorSample, tel: &TelemetrySample, limit: f64) -> u32 {
 fn answer_tuning(
     server: &TuneServer,
     tuning: &Publisher<TuningSample>,
-    task: &mut impl Task,
+    controller: &mut impl Controller,
     next: u64,
 ) -> Result<(), BusError> {
     let Some(request) = server.receive().map_err(|e| iox_error("tune receive", e))? else {
@@ -291,9 +297,9 @@ fn answer_tuning(
                 .filter(|l| !l.is_empty())
                 .map(String::from)
                 .collect();
-            match task.tune(&changes, next) {
+            match controller.tune(&changes, next) {
                 Ok(()) => {
-                    let (text, mut sample) = task.settings();
+                    let (text, mut sample) = controller.settings();
                     sample.seq = next;
                     tuning.send(&sample)?;
                     tracing::info!(tick = next, "tuned: {}", changes.join(", "));
@@ -305,7 +311,7 @@ fn answer_tuning(
                 }
             }
         }
-        _ => TuneReply::new(true, next, &task.settings().0),
+        _ => TuneReply::new(true, next, &controller.settings().0),
     };
     request
         .send_copy(reply)

@@ -1,33 +1,33 @@
 //! The controller stage's task: the law of the rig file behind the controller loop's
-//! [`Task`] slot, with `eha set`/`eha get` on the rig file's tunable keys.
+//! [`Controller`] slot, with `eha set`/`eha get` on the rig file's tunable keys.
 
 use eha_config::{ConfigError, EstimateMode, Poles, ReferenceConfig, RigFile};
 use eha_model::ParamError;
-use eha_msg::{CommandSample, SensorSample, Task, TelemetrySample, TuningSample};
+use eha_msg::{CommandSample, Controller, SensorSample, TelemetrySample, TuningSample};
 
-use crate::law::Controller;
+use crate::law::Law;
 
 /// The controller stage's task: the law, and the rig file its settings come from (a change by
 /// `eha set` is a new rig file, validated whole, then handed to the law).
-pub struct ControlTask {
-    law: Controller,
+pub struct RigController {
+    law: Law,
     rig: RigFile,
 }
 
-impl ControlTask {
+impl RigController {
     pub fn new(rig: &RigFile) -> Result<Self, ParamError> {
         Ok(Self {
-            law: Controller::new(rig)?,
+            law: Law::new(rig)?,
             rig: rig.clone(),
         })
     }
 
-    pub fn law(&self) -> &Controller {
+    pub fn law(&self) -> &Law {
         &self.law
     }
 }
 
-impl Task for ControlTask {
+impl Controller for RigController {
     fn step(&mut self, s: &SensorSample, tel: &mut TelemetrySample) -> CommandSample {
         self.law.step(s, tel)
     }

@@ -1,0 +1,158 @@
+//! Your own controller through the SDK: the example PID (examples/pid-controller) runs in the
+//! controller's place with `[controller] law = "external"`, supervised like the built-in one.
+
+mod common;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use common::*;
+use eha_config::RigFile;
+use eha_log::{column_f64, column_u32, column_u64, read_log};
+use eha_sdk::{Controller, SensorSample, TelemetrySample};
+
+/// The example's binary, built beside `eha` by `cargo test --workspace` (its package has an
+/// integration test of its own, so cargo builds it).
+fn pid_controller() -> PathBuf {
+    let path = eha().with_file_name("pid-controller");
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with cargo test --workspace",
+        path.display()
+    );
+    path
+}
+
+/// The flags that put the example in the controller's place.
+fn external() -> Vec<String> {
+    vec![
+        "--set".into(),
+        "controller.law=\"external\"".into(),
+        "--set".into(),
+        format!("controller.command=[\"{}\"]", pid_controller().display()),
+        "--set".into(),
+        "viewer.mode=\"off\"".into(),
+    ]
+}
+
+fn args(extra: &[&str]) -> Vec<String> {
+    let mut a = external();
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+/// 2 s in lockstep: a row for every tick, no gap, and every logged command is the example's
+/// law recomputed here from the logged sensor columns, bit for bit.
+#[test]
+fn the_rust_example_is_the_rigs_controller_in_lockstep() {
+    let w = World::new("sdkpid");
+    let a = args(&["--lockstep", "--duration", "2"]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let o = w.up("run", &a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let dir = w.out("run");
+    let s = summary(&dir);
+    assert_eq!(s["ticks"], 10_000, "{s}");
+    assert_eq!(s["recorded_rows"], 10_000, "{s}");
+    assert_eq!(s["seq_gaps"], 0, "{s}");
+    let log = read_log(&dir).unwrap();
+    let f = |c: &str| column_f64(&log, c, "log").unwrap();
+    let (x, i_v) = (f("sensor.x"), f("command.i_v"));
+    let seq = column_u64(&log, "sensor.seq", "log").unwrap();
+    let flags = column_u32(&log, "sensor.flags", "log").unwrap();
+    let rig = RigFile::load(&dir.join("rig.toml"), &[]).unwrap();
+    let mut law = eha_example_pid::Pid::new(&rig);
+    let mut tel = TelemetrySample::default();
+    for k in 0..x.len() {
+        let s = SensorSample {
+            seq: seq[k].unwrap(),
+            x: x[k],
+            flags: flags[k].unwrap(),
+            ..Default::default()
+        };
+        let ours = law.step(&s, &mut tel).i_v;
+        assert_eq!(
+            ours.to_bits(),
+            i_v[k].to_bits(),
+            "tick {k}: {ours} against {}",
+            i_v[k]
+        );
+    }
+    assert!(f("telemetry.e").iter().all(|e| e.abs() < 1e-3));
+}
+
+/// kill -9 of the external controller in real time trips the station with `controller-died`,
+/// as for the built-in one: the SDK holds the rig's controller part.
+#[test]
+fn a_killed_external_controller_trips_the_station() {
+    let _one = exclusive();
+    let w = World::new("sdkkill");
+    let a = args(&["--duration", "4"]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let child = w.spawn_up("run", &a);
+    let dir = w.out("run");
+    let victim = {
+        let t0 = std::time::Instant::now();
+        loop {
+            // The controller's own command line: the program, then the run's rig file (the
+            // launcher's holds the program's path too, inside its --set).
+            let own = format!(
+                "{} {}",
+                pid_controller().display(),
+                dir.join("rig.toml").display()
+            );
+            if let Some(p) = pids_with(&[&own]).first() {
+                break *p;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "no pid-controller process"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    w.wait_running(&w.rig_id());
+    std::thread::sleep(Duration::from_millis(500));
+    kill(victim, libc::SIGKILL);
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let station = report(&dir, "station.json");
+    assert_eq!(station["fault"], "controller-died", "{station}");
+}
+
+/// A command that cannot run is refused before anything starts: exit 2, one line naming it.
+#[test]
+fn a_bad_external_command_is_refused_in_one_line() {
+    let w = World::new("sdkbad");
+    let not_exec = repo().join("Cargo.toml").display().to_string();
+    let cases: [(&str, &str); 4] = [
+        (
+            "controller.command=[\"/nonexistent/controller\"]",
+            "not found",
+        ),
+        (
+            "controller.command=[\"no-such-controller-on-path\"]",
+            "not found",
+        ),
+        (
+            &format!("controller.command=[\"{not_exec}\"]"),
+            "not an executable file",
+        ),
+        ("controller.command=[]", "controller.command"),
+    ];
+    for (k, (set, says)) in cases.iter().enumerate() {
+        let run = format!("bad{k}");
+        let o = w.up(
+            &run,
+            &["--set", "controller.law=\"external\"", "--set", set],
+        );
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{set}: {e}");
+        assert!(e.contains(says), "{set}: {e}");
+        assert_eq!(e.trim().lines().count(), 1, "{set}: {e}");
+        assert!(
+            !w.out(&run).join("rig.toml").exists(),
+            "{set}: a run started"
+        );
+    }
+}
