@@ -156,3 +156,65 @@ fn a_bad_external_command_is_refused_in_one_line() {
         );
     }
 }
+
+/// An observer that dies with `restart = "on-failure"` is started again after its backoff, each
+/// time shown in `eha status` with its restarts; past them the rig runs on without it and
+/// stops in order at its end.
+#[test]
+fn an_observer_that_dies_is_restarted_and_shown_in_status() {
+    let _one = exclusive();
+    let w = World::new("sdkobs");
+    let child = w.spawn_up(
+        "run",
+        &[
+            "--duration",
+            "4",
+            "--set",
+            "viewer.mode=\"off\"",
+            "--set",
+            "stage.monitor.command=[\"sh\", \"-c\", \"sleep 0.5; exit 3\"]",
+            "--set",
+            "stage.monitor.restart=\"on-failure\"",
+            "--set",
+            "stage.monitor.max_restarts=2",
+            "--set",
+            "stage.monitor.backoff=0.1",
+        ],
+    );
+    let mut launched = Launched(child);
+    w.wait_running(&w.rig_id());
+    // Its row, with the restart count in the fourth column, once it has been restarted.
+    let t0 = std::time::Instant::now();
+    let row = loop {
+        let o = w
+            .command()
+            .args(["status", "--rig-id", &w.rig_id()])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        let restarted = text.lines().find(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            f.first() == Some(&"monitor") && f.get(3).is_some_and(|r| *r != "0")
+        });
+        if let Some(r) = restarted {
+            break r.to_string();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no restarted monitor in:\n{text}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(
+        row.contains("running") || row.contains("restarting") || row.contains("failed"),
+        "{row}"
+    );
+    let mut o = String::new();
+    std::io::Read::read_to_string(&mut launched.0.stderr.take().unwrap(), &mut o).unwrap();
+    launched.0.wait().unwrap();
+    let dir = w.out("run");
+    let s = summary(&dir);
+    assert_eq!(s["restarts"]["monitor"], 2, "{s}");
+    assert_eq!(s["ticks"], 20_000, "{s}");
+    assert!(o.contains("stage monitor died"), "{o}");
+}

@@ -76,6 +76,9 @@ pub struct RigFile {
     pub recorder: RecorderConfig,
     pub viewer: ViewerConfig,
     pub process: BTreeMap<String, ProcessConfig>,
+    /// Observers of the user's, by name.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub stage: BTreeMap<String, ObserverConfig>,
     /// Free-form notes (who, what specimen); carried into the run's sidecar.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub notes: BTreeMap<String, String>,
@@ -175,6 +178,9 @@ impl RigFile {
                 });
             };
             p.validate(stage)?;
+        }
+        for (name, o) in &self.stage {
+            o.validate(name)?;
         }
         Ok(())
     }

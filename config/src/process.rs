@@ -106,3 +106,67 @@ impl ProcessConfig {
         Ok(())
     }
 }
+
+/// The rig file's `[stage.<name>]`: an observer of the user's, started after the station and
+/// stopped before the recorder, with a restart policy like a built-in stage's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverConfig {
+    /// The program and its arguments; `eha up` adds the run's rig file and `--out DIR`.
+    pub command: Vec<String>,
+    pub restart: RestartPolicy,
+    /// Restarts allowed with `on-failure`; past them the rig runs on without it.
+    pub max_restarts: u32,
+    /// Delay before the first restart, s; doubled after each one.
+    pub backoff: f64,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        let p = ProcessConfig::default();
+        Self {
+            command: Vec::new(),
+            restart: p.restart,
+            max_restarts: p.max_restarts,
+            backoff: p.backoff,
+        }
+    }
+}
+
+/// The rule for an observer's name, in messages.
+pub const OBSERVER_NAME_RULE: &str = "1-31 characters of [a-z0-9_-]";
+
+impl ObserverConfig {
+    pub fn validate(&self, name: &str) -> Result<(), ParamError> {
+        let err = |key: &str, value: f64, allowed: &str| ParamError {
+            key: format!("stage.{name}{key}"),
+            value,
+            allowed: allowed.into(),
+        };
+        if Stage::from_name(name).is_some() {
+            return Err(err(
+                "",
+                f64::NAN,
+                &format!(
+                    "a name of its own: {name} is a built-in stage ({})",
+                    Stage::names()
+                ),
+            ));
+        }
+        let ok = |c: char| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-';
+        if name.is_empty() || name.len() > 31 || !name.chars().all(ok) {
+            return Err(err("", f64::NAN, OBSERVER_NAME_RULE));
+        }
+        if self.command.first().is_none_or(|p| p.trim().is_empty()) {
+            return Err(err(
+                ".command",
+                f64::NAN,
+                "a program and its arguments, e.g. [\"./my-monitor\"]",
+            ));
+        }
+        if !(self.backoff.is_finite() && self.backoff >= 0.0) {
+            return Err(err(".backoff", self.backoff, ">= 0 s"));
+        }
+        Ok(())
+    }
+}

@@ -82,7 +82,8 @@ pub fn get(args: &LiveArgs) -> Result<(), Failure> {
 /// One look at the rig over `window`: the stages the launcher reports and the station's
 /// status at the start and the end of the window.
 struct Snapshot {
-    stages: BTreeMap<u32, StageSample>,
+    /// By stage code, then name (the observers share a code).
+    stages: BTreeMap<(u32, String), StageSample>,
     first: Option<(Instant, StatusSample)>,
     last: Option<(Instant, StatusSample)>,
     cpu: BTreeMap<u32, (f64, f64)>,
@@ -121,7 +122,7 @@ fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
             if let Some(p) = eha_runtime::child::proc_stat(s.pid) {
                 cpu0.entry(s.pid).or_insert(p.cpu_s);
             }
-            snap.stages.insert(s.stage, s);
+            snap.stages.insert((s.stage, s.name()), s);
         }
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -152,7 +153,7 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
             });
         out += &format!(
             "  {:<11} {:>8}  {:<10} {:>8} {:>6} {:>9}\n",
-            Stage::from_code(s.stage).map_or("?", Stage::name),
+            stage_name(s),
             s.pid,
             stage_states::name(s.state),
             s.restarts,
@@ -308,4 +309,12 @@ pub fn reset(args: &RigArgs) -> Result<(), Failure> {
             rig.rig.id
         )
     }))
+}
+
+/// A stage's name as the launcher reported it (an observer's own), or its kind's.
+fn stage_name(s: &StageSample) -> String {
+    match s.name() {
+        n if !n.is_empty() => n,
+        _ => Stage::from_code(s.stage).map_or("?", Stage::name).into(),
+    }
 }

@@ -81,6 +81,7 @@ fn main() {
 fn check(args: &cli::RigArgs) -> Result<(), Failure> {
     let rig = stages::load_rig(args)?;
     up::external_controller(&rig)?;
+    up::observers(&rig)?;
     println!(
         "{}: ok (rig {}, Ts {} s, {} s, station {:?}, law {:?}, reference {})",
         args.rig.display(),

@@ -28,9 +28,33 @@ use eha_runtime::stage::READY;
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
 const POLL: Duration = Duration::from_millis(5);
 
+/// What the launcher starts: a built-in stage, or an observer of `[stage.<name>]`.
+#[derive(Debug, Clone, PartialEq)]
+struct Part {
+    stage: Stage,
+    /// The built-in stage's name, or the observer's.
+    name: String,
+}
+
+impl Part {
+    fn builtin(stage: Stage) -> Self {
+        Self {
+            stage,
+            name: stage.name().into(),
+        }
+    }
+}
+
+impl std::fmt::Display for Part {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name)
+    }
+}
+
 /// A running stage.
 struct Running {
     stage: Stage,
+    name: String,
     child: Child,
     restarts: u32,
     ready: mpsc::Receiver<()>,
@@ -71,6 +95,8 @@ struct Launcher {
     io_bind: String,
     /// `law = "external"`: the controller's program (resolved) and its arguments.
     external: Option<(PathBuf, Vec<String>)>,
+    /// The observers' programs (resolved) and arguments, by name.
+    observers: std::collections::BTreeMap<String, (PathBuf, Vec<String>)>,
 }
 
 impl Launcher {
@@ -94,9 +120,15 @@ impl Launcher {
 
     /// The program of `stage`: `eha` and its subcommand, or an external controller's program
     /// with its own arguments; the rig file and the flags follow either way.
-    fn command(&self, stage: Stage) -> Command {
-        match (&self.external, stage) {
-            (Some((program, args)), Stage::Controller) => {
+    fn command(&self, part: &Part) -> Command {
+        let stage = part.stage;
+        let own = match stage {
+            Stage::Controller => self.external.as_ref(),
+            Stage::Observer => self.observers.get(&part.name),
+            _ => None,
+        };
+        match own {
+            Some((program, args)) => {
                 let mut cmd = Command::new(program);
                 cmd.args(args);
                 cmd
@@ -115,8 +147,9 @@ impl Launcher {
         }
     }
 
-    fn spawn(&self, stage: Stage, restarts: u32) -> anyhow::Result<Running> {
-        let mut cmd = self.command(stage);
+    fn spawn(&self, part: &Part, restarts: u32) -> anyhow::Result<Running> {
+        let stage = part.stage;
+        let mut cmd = self.command(part);
         cmd.arg(&self.rig_path)
             .arg("--out")
             .arg(&self.out)
@@ -127,7 +160,7 @@ impl Launcher {
         eha_runtime::child::tied_to_this_process(&mut cmd);
         let mut child = cmd
             .spawn()
-            .with_context(|| format!("starting stage {stage}"))?;
+            .with_context(|| format!("starting stage {part}"))?;
         let stdout = child.stdout.take().context("stage stdout")?;
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
@@ -141,6 +174,7 @@ impl Launcher {
         });
         Ok(Running {
             stage,
+            name: part.name.clone(),
             child,
             restarts,
             ready: rx,
@@ -151,11 +185,12 @@ impl Launcher {
 
     /// Starts a stage and waits for its ready line (or its early death); a stop request ends
     /// the wait, and the stage.
-    fn start(&self, name: Stage, restarts: u32, shutdown: &Shutdown) -> anyhow::Result<Running> {
+    /// An observer is not waited for: it reads the rig, nothing waits for it.
+    fn start(&self, name: &Part, restarts: u32, shutdown: &Shutdown) -> anyhow::Result<Running> {
         let mut stage = self.spawn(name, restarts)?;
         let t0 = Instant::now();
         loop {
-            if stage.ready.try_recv().is_ok() {
+            if name.stage == Stage::Observer || stage.ready.try_recv().is_ok() {
                 return Ok(stage);
             }
             if shutdown.requested() {
@@ -206,7 +241,7 @@ fn terminate(stage: &mut Running, grace: Duration) -> Option<ExitStatus> {
     }
     tracing::warn!(
         "stage {} did not stop within {grace:?}; killing it",
-        stage.stage
+        stage.name
     );
     let _ = stage.child.kill();
     stage.child.wait().ok()
@@ -219,21 +254,43 @@ pub fn external_controller(rig: &RigFile) -> Result<Option<(PathBuf, Vec<String>
     if rig.controller.law != eha_config::LawKind::External {
         return Ok(None);
     }
-    let Some((program, args)) = rig.controller.command.split_first() else {
-        return Err(Failure::Usage("controller.command: empty".into()));
+    resolve("controller.command", &rig.controller.command).map(Some)
+}
+
+/// The observers' programs, resolved like the external controller's, by name.
+pub fn observers(
+    rig: &RigFile,
+) -> Result<std::collections::BTreeMap<String, (PathBuf, Vec<String>)>, Failure> {
+    rig.stage
+        .iter()
+        .map(|(name, o)| {
+            Ok((
+                name.clone(),
+                resolve(&format!("stage.{name}.command"), &o.command)?,
+            ))
+        })
+        .collect()
+}
+
+/// `command` (under rig-file key `key`) as a program found as a shell would (a name with a `/`
+/// from the working directory, a bare name on PATH) and checked to be an executable file,
+/// with its arguments.
+fn resolve(key: &str, command: &[String]) -> Result<(PathBuf, Vec<String>), Failure> {
+    let Some((program, args)) = command.split_first() else {
+        return Err(Failure::Usage(format!("{key}: empty")));
     };
     let path = find_program(program).ok_or_else(|| {
         Failure::Usage(format!(
-            "controller.command: {program}: not found (a path from the working directory, or a name on PATH)"
+            "{key}: {program}: not found (a path from the working directory, or a name on PATH)"
         ))
     })?;
     if !is_executable(&path) {
         return Err(Failure::Usage(format!(
-            "controller.command: {}: not an executable file",
+            "{key}: {}: not an executable file",
             path.display()
         )));
     }
-    Ok(Some((path, args.to_vec())))
+    Ok((path, args.to_vec()))
 }
 
 fn find_program(program: &str) -> Option<PathBuf> {
@@ -360,6 +417,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let rig = load_rig(&args.rig)?;
     let duration = run_duration(args.duration, &rig)?;
     let external = external_controller(&rig)?;
+    observers(&rig)?;
     let _id = claim_rig(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;
@@ -379,6 +437,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
         viewer,
         io_bind: rig.station.io.bind.clone(),
         external,
+        observers: observers(&rig)?,
     };
     let wall = Instant::now();
     let (end, failures, restarts) = run(&launcher, &rig, &shutdown);
@@ -422,14 +481,15 @@ fn run(l: &Launcher, rig: &RigFile, shutdown: &Shutdown) -> (End, Vec<String>, R
     stop_all(&mut stages, &mut failures);
     let restarts = stages
         .iter()
-        .map(|s| (s.stage.name().to_string(), s.restarts))
+        .map(|s| (s.name.clone(), s.restarts))
         .collect();
     (end, failures, restarts)
 }
 
 /// The stages in the order they start: the readers first (they lose nothing), then the
 /// controller, then the station, whose first tick waits for the controller.
-fn start_order(rig: &RigFile) -> Vec<Stage> {
+/// The observers follow the station: they watch a rig that runs.
+fn start_order(rig: &RigFile) -> Vec<Part> {
     let mut order: Vec<Stage> = Vec::new();
     if rig.recorder.enabled {
         order.push(Stage::Recorder);
@@ -443,7 +503,15 @@ fn start_order(rig: &RigFile) -> Vec<Stage> {
     if rig.station.kind == StationKind::Io && rig.station.io.emulated_daq {
         order.push(Stage::Daq);
     }
+    let observers = rig.stage.keys().map(|name| Part {
+        stage: Stage::Observer,
+        name: name.clone(),
+    });
     order
+        .into_iter()
+        .map(Part::builtin)
+        .chain(observers)
+        .collect()
 }
 
 fn start_all(
@@ -452,8 +520,8 @@ fn start_all(
     shutdown: &Shutdown,
     stages: &mut Vec<Running>,
 ) -> Result<(), End> {
-    for name in start_order(rig) {
-        match l.start(name, 0, shutdown) {
+    for part in start_order(rig) {
+        match l.start(&part, 0, shutdown) {
             Ok(s) => stages.push(s),
             Err(_) if shutdown.requested() => return Err(End::Signal),
             Err(e) => return Err(End::Failed(format!("{e:#}"))),
@@ -512,8 +580,11 @@ fn restart_when_due(
     if Instant::now() < restart.at {
         return None;
     }
-    let name = stage.stage;
-    match l.start(name, stage.restarts + 1, shutdown) {
+    let name = Part {
+        stage: stage.stage,
+        name: stage.name.clone(),
+    };
+    match l.start(&name, stage.restarts + 1, shutdown) {
         Ok(s) => *stage = s,
         Err(_) if shutdown.requested() => return Some(End::Signal),
         Err(e) => return Some(End::Failed(format!("restart of {name} failed: {e:#}"))),
@@ -536,8 +607,8 @@ fn on_exit(
     failures: &mut Vec<String>,
     tell: &dyn Fn(u32) -> bool,
 ) -> Option<End> {
-    let name = stage.stage;
-    if name == station_stage(rig) {
+    let (kind, name) = (stage.stage, stage.name.clone());
+    if kind == station_stage(rig) {
         return Some(if status.success() {
             End::Completed
         } else {
@@ -547,13 +618,13 @@ fn on_exit(
     // A dead controller's last command must not stay on the valve while the launcher restarts
     // it or stops the rig: the station trips at its next tick (and latches, so a restarted
     // controller takes over only after `eha reset`).
-    let told = name == Stage::Controller && tell(control_ops::CONTROLLER_DIED);
-    let policy = rig.process(name);
+    let told = kind == Stage::Controller && tell(control_ops::CONTROLLER_DIED);
+    let policy = restart_policy(rig, stage);
     let restarts = stage.restarts;
     if policy.restart == RestartPolicy::OnFailure && restarts < policy.max_restarts {
         // Lockstep waits for the new recorder: the ticks the dead one left in its queue are
         // lost, none after them.
-        let resume = name == Stage::Recorder && l.lockstep && tell(control_ops::PAUSE);
+        let resume = kind == Stage::Recorder && l.lockstep && tell(control_ops::PAUSE);
         // Its ports go now, not when its successor's node is created: a lockstep publisher
         // waiting for room in its queue goes on to the pause.
         let _ = eha_bus::clean_dead_nodes();
@@ -571,17 +642,17 @@ fn on_exit(
         });
         return None;
     }
-    if name == Stage::Viewer {
-        // Nothing depends on the viewer: the rig runs on without it.
-        tracing::warn!("stage viewer died ({}); the rig runs on", describe(status));
-        failures.push(format!("stage viewer died ({})", describe(status)));
+    if matches!(kind, Stage::Viewer | Stage::Observer) {
+        // Nothing depends on the viewer or an observer: the rig runs on without it.
+        tracing::warn!("stage {name} died ({}); the rig runs on", describe(status));
+        failures.push(format!("stage {name} died ({})", describe(status)));
         stage.gone = true;
         return None;
     }
     // The station trips on a dead controller when told (or on its watchdog), and on a dead
     // DAQ by its silence; give it that time before stopping it, so the log shows the trip
     // rather than a stop.
-    let ticks = match name {
+    let ticks = match kind {
         Stage::Controller if told => Some(0),
         Stage::Controller => Some(rig.station.watchdog_misses),
         Stage::Daq => Some(rig.station.io.silence_ticks),
@@ -595,6 +666,19 @@ fn on_exit(
         "stage {name} died ({})",
         describe(status)
     )))
+}
+
+/// A stage's restart policy: its `[process.<stage>]`, or an observer's own.
+fn restart_policy(rig: &RigFile, stage: &Running) -> eha_config::ProcessConfig {
+    match rig.stage.get(&stage.name) {
+        Some(o) if stage.stage == Stage::Observer => eha_config::ProcessConfig {
+            restart: o.restart,
+            max_restarts: o.max_restarts,
+            backoff: o.backoff,
+            ..Default::default()
+        },
+        _ => rig.process(stage.stage),
+    }
 }
 
 const STAGE_REPORT_EVERY: Duration = Duration::from_millis(200);
@@ -651,13 +735,17 @@ impl StageReport {
                 Ok(Some(status)) if status.success() => stage_states::EXITED,
                 _ => stage_states::FAILED,
             };
-            let _ = self.publisher.send(&eha_msg::StageSample {
-                seq,
-                stage: s.stage.code(),
-                pid: s.child.id(),
-                state,
-                restarts: s.restarts,
-            });
+            let _ = self.publisher.send(
+                &eha_msg::StageSample {
+                    seq,
+                    stage: s.stage.code(),
+                    pid: s.child.id(),
+                    state,
+                    restarts: s.restarts,
+                    ..Default::default()
+                }
+                .with_name(&s.name),
+            );
         }
     }
 }
@@ -677,6 +765,7 @@ fn stop_all(stages: &mut [Running], failures: &mut Vec<String>) {
         (Stage::Io, Duration::from_secs(5)),
         (Stage::Daq, Duration::from_secs(5)),
         (Stage::Controller, Duration::from_secs(5)),
+        (Stage::Observer, Duration::from_secs(5)),
         (Stage::Viewer, Duration::from_secs(10)),
         (Stage::Recorder, Duration::from_secs(60)),
     ] {

@@ -123,6 +123,17 @@ pub(crate) fn message_fingerprint<M: Message>() -> u64 {
     h.finish()
 }
 
+/// The fingerprint of a payload declared by hand (not by `message!`): its type name, size,
+/// alignment and a description of its fields.
+pub fn fingerprint_of(type_name: &str, size: usize, align: usize, fields: &str) -> u64 {
+    let mut h = Fnv::new();
+    h.write(type_name.as_bytes());
+    h.write(&(size as u64).to_le_bytes());
+    h.write(&(align as u64).to_le_bytes());
+    h.write(fields.as_bytes());
+    h.finish()
+}
+
 /// Rows per [`Block`]: 12.8 ms at 5 kHz.
 pub const BLOCK: usize = 64;
 

@@ -176,18 +176,77 @@ message! {
     }
 }
 
-message! {
-    /// One stage as the launcher supervises it, published for each stage about every 200 ms
-    /// (`eha status`).
-    StageSample, topic "stages", type_name "eha::StageSample/1" {
-        /// The launcher's report number; the stages of one report share it.
-        seq: u64,
-        /// [`Stage::code`](crate::Stage::code).
-        stage: u32,
-        pid: u32,
-        /// [`stage_states`].
-        state: u32,
-        restarts: u32,
+/// Room for a stage's name, bytes.
+pub const STAGE_NAME: usize = 32;
+
+/// One stage as the launcher supervises it, published for each stage about every 200 ms
+/// (`eha status`): a built-in stage, or an observer of the rig file's `[stage.<name>]`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("eha::StageSample/2")
+)]
+pub struct StageSample {
+    /// The launcher's report number; the stages of one report share it.
+    pub seq: u64,
+    /// [`Stage::code`](crate::Stage::code).
+    pub stage: u32,
+    pub pid: u32,
+    /// [`stage_states`].
+    pub state: u32,
+    pub restarts: u32,
+    pub name_len: u32,
+    /// The stage's name (an observer's from the rig file), UTF-8.
+    pub name: [u8; STAGE_NAME],
+}
+
+impl Default for StageSample {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stage: 0,
+            pid: 0,
+            state: 0,
+            restarts: 0,
+            name_len: 0,
+            name: [0; STAGE_NAME],
+        }
+    }
+}
+
+impl StageSample {
+    /// Sets the stage's name, cut at a character boundary if it is longer than the room.
+    pub fn with_name(mut self, name: &str) -> Self {
+        let mut n = name.len().min(STAGE_NAME);
+        while !name.is_char_boundary(n) {
+            n -= 1;
+        }
+        self.name = [0; STAGE_NAME];
+        self.name[..n].copy_from_slice(&name.as_bytes()[..n]);
+        self.name_len = n as u32;
+        self
+    }
+
+    pub fn name(&self) -> String {
+        String::from_utf8_lossy(&self.name[..(self.name_len as usize).min(STAGE_NAME)]).into_owned()
+    }
+}
+
+impl Payload for StageSample {
+    const TOPIC: &'static str = "stages";
+    const TYPE_NAME: &'static str = "eha::StageSample/2";
+    const QUEUE: usize = crate::QUEUE_TICKS;
+
+    fn fingerprint() -> u64 {
+        let fields = "seq:u64 stage:u32 pid:u32 state:u32 restarts:u32 name_len:u32 name:[u8;32]";
+        crate::layout::fingerprint_of(
+            Self::TYPE_NAME,
+            std::mem::size_of::<Self>(),
+            std::mem::align_of::<Self>(),
+            fields,
+        )
     }
 }
 

@@ -13,17 +13,21 @@ pub enum Stage {
     Controller,
     Recorder,
     Viewer,
+    /// A program of the user's that watches the rig (`[stage.<name>]` of the rig file): an
+    /// estimator, a logger, a safety monitor.
+    Observer,
 }
 
 impl Stage {
     /// Every stage, in the order of their codes.
-    pub const ALL: [Stage; 6] = [
+    pub const ALL: [Stage; 7] = [
         Stage::Plant,
         Stage::Io,
         Stage::Daq,
         Stage::Controller,
         Stage::Recorder,
         Stage::Viewer,
+        Stage::Observer,
     ];
 
     pub fn name(self) -> &'static str {
@@ -34,11 +38,15 @@ impl Stage {
             Stage::Controller => "controller",
             Stage::Recorder => "recorder",
             Stage::Viewer => "viewer",
+            Stage::Observer => "observer",
         }
     }
 
+    /// The built-in stage of this name (an observer has a name of its own, from the rig file).
     pub fn from_name(name: &str) -> Option<Stage> {
-        Stage::ALL.into_iter().find(|s| s.name() == name)
+        Stage::ALL
+            .into_iter()
+            .find(|s| *s != Stage::Observer && s.name() == name)
     }
 
     /// The stage's code in [`StageSample::stage`](crate::StageSample::stage).
@@ -55,9 +63,13 @@ impl Stage {
         matches!(self, Stage::Plant | Stage::Io)
     }
 
-    /// `plant, io, daq, …`, for messages that list the allowed names.
+    /// `plant, io, daq, …`: the built-in stages' names, for messages that list them.
     pub fn names() -> String {
-        Stage::ALL.map(Stage::name).join(", ")
+        Stage::ALL[..6]
+            .iter()
+            .map(|s| s.name())
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
@@ -74,10 +86,14 @@ mod tests {
     #[test]
     fn names_and_codes_go_both_ways() {
         for s in Stage::ALL {
-            assert_eq!(Stage::from_name(s.name()), Some(s));
             assert_eq!(Stage::from_code(s.code()), Some(s));
         }
+        for s in &Stage::ALL[..6] {
+            assert_eq!(Stage::from_name(s.name()), Some(*s));
+        }
+        assert_eq!(Stage::from_name("observer"), None);
+        assert!(!Stage::names().contains("observer"));
         assert_eq!(Stage::from_name("bridge"), None);
-        assert_eq!(Stage::from_code(6), None);
+        assert_eq!(Stage::from_code(7), None);
     }
 }

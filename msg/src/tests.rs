@@ -94,7 +94,7 @@ fn fingerprints_are_the_documented_layouts() {
         ("status", 0xe5c5ebf2c2cd175d),
         ("control", 0xc43372399e92f768),
         ("tuning", 0xd9be27d45d9b4e7b),
-        ("stages", 0x1b95bf3b213ad2c3),
+        ("stages", 0x40b4433905166b4b),
     ];
     let text = |v: &[(&str, u64)]| {
         v.iter()
