@@ -47,6 +47,7 @@ use eha_msg::{Block, Message, Payload, TuneReply, TuneRequest};
 mod builders;
 mod lock;
 mod ports;
+pub mod reference;
 pub mod shutdown;
 #[cfg(test)]
 mod tests;
@@ -68,12 +69,12 @@ pub const PREFIX_ENV: &str = "EHA_IOX2_PREFIX";
 /// blocking a publisher.
 pub const MAX_SUBSCRIBERS: usize = 6;
 pub const MAX_PUBLISHERS: usize = 2;
-const MAX_NODES: usize = 16;
+pub const MAX_NODES: usize = 16;
 /// Publishers gone with samples still queued that a subscriber keeps reading from.
 const EXPIRED_PUBLISHERS: usize = 2 * MAX_PUBLISHERS;
-const LAYOUT_KEY: &str = "eha.layout";
+pub const LAYOUT_KEY: &str = "eha.layout";
 /// The key of the one entry of a topic's blackboard ([`Bus::newest_writer`]).
-const NEWEST: u64 = 0;
+pub const NEWEST: u64 = 0;
 /// Attempts, 1 ms apart, to open or create a blackboard that another process is creating or
 /// removing at the same moment.
 const BOARD_TRIES: usize = 1000;

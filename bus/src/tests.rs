@@ -268,11 +268,15 @@ impl Message for OtherSensor {
             name: "seq",
             kind: FieldKind::U64,
             offset: 0,
+            unit: "",
+            doc: "",
         },
         Field {
             name: "x",
             kind: FieldKind::F64,
             offset: 8,
+            unit: "m",
+            doc: "",
         },
     ];
     const BLOCK_TOPIC: &'static str = "sensor/block";

@@ -38,6 +38,9 @@ pub enum Cmd {
         #[command(subcommand)]
         cmd: LogCmd,
     },
+    /// Print the reference of every message (docs/messages.md): services, type names,
+    /// fields with offsets, types and units.
+    Messages,
     /// Benchmarks that print their numbers.
     Bench {
         #[command(subcommand)]

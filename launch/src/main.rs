@@ -63,6 +63,10 @@ fn main() {
             .map(|rows| println!("wrote {rows} rows to {}", csv.display()))
             .map_err(|e| Failure::Usage(e.to_string())),
         Cmd::Bench { cmd } => eha_bench::run(cmd),
+        Cmd::Messages => {
+            print!("{}", eha_bus::reference::markdown());
+            Ok(())
+        }
         Cmd::Viewer(args) => stages::viewer(args),
         Cmd::Plant(args) => stages::plant(args),
         Cmd::Io(args) => stages::io(args),

@@ -28,6 +28,10 @@ pub struct Field {
     pub name: &'static str,
     pub kind: FieldKind,
     pub offset: usize,
+    /// SI unit (`m`, `Pa`, `A`, `ns`), empty for counts, codes and bits.
+    pub unit: &'static str,
+    /// The field's doc comment as declared (`doc = "..."` attributes), for the reference.
+    pub doc: &'static str,
 }
 
 /// A field's value, as read by [`Message::value`]. The field-by-field reads are the tests'
@@ -89,6 +93,8 @@ pub trait Message: Payload + Default {
     const BLOCK_TOPIC: &'static str;
     /// The iceoryx2 type name of this type's [`Block`]s.
     const BLOCK_TYPE_NAME: &'static str;
+    /// The type's doc comment as declared, for the reference.
+    const DOC: &'static str = "";
     /// The tick this sample belongs to.
     fn seq(&self) -> u64;
     /// Calls `f` with every field's value, in the order of [`Message::FIELDS`].
@@ -254,7 +260,7 @@ macro_rules! message {
     (
         $(#[$meta:meta])*
         $name:ident, topic $topic:literal, type_name $tn:literal {
-            $( $(#[$fmeta:meta])* $field:ident : $ty:ident ),* $(,)?
+            $( $(#[$fmeta:meta])* $field:ident : $ty:ident $(in $unit:literal)? ),* $(,)?
         }
     ) => {
         $(#[$meta])*
@@ -277,11 +283,14 @@ macro_rules! message {
         impl Message for $name {
             const BLOCK_TOPIC: &'static str = concat!($topic, "/block");
             const BLOCK_TYPE_NAME: &'static str = concat!("eha::Block<", $tn, ">/1");
+            const DOC: &'static str = concat!("" $(, stringify!($meta))*);
             const FIELDS: &'static [Field] = &[
                 $( Field {
                     name: stringify!($field),
                     kind: kind_of!($ty),
                     offset: std::mem::offset_of!($name, $field),
+                    unit: concat!("" $(, $unit)?),
+                    doc: concat!("" $(, stringify!($fmeta))*),
                 }, )*
             ];
             fn seq(&self) -> u64 {

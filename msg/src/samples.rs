@@ -11,19 +11,19 @@ message! {
         /// Tick number from 0.
         seq: u64,
         /// Sample time since run start, ns.
-        t_ns: u64,
+        t_ns: u64 in "ns",
         /// LVDT position, m.
-        x: f64,
+        x: f64 in "m",
         /// Accelerometer, m/s².
-        a: f64,
+        a: f64 in "m/s²",
         /// Top and bottom chamber pressures, Pa.
-        p_t: f64,
-        p_b: f64,
+        p_t: f64 in "Pa",
+        p_b: f64 in "Pa",
         /// Supply and return pressures, Pa.
-        p_s: f64,
-        p_r: f64,
+        p_s: f64 in "Pa",
+        p_r: f64 in "Pa",
         /// Valve current monitor, A.
-        i_meas: f64,
+        i_meas: f64 in "A",
         /// Channel validity, one bit per channel ([`sensor_flags`]); all set when valid.
         flags: u32,
     }
@@ -50,7 +50,7 @@ message! {
     CommandSample, topic "command", type_name "eha::CommandSample/1" {
         seq: u64,
         /// Valve coil current, A.
-        i_v: f64,
+        i_v: f64 in "A",
         /// [`command_flags`].
         flags: u32,
     }
@@ -70,33 +70,33 @@ message! {
     TelemetrySample, topic "telemetry", type_name "eha::TelemetrySample/1" {
         seq: u64,
         /// Reference and its first three derivatives: m, m/s, m/s², m/s³.
-        x_d: f64,
-        v_d: f64,
-        a_d: f64,
-        j_d: f64,
+        x_d: f64 in "m",
+        v_d: f64 in "m/s",
+        a_d: f64 in "m/s²",
+        j_d: f64 in "m/s³",
         /// Estimated position, velocity and the acceleration the law used.
-        x_hat: f64,
-        v_hat: f64,
-        a_hat: f64,
+        x_hat: f64 in "m",
+        v_hat: f64 in "m/s",
+        a_hat: f64 in "m/s²",
         /// Tracking error e = x − x_d, m.
-        e: f64,
+        e: f64 in "m",
         /// Outer-loop input ν (Eq 13), m/s³.
-        nu: f64,
+        nu: f64 in "m/s³",
         /// Friction estimate F̂_f, N, and its time derivative, N/s.
-        f_hat: f64,
-        f_hat_dot: f64,
+        f_hat: f64 in "N",
+        f_hat_dot: f64 in "N/s",
         /// f_F, N/s, and g_F, N/(s·A), of the law's m x⃛ = f_F + g_F i_v − Ḟ_f − Ḟ_L
         /// (`eha_controller::law`).
-        f_big_f: f64,
-        g_big_f: f64,
+        f_big_f: f64 in "N/s",
+        g_big_f: f64 in "N/(s·A)",
         /// The sgn(i_v) used in g_F: +1 or −1.
         sign_used: f64,
         /// The commanded current, A (before it crosses the bus).
-        i_v: f64,
+        i_v: f64 in "A",
         /// 1 when the current was clipped at i_max.
         saturated: u32,
         /// Wall time of the law's step, ns (0 in process, where time is not measured).
-        compute_ns: u64,
+        compute_ns: u64 in "ns",
     }
 }
 
@@ -104,20 +104,20 @@ message! {
     /// The emulator's truth at tick `seq` (no real rig has it).
     TruthSample, topic "truth", type_name "eha::TruthSample/1" {
         seq: u64,
-        x: f64,
-        v: f64,
-        a: f64,
-        p_t: f64,
-        p_b: f64,
-        p_s: f64,
+        x: f64 in "m",
+        v: f64 in "m/s",
+        a: f64 in "m/s²",
+        p_t: f64 in "Pa",
+        p_b: f64 in "Pa",
+        p_s: f64 in "Pa",
         /// Friction force, N.
-        f_friction: f64,
+        f_friction: f64 in "N",
         /// LuGre bristle deflection, m.
-        z: f64,
+        z: f64 in "m",
         /// Spool position, fraction of rated opening.
         spool: f64,
         /// Current applied over this tick, A.
-        i_applied: f64,
+        i_applied: f64 in "A",
     }
 }
 
@@ -136,9 +136,9 @@ message! {
         consecutive_misses: u32,
         trips: u32,
         /// Loop round trip (sensor publish → command received) over the last window, ns.
-        rtt_p50_ns: u64,
-        rtt_p99_ns: u64,
-        rtt_max_ns: u64,
+        rtt_p50_ns: u64 in "ns",
+        rtt_p99_ns: u64 in "ns",
+        rtt_max_ns: u64 in "ns",
     }
 }
 
@@ -160,19 +160,19 @@ message! {
         seq: u64,
         /// Closed-loop poles, 1/s: three real parts, and the imaginary part of the pair
         /// (poles 2 and 3 are `re ± j·im`; 0 for three real poles).
-        pole_1: f64,
-        pole_2: f64,
-        pole_3: f64,
-        pole_im: f64,
+        pole_1: f64 in "1/s",
+        pole_2: f64 in "1/s",
+        pole_3: f64 in "1/s",
+        pole_im: f64 in "1/s",
         /// Smoothing γ of the friction estimate, s/m.
-        gamma: f64,
+        gamma: f64 in "s/m",
         /// Friction estimate: 0 none, 1 viscous, 2 nonlinear.
         estimate: u32,
         /// P law gain, A/m.
-        p_gain: f64,
+        p_gain: f64 in "A/m",
         /// Sine reference amplitude (m) and frequency (Hz); NaN for other references.
-        amplitude: f64,
-        frequency: f64,
+        amplitude: f64 in "m",
+        frequency: f64 in "Hz",
     }
 }
 
