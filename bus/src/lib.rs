@@ -47,6 +47,7 @@ use eha_msg::{Block, Message, Payload, TuneReply, TuneRequest};
 mod builders;
 mod lock;
 mod ports;
+pub mod python;
 pub mod reference;
 pub mod shutdown;
 #[cfg(test)]
@@ -381,7 +382,8 @@ pub fn service_name(rig_id: &str, topic: &str) -> String {
     format!("eha/{rig_id}/{topic}")
 }
 
-fn layout_value<M: Payload>() -> String {
+/// The value of a service's `eha.layout` attribute for payload `M`.
+pub fn layout_value<M: Payload>() -> String {
     format!(
         "{} size={} align={} fp={:016x}",
         M::TYPE_NAME,

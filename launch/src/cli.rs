@@ -40,7 +40,11 @@ pub enum Cmd {
     },
     /// Print the reference of every message (docs/messages.md): services, type names,
     /// fields with offsets, types and units.
-    Messages,
+    Messages {
+        /// Print the Python module of the messages instead (python/eha_rig/messages.py).
+        #[arg(long)]
+        python: bool,
+    },
     /// Benchmarks that print their numbers.
     Bench {
         #[command(subcommand)]

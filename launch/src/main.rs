@@ -63,8 +63,12 @@ fn main() {
             .map(|rows| println!("wrote {rows} rows to {}", csv.display()))
             .map_err(|e| Failure::Usage(e.to_string())),
         Cmd::Bench { cmd } => eha_bench::run(cmd),
-        Cmd::Messages => {
-            print!("{}", eha_bus::reference::markdown());
+        Cmd::Messages { python } => {
+            if *python {
+                print!("{}", eha_bus::python::module());
+            } else {
+                print!("{}", eha_bus::reference::markdown());
+            }
             Ok(())
         }
         Cmd::Viewer(args) => stages::viewer(args),

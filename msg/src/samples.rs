@@ -179,6 +179,10 @@ message! {
 /// Room for a stage's name, bytes.
 pub const STAGE_NAME: usize = 32;
 
+/// [`StageSample`]'s fields, as its fingerprint describes them.
+pub const STAGE_FIELDS: &str =
+    "seq:u64 stage:u32 pid:u32 state:u32 restarts:u32 name_len:u32 name:[u8;32]";
+
 /// One stage as the launcher supervises it, published for each stage about every 200 ms
 /// (`eha status`): a built-in stage, or an observer of the rig file's `[stage.<name>]`.
 #[repr(C)]
@@ -240,12 +244,11 @@ impl Payload for StageSample {
     const QUEUE: usize = crate::QUEUE_TICKS;
 
     fn fingerprint() -> u64 {
-        let fields = "seq:u64 stage:u32 pid:u32 state:u32 restarts:u32 name_len:u32 name:[u8;32]";
         crate::layout::fingerprint_of(
             Self::TYPE_NAME,
             std::mem::size_of::<Self>(),
             std::mem::align_of::<Self>(),
-            fields,
+            STAGE_FIELDS,
         )
     }
 }
