@@ -824,6 +824,19 @@ fn every_subcommand_refuses_bad_input_in_one_line() {
             vec!["bench", "soak", "--minutes", "-1"],
             "--minutes -1",
         ),
+        (
+            "bench controller",
+            Some(vec!["bench", "controller", "--command", &missing]),
+            vec![
+                "bench",
+                "controller",
+                "--command",
+                "Cargo.toml",
+                "--rounds",
+                "0",
+            ],
+            "--rounds 0",
+        ),
     ];
     for (name, with_missing, out_of_range, names) in &subcommands {
         let mut wrong_flag: Vec<&str> = name.split(' ').collect();

@@ -8,6 +8,8 @@
 //! - `udp`: the hardware path through the emulated DAQ board;
 //! - `soak`: a long real-time run.
 
+mod controller;
+
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -35,6 +37,9 @@ pub enum BenchCmd {
     /// A long real-time run at 5 kHz: seq gaps, deadline misses, the round-trip histogram and
     /// each stage's resident memory from warm-up to the end.
     Soak(SoakArgs),
+    /// The built-in law against a controller of your own (`law = "external"`), interleaved:
+    /// round trip in real time and the lockstep factor of each.
+    Controller(controller::ControllerArgs),
     /// The Unix-socket peer of `bench loop` (started by it).
     #[command(hide = true)]
     UdsPeer {
@@ -109,6 +114,7 @@ pub fn run(cmd: &BenchCmd) -> Result<(), Failure> {
         BenchCmd::Viewer(args) => bench_viewer(args),
         BenchCmd::Udp(args) => bench_udp(args),
         BenchCmd::Soak(args) => bench_soak(args),
+        BenchCmd::Controller(args) => controller::bench_controller(args),
         BenchCmd::UdsPeer { ours, theirs, rig } => uds_peer(ours, theirs, rig),
     }
 }
@@ -204,7 +210,7 @@ struct LockstepRuns {
 }
 
 /// The middle value (the upper one of an even count); the default of none.
-fn median<T: Copy + PartialOrd + Default>(values: &[T]) -> T {
+pub(crate) fn median<T: Copy + PartialOrd + Default>(values: &[T]) -> T {
     let mut v = values.to_vec();
     v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
     v.get(v.len() / 2).copied().unwrap_or_default()
@@ -217,7 +223,7 @@ fn range(values: &[f64]) -> String {
     format!("{lo:.0}-{hi:.0}x")
 }
 
-fn machine() -> String {
+pub(crate) fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|t| {
@@ -238,7 +244,7 @@ fn exe() -> anyhow::Result<PathBuf> {
 /// A bench's scratch folder `eha-bench-PID-KIND` in the temp dir: removed when the bench
 /// returns, however it returns; those that interrupted benches left go when the next bench
 /// starts.
-struct Scratch(PathBuf);
+pub(crate) struct Scratch(PathBuf);
 
 impl Scratch {
     fn new(kind: &str) -> std::io::Result<Self> {
@@ -275,7 +281,7 @@ fn up_command(rig: &Path, dir: &Path, args: &[&str]) -> anyhow::Result<Command> 
 }
 
 /// Runs `eha up` with `args` into a fresh folder and returns its station report.
-fn run_rig(rig: &Path, dir: &Path, args: &[&str]) -> anyhow::Result<serde_json::Value> {
+pub(crate) fn run_rig(rig: &Path, dir: &Path, args: &[&str]) -> anyhow::Result<serde_json::Value> {
     let status = up_command(rig, dir, args)?
         .status()
         .context("running eha up")?;
@@ -286,7 +292,7 @@ fn run_rig(rig: &Path, dir: &Path, args: &[&str]) -> anyhow::Result<serde_json::
     Ok(serde_json::from_str(&std::fs::read_to_string(station)?)?)
 }
 
-fn quantiles_of(v: &serde_json::Value) -> Quantiles {
+pub(crate) fn quantiles_of(v: &serde_json::Value) -> Quantiles {
     serde_json::from_value(v["rtt_ns"].clone()).unwrap_or_default()
 }
 
@@ -401,7 +407,7 @@ fn from_bytes<T: Copy + Default>(b: &[u8]) -> T {
 /// through 1000 ticks (200 ms at 5 kHz); misses and trips are counted and reported.
 const BENCH_WATCHDOG_TICKS: u32 = 1000;
 
-fn bench_watchdog() -> String {
+pub(crate) fn bench_watchdog() -> String {
     format!("station.watchdog_misses={BENCH_WATCHDOG_TICKS}")
 }
 
@@ -930,7 +936,7 @@ pub fn bench_soak(args: &SoakArgs) -> Result<(), Failure> {
 }
 
 /// Writes a benchmark's report as JSON to `--json FILE`, if given.
-fn write_json(path: Option<&Path>, report: &impl Serialize) -> Result<(), Failure> {
+pub(crate) fn write_json(path: Option<&Path>, report: &impl Serialize) -> Result<(), Failure> {
     let Some(path) = path else { return Ok(()) };
     let text = serde_json::to_string_pretty(report).map_err(|e| Failure::Runtime(e.into()))?;
     std::fs::write(path, text).map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))
