@@ -1,0 +1,122 @@
+//! A controller in Python (examples/python/p_controller.py on the `eha_rig` package and
+//! iceoryx2's Python bindings) in the controller's place, supervised like the built-in one.
+//! The Python environment is `target/eha-venv`, made here (pip from PyPI) when it is missing:
+//! the tests fail, not skip, if it cannot be made.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Duration;
+
+use common::*;
+use eha_log::{column_f64, column_u64, read_log};
+
+/// The environment's Python, with `eha_rig` installed from python/ (editable).
+fn venv_python() -> PathBuf {
+    static MADE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = MADE.lock().unwrap_or_else(|e| e.into_inner());
+    let venv = repo().join("target/eha-venv");
+    let python = venv.join("bin/python");
+    let ready = |p: &PathBuf| {
+        Command::new(p)
+            .args(["-c", "import eha_rig, iceoryx2, numpy"])
+            .current_dir(repo())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !ready(&python) {
+        let run = |cmd: &mut Command| {
+            let o = cmd.current_dir(repo()).output().expect("python3 runs");
+            assert!(
+                o.status.success(),
+                "{cmd:?}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+        };
+        run(Command::new("python3").arg("-m").arg("venv").arg(&venv));
+        run(Command::new(&python).args(["-m", "pip", "install", "-q", "-e", "python/"]));
+    }
+    assert!(ready(&python), "{} cannot import eha_rig", python.display());
+    python
+}
+
+fn external(python: &std::path::Path) -> Vec<String> {
+    vec![
+        "--set".into(),
+        "controller.law=\"external\"".into(),
+        "--set".into(),
+        format!(
+            "controller.command=[\"{}\", \"examples/python/p_controller.py\"]",
+            python.display()
+        ),
+        "--set".into(),
+        "viewer.mode=\"off\"".into(),
+    ]
+}
+
+/// 2 s in lockstep: a row for every tick, no gap, and every logged command is the example's
+/// P law recomputed here from the logged position, bit for bit.
+#[test]
+fn the_python_example_is_the_rigs_controller_in_lockstep() {
+    let python = venv_python();
+    let w = World::new("pyctl");
+    let mut a = external(&python);
+    a.extend(["--lockstep".into(), "--duration".into(), "2".into()]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let o = w.up("run", &a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let dir = w.out("run");
+    let s = summary(&dir);
+    assert_eq!(s["ticks"], 10_000, "{s}");
+    assert_eq!(s["recorded_rows"], 10_000, "{s}");
+    assert_eq!(s["seq_gaps"], 0, "{s}");
+    let log = read_log(&dir).unwrap();
+    let x = column_f64(&log, "sensor.x", "log").unwrap();
+    let i_v = column_f64(&log, "command.i_v", "log").unwrap();
+    let seq = column_u64(&log, "sensor.seq", "log").unwrap();
+    for k in 0..x.len() {
+        let t = seq[k].unwrap() as f64;
+        let x_d = 0.02 * (2.0 * std::f64::consts::PI * 2.0 * t * 200e-6).sin();
+        let ours = 2.0 * (x_d - x[k]);
+        assert_eq!(
+            ours.to_bits(),
+            i_v[k].to_bits(),
+            "tick {k}: {ours} against {}",
+            i_v[k]
+        );
+    }
+}
+
+/// kill -9 of the Python controller in real time trips the station with `controller-died`:
+/// `eha_rig.run` holds the rig's controller part as the Rust side does.
+#[test]
+fn a_killed_python_controller_trips_the_station() {
+    let python = venv_python();
+    let _one = exclusive();
+    let w = World::new("pykill");
+    let mut a = external(&python);
+    a.extend(["--duration".into(), "4".into()]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let child = w.spawn_up("run", &a);
+    let dir = w.out("run");
+    let own = format!("p_controller.py {}", dir.join("rig.toml").display());
+    let t0 = std::time::Instant::now();
+    let victim = loop {
+        if let Some(p) = pids_with(&[&own]).first() {
+            break *p;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no Python controller"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    w.wait_running(&w.rig_id());
+    std::thread::sleep(Duration::from_millis(500));
+    kill(victim, libc::SIGKILL);
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let station = report(&dir, "station.json");
+    assert_eq!(station["fault"], "controller-died", "{station}");
+}
