@@ -7,7 +7,6 @@ mod common;
 
 use std::path::PathBuf;
 use std::process::Command;
-use std::time::Duration;
 
 use common::*;
 use eha_log::{column_f64, column_u64, read_log};
@@ -98,25 +97,5 @@ fn a_killed_python_controller_trips_the_station() {
     let mut a = external(&python);
     a.extend(["--duration".into(), "4".into()]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
-    let child = w.spawn_up("run", &a);
-    let dir = w.out("run");
-    let own = format!("p_controller.py {}", dir.join("rig.toml").display());
-    let t0 = std::time::Instant::now();
-    let victim = loop {
-        if let Some(p) = pids_with(&[&own]).first() {
-            break *p;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "no Python controller"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    w.wait_running(&w.rig_id());
-    std::thread::sleep(Duration::from_millis(500));
-    kill(victim, libc::SIGKILL);
-    let o = child.wait_with_output().unwrap();
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    let station = report(&dir, "station.json");
-    assert_eq!(station["fault"], "controller-died", "{station}");
+    w.kill_external_controller(&a, "p_controller.py");
 }

@@ -89,35 +89,7 @@ fn a_killed_external_controller_trips_the_station() {
     let w = World::new("sdkkill");
     let a = args(&["--duration", "4"]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
-    let child = w.spawn_up("run", &a);
-    let dir = w.out("run");
-    let victim = {
-        let t0 = std::time::Instant::now();
-        loop {
-            // The controller's own command line: the program, then the run's rig file (the
-            // launcher's holds the program's path too, inside its --set).
-            let own = format!(
-                "{} {}",
-                pid_controller().display(),
-                dir.join("rig.toml").display()
-            );
-            if let Some(p) = pids_with(&[&own]).first() {
-                break *p;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(20),
-                "no pid-controller process"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    };
-    w.wait_running(&w.rig_id());
-    std::thread::sleep(Duration::from_millis(500));
-    kill(victim, libc::SIGKILL);
-    let o = child.wait_with_output().unwrap();
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    let station = report(&dir, "station.json");
-    assert_eq!(station["fault"], "controller-died", "{station}");
+    w.kill_external_controller(&a, &pid_controller().display().to_string());
 }
 
 /// A command that cannot run is refused before anything starts: exit 2, one line naming it.

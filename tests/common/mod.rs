@@ -123,6 +123,31 @@ impl World {
         child.wait_with_output().expect("eha ends")
     }
 
+    /// `eha up` in real time with a controller of one's own (`law = "external"`, in `args`)
+    /// killed (-9) half a second into the loop: the process whose command line holds
+    /// `program` followed by the run's rig file. Asserts the trip it must cause,
+    /// `controller-died`, and exit code 1.
+    pub fn kill_external_controller(&self, args: &[&str], program: &str) {
+        let child = self.spawn_up("run", args);
+        let dir = self.out("run");
+        let own = format!("{program} {}", dir.join("rig.toml").display());
+        let t0 = Instant::now();
+        let victim = loop {
+            if let Some(p) = pids_with(&[&own]).first() {
+                break *p;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "no process {own}");
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        self.wait_running(&self.rig_id());
+        std::thread::sleep(Duration::from_millis(500));
+        kill(victim, libc::SIGKILL);
+        let o = child.wait_with_output().expect("eha ends");
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        let station = report(&dir, "station.json");
+        assert_eq!(station["fault"], "controller-died", "{station}");
+    }
+
     /// Returns once the station of rig `rig_id` reports that it runs (its loop has started,
     /// however long a loaded machine took to start the stages).
     pub fn wait_running(&self, rig_id: &str) {
