@@ -41,21 +41,14 @@ fn venv_python() -> PathBuf {
 }
 
 fn external(python: &std::path::Path) -> Vec<String> {
-    vec![
-        "--set".into(),
-        "controller.law=\"external\"".into(),
-        "--set".into(),
-        format!(
-            "controller.command=[\"{}\", \"examples/python/p_controller.py\"]",
-            python.display()
-        ),
-        "--set".into(),
-        "viewer.mode=\"off\"".into(),
-    ]
+    World::external(&[
+        &python.display().to_string(),
+        "examples/python/p_controller.py",
+    ])
 }
 
 /// 2 s in lockstep: a row for every tick, no gap, and every logged command is the example's
-/// P law recomputed here from the logged position, bit for bit.
+/// P law recomputed here from the run's rig file and the logged position, bit for bit.
 #[test]
 fn the_python_example_is_the_rigs_controller_in_lockstep() {
     let python = venv_python();
@@ -74,10 +67,20 @@ fn the_python_example_is_the_rigs_controller_in_lockstep() {
     let x = column_f64(&log, "sensor.x", "log").unwrap();
     let i_v = column_f64(&log, "command.i_v", "log").unwrap();
     let seq = column_u64(&log, "sensor.seq", "log").unwrap();
+    let rig = eha_config::RigFile::load(&dir.join("rig.toml"), &[]).unwrap();
+    let eha_config::ReferenceConfig::Sine {
+        amplitude,
+        frequency,
+        ..
+    } = rig.reference
+    else {
+        panic!("the default rig's reference is a sine");
+    };
+    let (ts, gain) = (rig.rig.ts, rig.controller.p_gain);
     for k in 0..x.len() {
         let t = seq[k].unwrap() as f64;
-        let x_d = 0.02 * (2.0 * std::f64::consts::PI * 2.0 * t * 200e-6).sin();
-        let ours = 2.0 * (x_d - x[k]);
+        let x_d = amplitude * (2.0 * std::f64::consts::PI * frequency * t * ts).sin();
+        let ours = gain * (x_d - x[k]);
         assert_eq!(
             ours.to_bits(),
             i_v[k].to_bits(),
@@ -98,4 +101,31 @@ fn a_killed_python_controller_trips_the_station() {
     a.extend(["--duration".into(), "4".into()]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
     w.kill_external_controller(&a, "p_controller.py");
+}
+
+/// The example refuses what it cannot follow, and a rig file it cannot read, with one line
+/// and exit code 2 before it touches the bus.
+#[test]
+fn the_python_example_refuses_bad_input_in_one_line() {
+    let python = venv_python();
+    let w = World::new("pybad");
+    let strokes = w.dir.join("strokes.toml");
+    std::fs::write(
+        &strokes,
+        "[rig]\nts = 0.0002\n[controller]\np_gain = 2.0\n[reference]\nkind = \"strokes\"\n",
+    )
+    .unwrap();
+    let missing = w.dir.join("missing.toml");
+    for (rig, says) in [(&strokes, "plain sine"), (&missing, "No such file")] {
+        let o = std::process::Command::new(&python)
+            .arg("examples/python/p_controller.py")
+            .arg(rig)
+            .current_dir(repo())
+            .output()
+            .unwrap();
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{e}");
+        assert!(e.contains(says), "{e}");
+        assert_eq!(e.trim().lines().count(), 1, "{e}");
+    }
 }

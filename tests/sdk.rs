@@ -25,14 +25,7 @@ fn pid_controller() -> PathBuf {
 
 /// The flags that put the example in the controller's place.
 fn external() -> Vec<String> {
-    vec![
-        "--set".into(),
-        "controller.law=\"external\"".into(),
-        "--set".into(),
-        format!("controller.command=[\"{}\"]", pid_controller().display()),
-        "--set".into(),
-        "viewer.mode=\"off\"".into(),
-    ]
+    World::external(&[&pid_controller().display().to_string()])
 }
 
 fn args(extra: &[&str]) -> Vec<String> {

@@ -36,13 +36,30 @@ TUNE_TEXT = {tune}
 STAGE_NAME = {stage}
 
 
+# Bits of SensorSample.flags.
+SENSOR_ALL = {all}
+SENSOR_SAFE = {safe}
+
+
 def service_name(rig_id, topic):
     """The iceoryx2 service of a rig's topic: eha/<rig-id>/<topic>."""
     return f"eha/{{rig_id}}/{{topic}}"
+
+
+class Payload(ctypes.Structure):
+    """A payload of the rig: iceoryx2 takes its type name from `type_name()`."""
+
+    TYPE_NAME = ""
+
+    @classmethod
+    def type_name(cls):
+        return cls.TYPE_NAME
 "#,
         block = eha_msg::BLOCK,
         tune = eha_msg::TUNE_TEXT,
         stage = eha_msg::STAGE_NAME,
+        all = eha_msg::sensor_flags::ALL,
+        safe = eha_msg::sensor_flags::SAFE,
     );
     message::<SensorSample>(&mut out);
     message::<CommandSample>(&mut out);
@@ -110,7 +127,7 @@ fn message<M: Message>(out: &mut String) {
         r#"
 
 
-class {name}(ctypes.Structure):
+class {name}(Payload):
     """{doc}"""
 
     _fields_ = [
@@ -126,12 +143,8 @@ class {name}(ctypes.Structure):
     OFFSETS = {{{offsets}}}
     UNITS = {{{units}}}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class {block}(ctypes.Structure):
+class {block}(Payload):
     """Up to BLOCK consecutive {name}s, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", {name} * BLOCK)]
@@ -142,10 +155,6 @@ class {block}(ctypes.Structure):
     FINGERPRINT = 0x{bfp:016x}
     LAYOUT = "{blayout}"
     ROW = {name}
-
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 "#,
         doc = crate::reference::doc_text(M::DOC).replace('"', "'"),
         fields = fields.join(",\n        "),
@@ -174,7 +183,7 @@ fn by_hand(out: &mut String) {
         r#"
 
 
-class StageSample(ctypes.Structure):
+class StageSample(Payload):
     """One stage as the launcher supervises it (eha status)."""
 
     _fields_ = [
@@ -194,12 +203,8 @@ class StageSample(ctypes.Structure):
     FIELDS_TEXT = "{stt}"
     LAYOUT = "{stl}"
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class TuneRequest(ctypes.Structure):
+class TuneRequest(Payload):
     """eha set / eha get to the controller, on the request-response service `tune`."""
 
     _fields_ = [("op", ctypes.c_uint32), ("len", ctypes.c_uint32),
@@ -207,22 +212,14 @@ class TuneRequest(ctypes.Structure):
     TYPE_NAME = "eha::TuneRequest/1"
     SIZE = {rqs}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class TuneReply(ctypes.Structure):
+class TuneReply(Payload):
     """The controller's answer to a TuneRequest."""
 
     _fields_ = [("ok", ctypes.c_uint32), ("len", ctypes.c_uint32), ("tick", ctypes.c_uint64),
                 ("text", ctypes.c_uint8 * TUNE_TEXT)]
     TYPE_NAME = "eha::TuneReply/1"
     SIZE = {rps}
-
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 "#,
         stn = StageSample::TYPE_NAME,
         sts = std::mem::size_of::<StageSample>(),

@@ -21,10 +21,6 @@ impl RigController {
             rig: rig.clone(),
         })
     }
-
-    pub fn law(&self) -> &Law {
-        &self.law
-    }
 }
 
 impl Controller for RigController {

@@ -1,23 +1,28 @@
 """A P position controller in Python, as the rig's controller (`launch/python-controller.toml`).
 
-The reference is the default rig's sine, 20 mm at 2 Hz; the gain is in A/m.
+Everything it needs comes from the rig file `eha up` hands it: the tick (`rig.ts`), the gain
+(`controller.p_gain`, A/m) and the reference, which must be a plain sine.
 """
 
 import math
 
 import eha_rig
 
-TS = 200e-6
-
 
 class P(eha_rig.Controller):
-    def __init__(self, gain=2.0, amplitude=0.02, frequency=2.0):
-        self.gain, self.amplitude, self.frequency = gain, amplitude, frequency
+    def __init__(self, rig):
+        r = rig["reference"]
+        if r["kind"] != "sine" or r.get("offset", 0) or r.get("phase", 0) or r.get("ramp", 0):
+            raise ValueError("p_controller.py follows a plain sine: reference.kind = \"sine\", "
+                             "no offset, phase or ramp")
+        self.ts = rig["rig"]["ts"]
+        self.gain = rig["controller"]["p_gain"]
+        self.amplitude, self.frequency = r["amplitude"], r["frequency"]
 
     def step(self, s):
-        x_d = self.amplitude * math.sin(2 * math.pi * self.frequency * s.seq * TS)
+        x_d = self.amplitude * math.sin(2 * math.pi * self.frequency * s.seq * self.ts)
         return self.gain * (x_d - s.x)
 
 
 if __name__ == "__main__":
-    eha_rig.main(P())
+    eha_rig.main(P)

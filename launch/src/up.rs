@@ -417,7 +417,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let rig = load_rig(&args.rig)?;
     let duration = run_duration(args.duration, &rig)?;
     let external = external_controller(&rig)?;
-    observers(&rig)?;
+    let observers = observers(&rig)?;
     let _id = claim_rig(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;
@@ -437,7 +437,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
         viewer,
         io_bind: rig.station.io.bind.clone(),
         external,
-        observers: observers(&rig)?,
+        observers,
     };
     let wall = Instant::now();
     let (end, failures, restarts) = run(&launcher, &rig, &shutdown);

@@ -28,10 +28,6 @@ impl Emulator {
     pub fn on_reference(rig: &RigFile) -> Result<Self, ParamError> {
         Self::new(rig, &eha_controller::initial_state(rig))
     }
-
-    pub fn plant(&self) -> &Plant {
-        &self.plant
-    }
 }
 
 impl Backend for Emulator {

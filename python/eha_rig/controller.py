@@ -48,7 +48,7 @@ class Controller:
     `eha reset`.
     """
 
-    SAFE = 1 << 7
+    SAFE = messages.SENSOR_SAFE
 
     def step(self, sensor):
         raise NotImplementedError("a Controller implements step(sensor) -> current in A")
@@ -70,10 +70,8 @@ def _verifier(cls):
 def _hold_controller_part(config, rig_id):
     """The rig's controller lock, as `eha_bus::hold` takes it: an exclusive flock on
     `<root><prefix>eha-<rig-id>.controller.lock` with this process's pid in it."""
-    root = str(config.global_cfg.root_path)
-    root = root.split('data: "', 1)[1].split('"', 1)[0] if 'data: "' in root else root
-    prefix = str(config.global_cfg.prefix)
-    prefix = prefix.split('data: "', 1)[1].split('"', 1)[0] if 'data: "' in prefix else prefix
+    root = config.global_cfg.root_path.to_string()
+    prefix = config.global_cfg.prefix.to_string()
     os.makedirs(root, mode=0o750, exist_ok=True)
     path = os.path.join(root, f"{prefix}eha-{rig_id}.controller.lock")
     f = open(path, "a+")
@@ -164,15 +162,26 @@ def run(controller, rig_id="default", announce=True):
     return answered
 
 
-def main(controller):
-    """The main of a controller script started by `eha up` (`law = "external"`): the rig id
-    from the rig file it is given, then `run`."""
-    rig_id = "default"
+def main(make):
+    """The main of a controller script started by `eha up` (`law = "external"`), which hands
+    it the run's rig file (with every key resolved) and `--out DIR` [`--lockstep`]:
+    `make(rig)` builds the controller from the rig file as a dict, then `run` runs it on that
+    rig's id (`--rig-id ID` overrides it). A rig file that cannot be read, or a `make` that
+    raises ValueError, ends the process with one line and exit code 2."""
+    import tomllib
+
     args = sys.argv[1:]
+    path = args[0] if args and not args[0].startswith("--") else None
+    if path is None:
+        sys.exit("usage: CONTROLLER RIG.toml [--rig-id ID] [--out DIR] [--lockstep]")
+    try:
+        with open(path, "rb") as f:
+            rig = tomllib.load(f)
+        controller = make(rig)
+    except (OSError, tomllib.TOMLDecodeError, ValueError, KeyError) as e:
+        print(f"{path}: {e}", file=sys.stderr)
+        sys.exit(2)
+    rig_id = rig.get("rig", {}).get("id", "default")
     if "--rig-id" in args:
         rig_id = args[args.index("--rig-id") + 1]
-    elif args and os.path.exists(args[0]):
-        import tomllib
-        with open(args[0], "rb") as f:
-            rig_id = tomllib.load(f).get("rig", {}).get("id", "default")
     run(controller, rig_id=rig_id)

@@ -16,13 +16,28 @@ TUNE_TEXT = 1024
 STAGE_NAME = 32
 
 
+# Bits of SensorSample.flags.
+SENSOR_ALL = 127
+SENSOR_SAFE = 128
+
+
 def service_name(rig_id, topic):
     """The iceoryx2 service of a rig's topic: eha/<rig-id>/<topic>."""
     return f"eha/{rig_id}/{topic}"
 
 
+class Payload(ctypes.Structure):
+    """A payload of the rig: iceoryx2 takes its type name from `type_name()`."""
 
-class SensorSample(ctypes.Structure):
+    TYPE_NAME = ""
+
+    @classmethod
+    def type_name(cls):
+        return cls.TYPE_NAME
+
+
+
+class SensorSample(Payload):
     """What the station sampled at tick `seq`. SI units."""
 
     _fields_ = [
@@ -47,12 +62,8 @@ class SensorSample(ctypes.Structure):
     OFFSETS = {"seq": 0, "t_ns": 8, "x": 16, "a": 24, "p_t": 32, "p_b": 40, "p_s": 48, "p_r": 56, "i_meas": 64, "flags": 72}
     UNITS = {"t_ns": "ns", "x": "m", "a": "m/s²", "p_t": "Pa", "p_b": "Pa", "p_s": "Pa", "p_r": "Pa", "i_meas": "A"}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class SensorBlock(ctypes.Structure):
+class SensorBlock(Payload):
     """Up to BLOCK consecutive SensorSamples, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", SensorSample * BLOCK)]
@@ -64,13 +75,9 @@ class SensorBlock(ctypes.Structure):
     LAYOUT = "eha::Block<eha::SensorSample/1>/1 size=5128 align=8 fp=87c35b2c5322ec42"
     ROW = SensorSample
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
-
-class CommandSample(ctypes.Structure):
+class CommandSample(Payload):
     """The valve command that answers sensor tick `seq`."""
 
     _fields_ = [
@@ -88,12 +95,8 @@ class CommandSample(ctypes.Structure):
     OFFSETS = {"seq": 0, "i_v": 8, "flags": 16}
     UNITS = {"i_v": "A"}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class CommandBlock(ctypes.Structure):
+class CommandBlock(Payload):
     """Up to BLOCK consecutive CommandSamples, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", CommandSample * BLOCK)]
@@ -105,13 +108,9 @@ class CommandBlock(ctypes.Structure):
     LAYOUT = "eha::Block<eha::CommandSample/1>/1 size=1544 align=8 fp=ce09f9810db3573e"
     ROW = CommandSample
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
-
-class TelemetrySample(ctypes.Structure):
+class TelemetrySample(Payload):
     """The controller's inside view of tick `seq`."""
 
     _fields_ = [
@@ -144,12 +143,8 @@ class TelemetrySample(ctypes.Structure):
     OFFSETS = {"seq": 0, "x_d": 8, "v_d": 16, "a_d": 24, "j_d": 32, "x_hat": 40, "v_hat": 48, "a_hat": 56, "e": 64, "nu": 72, "f_hat": 80, "f_hat_dot": 88, "f_big_f": 96, "g_big_f": 104, "sign_used": 112, "i_v": 120, "saturated": 128, "compute_ns": 136}
     UNITS = {"x_d": "m", "v_d": "m/s", "a_d": "m/s²", "j_d": "m/s³", "x_hat": "m", "v_hat": "m/s", "a_hat": "m/s²", "e": "m", "nu": "m/s³", "f_hat": "N", "f_hat_dot": "N/s", "f_big_f": "N/s", "g_big_f": "N/(s·A)", "i_v": "A", "compute_ns": "ns"}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class TelemetryBlock(ctypes.Structure):
+class TelemetryBlock(Payload):
     """Up to BLOCK consecutive TelemetrySamples, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", TelemetrySample * BLOCK)]
@@ -161,13 +156,9 @@ class TelemetryBlock(ctypes.Structure):
     LAYOUT = "eha::Block<eha::TelemetrySample/1>/1 size=9224 align=8 fp=0e774bb64d4f7ac5"
     ROW = TelemetrySample
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
-
-class TruthSample(ctypes.Structure):
+class TruthSample(Payload):
     """The emulator's truth at tick `seq` (no real rig has it)."""
 
     _fields_ = [
@@ -193,12 +184,8 @@ class TruthSample(ctypes.Structure):
     OFFSETS = {"seq": 0, "x": 8, "v": 16, "a": 24, "p_t": 32, "p_b": 40, "p_s": 48, "f_friction": 56, "z": 64, "spool": 72, "i_applied": 80}
     UNITS = {"x": "m", "v": "m/s", "a": "m/s²", "p_t": "Pa", "p_b": "Pa", "p_s": "Pa", "f_friction": "N", "z": "m", "i_applied": "A"}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class TruthBlock(ctypes.Structure):
+class TruthBlock(Payload):
     """Up to BLOCK consecutive TruthSamples, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", TruthSample * BLOCK)]
@@ -210,13 +197,9 @@ class TruthBlock(ctypes.Structure):
     LAYOUT = "eha::Block<eha::TruthSample/1>/1 size=5640 align=8 fp=3fbae167e760bee8"
     ROW = TruthSample
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
-
-class StatusSample(ctypes.Structure):
+class StatusSample(Payload):
     """Station health, published about every 10 ms."""
 
     _fields_ = [
@@ -241,12 +224,8 @@ class StatusSample(ctypes.Structure):
     OFFSETS = {"seq": 0, "state": 8, "fault": 12, "warnings": 16, "deadline_misses": 24, "consecutive_misses": 32, "trips": 36, "rtt_p50_ns": 40, "rtt_p99_ns": 48, "rtt_max_ns": 56}
     UNITS = {"rtt_p50_ns": "ns", "rtt_p99_ns": "ns", "rtt_max_ns": "ns"}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class StatusBlock(ctypes.Structure):
+class StatusBlock(Payload):
     """Up to BLOCK consecutive StatusSamples, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", StatusSample * BLOCK)]
@@ -258,13 +237,9 @@ class StatusBlock(ctypes.Structure):
     LAYOUT = "eha::Block<eha::StatusSample/2>/1 size=4104 align=8 fp=54527c29f6b7bc1f"
     ROW = StatusSample
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
-
-class ControlSample(ctypes.Structure):
+class ControlSample(Payload):
     """A request to the station (`eha reset`)."""
 
     _fields_ = [
@@ -281,12 +256,8 @@ class ControlSample(ctypes.Structure):
     OFFSETS = {"seq": 0, "op": 8}
     UNITS = {}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class ControlBlock(ctypes.Structure):
+class ControlBlock(Payload):
     """Up to BLOCK consecutive ControlSamples, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", ControlSample * BLOCK)]
@@ -298,13 +269,9 @@ class ControlBlock(ctypes.Structure):
     LAYOUT = "eha::Block<eha::ControlSample/1>/1 size=1032 align=8 fp=0cc336d6ad75fda0"
     ROW = ControlSample
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
-
-class TuningSample(ctypes.Structure):
+class TuningSample(Payload):
     """The controller's tunable settings, published at tick 0 and at the tick where a change made by `eha set` took effect, so the log has a `tuning.*` column for each."""
 
     _fields_ = [
@@ -329,12 +296,8 @@ class TuningSample(ctypes.Structure):
     OFFSETS = {"seq": 0, "pole_1": 8, "pole_2": 16, "pole_3": 24, "pole_im": 32, "gamma": 40, "estimate": 48, "p_gain": 56, "amplitude": 64, "frequency": 72}
     UNITS = {"pole_1": "1/s", "pole_2": "1/s", "pole_3": "1/s", "pole_im": "1/s", "gamma": "s/m", "p_gain": "A/m", "amplitude": "m", "frequency": "Hz"}
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class TuningBlock(ctypes.Structure):
+class TuningBlock(Payload):
     """Up to BLOCK consecutive TuningSamples, the first `len` in use."""
 
     _fields_ = [("len", ctypes.c_uint64), ("rows", TuningSample * BLOCK)]
@@ -346,13 +309,9 @@ class TuningBlock(ctypes.Structure):
     LAYOUT = "eha::Block<eha::TuningSample/1>/1 size=5128 align=8 fp=079591e52a155b68"
     ROW = TuningSample
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
-
-class StageSample(ctypes.Structure):
+class StageSample(Payload):
     """One stage as the launcher supervises it (eha status)."""
 
     _fields_ = [
@@ -372,12 +331,8 @@ class StageSample(ctypes.Structure):
     FIELDS_TEXT = "seq:u64 stage:u32 pid:u32 state:u32 restarts:u32 name_len:u32 name:[u8;32]"
     LAYOUT = "eha::StageSample/2 size=64 align=8 fp=40b4433905166b4b"
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class TuneRequest(ctypes.Structure):
+class TuneRequest(Payload):
     """eha set / eha get to the controller, on the request-response service `tune`."""
 
     _fields_ = [("op", ctypes.c_uint32), ("len", ctypes.c_uint32),
@@ -385,22 +340,14 @@ class TuneRequest(ctypes.Structure):
     TYPE_NAME = "eha::TuneRequest/1"
     SIZE = 1032
 
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
-
-class TuneReply(ctypes.Structure):
+class TuneReply(Payload):
     """The controller's answer to a TuneRequest."""
 
     _fields_ = [("ok", ctypes.c_uint32), ("len", ctypes.c_uint32), ("tick", ctypes.c_uint64),
                 ("text", ctypes.c_uint8 * TUNE_TEXT)]
     TYPE_NAME = "eha::TuneReply/1"
     SIZE = 1040
-
-    @classmethod
-    def type_name(cls):
-        return cls.TYPE_NAME
 
 
 MESSAGES = [SensorSample, CommandSample, TelemetrySample, TruthSample, StatusSample,

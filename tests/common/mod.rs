@@ -123,6 +123,21 @@ impl World {
         child.wait_with_output().expect("eha ends")
     }
 
+    /// `--set` flags that put `command` (a program and its arguments) in the controller's
+    /// place, with the viewer off.
+    pub fn external(command: &[&str]) -> Vec<String> {
+        let quoted: Vec<String> = command.iter().map(|c| format!("\"{c}\"")).collect();
+        [
+            "--set".to_string(),
+            "controller.law=\"external\"".into(),
+            "--set".into(),
+            format!("controller.command=[{}]", quoted.join(", ")),
+            "--set".into(),
+            "viewer.mode=\"off\"".into(),
+        ]
+        .into()
+    }
+
     /// `eha up` in real time with a controller of one's own (`law = "external"`, in `args`)
     /// killed (-9) half a second into the loop: the process whose command line holds
     /// `program` followed by the run's rig file. Asserts the trip it must cause,
