@@ -35,7 +35,8 @@ fn args(extra: &[&str]) -> Vec<String> {
 }
 
 /// 2 s in lockstep: a row for every tick, no gap, and every logged command is the example's
-/// law recomputed here from the logged sensor columns, bit for bit.
+/// law recomputed here from the logged sensor columns, bit for bit; so are its own channels,
+/// the `telemetry.pid_*` columns.
 #[test]
 fn the_rust_example_is_the_rigs_controller_in_lockstep() {
     let w = World::new("sdkpid");
@@ -56,6 +57,15 @@ fn the_rust_example_is_the_rigs_controller_in_lockstep() {
     let rig = RigFile::load(&dir.join("rig.toml"), &[]).unwrap();
     let mut law = eha_example_pid::Pid::new(&rig);
     let mut tel = TelemetrySample::default();
+    let channels: Vec<Vec<f64>> = eha_example_pid::CHANNELS
+        .iter()
+        .map(|(name, _)| f(&format!("telemetry.{name}")))
+        .collect();
+    let recorder: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("recorder.json")).unwrap()).unwrap();
+    let names: Vec<&str> = eha_example_pid::CHANNELS.iter().map(|c| c.0).collect();
+    assert_eq!(recorder["channels"], serde_json::json!(names), "{recorder}");
+    let mut values = [0.0; 4];
     for k in 0..x.len() {
         let s = SensorSample {
             seq: seq[k].unwrap(),
@@ -70,6 +80,10 @@ fn the_rust_example_is_the_rigs_controller_in_lockstep() {
             "tick {k}: {ours} against {}",
             i_v[k]
         );
+        law.channel_values(&mut values);
+        for (c, v) in channels.iter().zip(values) {
+            assert_eq!(c[k].to_bits(), v.to_bits(), "tick {k}: channels {values:?}");
+        }
     }
     assert!(f("telemetry.e").iter().all(|e| e.abs() < 1e-3));
 }

@@ -94,3 +94,31 @@ fn a_saved_run_has_the_series_decimated_with_its_peaks() {
     let report: serde_json::Value = report(&dir, "viewer.json");
     assert_eq!(report["dropped"], 0);
 }
+
+/// A controller's own channels are series `telemetry/<name>` beside the built-in ones, bin
+/// minima and maxima like the error's, whose peak is the log's.
+#[test]
+fn a_controllers_own_channels_are_series() {
+    let _one = exclusive();
+    let w = World::new("viewerch");
+    let pid = eha().with_file_name("pid-controller").display().to_string();
+    let mut a = World::external(&[&pid]);
+    a.extend(["--lockstep", "--duration", "2", "--set", "viewer.mode=save"].map(String::from));
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let o = w.up("run", &a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let dir = w.out("run");
+    let (series, _) = scalars(&dir.join("run.rrd"));
+    let log = eha_log::read_log(&dir).unwrap();
+    for (name, _) in eha_example_pid::CHANNELS {
+        let points = &series[&format!("telemetry/{name}")];
+        assert!(
+            (1000..=2000).contains(&points.len()),
+            "{name}: {}",
+            points.len()
+        );
+        let logged = eha_log::column_f64(&log, &format!("telemetry.{name}"), "log").unwrap();
+        let peak = |v: &[f64]| v.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        assert_eq!(peak(points), peak(&logged), "{name}");
+    }
+}

@@ -36,7 +36,7 @@ pub struct SubscriberBuilder<'b, M: Payload> {
 /// [`Bus::newest_writer`] and [`Bus::newest_reader`]: the two ends of a topic that holds only
 /// its newest sample.
 #[must_use = "a builder opens nothing until `create`"]
-pub struct NewestBuilder<'b, M: Message, Port> {
+pub struct NewestBuilder<'b, M: Newest, Port> {
     bus: &'b Bus,
     wake: bool,
     _m: PhantomData<(M, Port)>,
@@ -87,7 +87,7 @@ impl Bus {
     }
 
     /// The writer of a topic on which readers see only the newest sample.
-    pub fn newest_writer<M: Message>(&self) -> NewestBuilder<'_, M, NewestWriter<M>> {
+    pub fn newest_writer<M: Newest>(&self) -> NewestBuilder<'_, M, NewestWriter<M>> {
         NewestBuilder {
             bus: self,
             wake: false,
@@ -96,7 +96,7 @@ impl Bus {
     }
 
     /// A reader of a topic's newest sample.
-    pub fn newest_reader<M: Message>(&self) -> NewestBuilder<'_, M, NewestReader<M>> {
+    pub fn newest_reader<M: Newest>(&self) -> NewestBuilder<'_, M, NewestReader<M>> {
         NewestBuilder {
             bus: self,
             wake: false,
@@ -148,7 +148,7 @@ impl<M: Payload> SubscriberBuilder<'_, M> {
     }
 }
 
-impl<M: Message, Port> NewestBuilder<'_, M, Port> {
+impl<M: Newest, Port> NewestBuilder<'_, M, Port> {
     /// Every send notifies the topic's event (writer), or the reader can block on it (reader).
     pub fn wake(mut self) -> Self {
         self.wake = true;
@@ -156,13 +156,13 @@ impl<M: Message, Port> NewestBuilder<'_, M, Port> {
     }
 }
 
-impl<M: Message> NewestBuilder<'_, M, NewestWriter<M>> {
+impl<M: Newest> NewestBuilder<'_, M, NewestWriter<M>> {
     pub fn create(self) -> Result<NewestWriter<M>, BusError> {
         self.bus.open_newest_writer(self.wake)
     }
 }
 
-impl<M: Message> NewestBuilder<'_, M, NewestReader<M>> {
+impl<M: Newest> NewestBuilder<'_, M, NewestReader<M>> {
     pub fn create(self) -> Result<NewestReader<M>, BusError> {
         self.bus.open_newest_reader(self.wake)
     }

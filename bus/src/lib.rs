@@ -42,7 +42,7 @@ use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOp
 use iceoryx2::service::port_factory::blackboard::PortFactory as BoardFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 
-use eha_msg::{Block, Message, Payload, TuneReply, TuneRequest};
+use eha_msg::{Block, Message, Newest, Payload, TuneReply, TuneRequest};
 
 mod builders;
 mod lock;
@@ -242,7 +242,7 @@ impl Bus {
 
     /// The blackboard of `M`: one entry, [`NEWEST`], that holds the newest sample. Opened, or
     /// created by whichever side comes first, after the same layout check as a topic's.
-    fn board<M: Message>(&self) -> Result<Board, BusError> {
+    fn board<M: Newest>(&self) -> Result<Board, BusError> {
         let sname = self.service_name_of(M::TOPIC)?;
         let (key, value) = self.layout::<M>(&sname, MessagingPattern::Blackboard)?;
         let verifier = AttributeVerifier::new()

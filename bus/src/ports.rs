@@ -145,7 +145,7 @@ impl Bus {
     /// `sensor`: a controller answers the newest tick, and every sample reaches the log in
     /// blocks). Half the cost of a publisher's send and a subscriber's receive: no queue, no
     /// loan to take back. With `wake`, every send notifies the topic's event.
-    pub(crate) fn open_newest_writer<M: Message>(
+    pub(crate) fn open_newest_writer<M: Newest>(
         &self,
         wake: bool,
     ) -> Result<NewestWriter<M>, BusError> {
@@ -166,7 +166,7 @@ impl Bus {
     }
 
     /// A reader of a topic's newest sample. With `wake`, it can block until the writer notifies.
-    pub(crate) fn open_newest_reader<M: Message>(
+    pub(crate) fn open_newest_reader<M: Newest>(
         &self,
         wake: bool,
     ) -> Result<NewestReader<M>, BusError> {
@@ -415,14 +415,14 @@ fn wait(
 }
 
 /// The writer of a topic that carries only its newest sample ([`Bus::newest_writer`]).
-pub struct NewestWriter<M: Message> {
+pub struct NewestWriter<M: Newest> {
     entry: EntryHandleMut<Ipc, u64, M>,
     notifier: Option<IoxNotifier<Ipc>>,
     _writer: IoxWriter<Ipc, u64>,
     _board: Board,
 }
 
-impl<M: Message> NewestWriter<M> {
+impl<M: Newest> NewestWriter<M> {
     /// Makes `sample` the topic's newest; a reader that has not looked since the last one will
     /// not see that one.
     pub fn send(&self, sample: &M) -> Result<(), BusError> {
@@ -432,7 +432,7 @@ impl<M: Message> NewestWriter<M> {
 }
 
 /// A reader of a topic's newest sample ([`Bus::newest_reader`]).
-pub struct NewestReader<M: Message> {
+pub struct NewestReader<M: Newest> {
     entry: EntryHandle<Ipc, u64, M>,
     /// The last value looked at: the one there at connect counts, so that, as with a
     /// subscriber, a reader gets what is sent after it connected.
@@ -444,7 +444,7 @@ pub struct NewestReader<M: Message> {
     _board: Board,
 }
 
-impl<M: Message> NewestReader<M> {
+impl<M: Newest> NewestReader<M> {
     /// The newest sample, if it came since the last call.
     pub fn try_recv(&mut self) -> Option<M> {
         if self.entry.is_up_to_date(&self.seen) {
@@ -452,7 +452,7 @@ impl<M: Message> NewestReader<M> {
         }
         self.seen = self.entry.get();
         // A sample written between the read of its generation and its copy looks new once more.
-        let seq = self.seen.seq();
+        let seq = self.seen.generation();
         let fresh = self.taken != Some(seq);
         self.taken = Some(seq);
         fresh.then_some(*self.seen)
@@ -461,6 +461,11 @@ impl<M: Message> NewestReader<M> {
     /// Blocks until the writer notifies or `timeout` passes, as [`Subscriber::wait`].
     pub fn wait(&self, timeout: Duration) -> Result<(), BusError> {
         wait(&self.listener, M::TOPIC, timeout)
+    }
+
+    /// What the board holds now, seen before or not (a declaration, read when it is needed).
+    pub fn latest(&self) -> M {
+        *self.entry.get()
     }
 }
 

@@ -7,8 +7,9 @@
 use std::fmt::Write;
 
 use eha_msg::{
-    Block, CommandSample, ControlSample, FieldKind, Message, Payload, SensorSample, StageSample,
-    StatusSample, TelemetrySample, TruthSample, TuneReply, TuneRequest, TuningSample,
+    Block, ChannelNames, ChannelSample, CommandSample, ControlSample, FieldKind, Message, Payload,
+    SensorSample, StageSample, StatusSample, TelemetrySample, TruthSample, TuneReply, TuneRequest,
+    TuningSample,
 };
 
 use crate::{LAYOUT_KEY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, NEWEST, layout_value};
@@ -34,6 +35,10 @@ NEWEST = {NEWEST}
 BLOCK = {block}
 TUNE_TEXT = {tune}
 STAGE_NAME = {stage}
+CHANNELS = {channels}
+CHANNEL_TEXT = {channel_text}
+CHANNEL_NAME = {channel_name}
+CHANNEL_UNIT = {channel_unit}
 
 
 # Bits of SensorSample.flags.
@@ -58,12 +63,17 @@ class Payload(ctypes.Structure):
         block = eha_msg::BLOCK,
         tune = eha_msg::TUNE_TEXT,
         stage = eha_msg::STAGE_NAME,
+        channels = eha_msg::CHANNELS,
+        channel_text = eha_msg::CHANNEL_TEXT,
+        channel_name = eha_msg::CHANNEL_NAME,
+        channel_unit = eha_msg::CHANNEL_UNIT,
         all = eha_msg::sensor_flags::ALL,
         safe = eha_msg::sensor_flags::SAFE,
     );
     message::<SensorSample>(&mut out);
     message::<CommandSample>(&mut out);
     message::<TelemetrySample>(&mut out);
+    message::<ChannelSample>(&mut out);
     message::<TruthSample>(&mut out);
     message::<StatusSample>(&mut out);
     message::<ControlSample>(&mut out);
@@ -73,10 +83,12 @@ class Payload(ctypes.Structure):
         out,
         r#"
 
-MESSAGES = [SensorSample, CommandSample, TelemetrySample, TruthSample, StatusSample,
-            ControlSample, TuningSample]
-BLOCKS = [SensorBlock, CommandBlock, TelemetryBlock, TruthBlock, StatusBlock, ControlBlock,
-          TuningBlock]
+MESSAGES = [SensorSample, CommandSample, TelemetrySample, ChannelSample, TruthSample,
+            StatusSample, ControlSample, TuningSample]
+BLOCKS = [SensorBlock, CommandBlock, TelemetryBlock, ChannelBlock, TruthBlock, StatusBlock,
+          ControlBlock, TuningBlock]
+# Declared by hand, with their fields described in FIELDS_TEXT.
+BY_HAND = [StageSample, ChannelNames]
 "#
     );
     out
@@ -204,6 +216,24 @@ class StageSample(Payload):
     LAYOUT = "{stl}"
 
 
+class ChannelNames(Payload):
+    """The names and units of a controller's own channels, on the blackboard `channels/names`."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("count", ctypes.c_uint32),
+        ("len", ctypes.c_uint32),
+        ("text", ctypes.c_uint8 * CHANNEL_TEXT),
+    ]
+    TOPIC = "{cnt}"
+    TYPE_NAME = "{cnn}"
+    SIZE = {cns}
+    ALIGN = 8
+    FINGERPRINT = 0x{cnf:016x}
+    FIELDS_TEXT = "{cnx}"
+    LAYOUT = "{cnl}"
+
+
 class TuneRequest(Payload):
     """eha set / eha get to the controller, on the request-response service `tune`."""
 
@@ -226,6 +256,12 @@ class TuneReply(Payload):
         stf = StageSample::fingerprint(),
         stl = layout_value::<StageSample>(),
         stt = eha_msg::STAGE_FIELDS,
+        cnt = ChannelNames::TOPIC,
+        cnn = ChannelNames::TYPE_NAME,
+        cns = std::mem::size_of::<ChannelNames>(),
+        cnf = ChannelNames::fingerprint(),
+        cnx = eha_msg::CHANNEL_FIELDS,
+        cnl = layout_value::<ChannelNames>(),
         rqs = std::mem::size_of::<TuneRequest>(),
         rps = std::mem::size_of::<TuneReply>(),
     );
@@ -255,7 +291,7 @@ mod tests {
             m = eha_rig.messages\n\
             m.TelemetrySample.FINGERPRINT ^= 1\n\
             assert any('TelemetrySample: fingerprint' in p for p in eha_rig.layout.problems())\n\
-            print('ok', len(m.MESSAGES) + len(m.BLOCKS) + 1)\n";
+            print('ok', len(m.MESSAGES) + len(m.BLOCKS) + len(m.BY_HAND))\n";
         let out = std::process::Command::new("python3")
             .args(["-c", script])
             .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../python"))
@@ -267,6 +303,6 @@ mod tests {
             "{text}{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert_eq!(text.trim(), "ok 15");
+        assert_eq!(text.trim(), "ok 18");
     }
 }

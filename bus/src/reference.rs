@@ -6,8 +6,9 @@
 use std::fmt::Write;
 
 use eha_msg::{
-    Block, CommandSample, ControlSample, Field, FieldKind, Message, Payload, SensorSample,
-    StageSample, StatusSample, TelemetrySample, TruthSample, TuneReply, TuneRequest, TuningSample,
+    Block, ChannelNames, ChannelSample, CommandSample, ControlSample, Field, FieldKind, Message,
+    Payload, SensorSample, StageSample, StatusSample, TelemetrySample, TruthSample, TuneReply,
+    TuneRequest, TuningSample,
 };
 
 use crate::{LAYOUT_KEY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, NEWEST};
@@ -37,6 +38,14 @@ pub fn markdown() -> String {
         Topic {
             kind: "blocks only",
             writer: "controller",
+            readers: "recorder, viewer",
+        },
+    );
+    message::<ChannelSample>(
+        &mut out,
+        Topic {
+            kind: "blocks only",
+            writer: "a controller with channels of its own (`channels/names` names them)",
             readers: "recorder, viewer",
         },
     );
@@ -192,6 +201,7 @@ fn blocks(out: &mut String) {
 | `eha/<rig-id>/{}` | station | `{}` |
 | `eha/<rig-id>/{}` | the emulator station | `{}` |
 | `eha/<rig-id>/{}` | controller | `{}` |
+| `eha/<rig-id>/{}` | a controller with channels of its own | `{}` |
 ",
         SensorSample::BLOCK_TOPIC,
         SensorSample::BLOCK_TYPE_NAME,
@@ -201,10 +211,13 @@ fn blocks(out: &mut String) {
         TruthSample::BLOCK_TYPE_NAME,
         TelemetrySample::BLOCK_TOPIC,
         TelemetrySample::BLOCK_TYPE_NAME,
+        ChannelSample::BLOCK_TOPIC,
+        ChannelSample::BLOCK_TYPE_NAME,
     );
 }
 
-/// The payloads declared by hand: the launcher's stage report and the tuning service.
+/// The payloads declared by hand: the launcher's stage report, the channel declaration and
+/// the tuning service.
 fn by_hand(out: &mut String) {
     use std::mem::{offset_of, size_of};
     let codes = eha_msg::Stage::ALL
@@ -247,6 +260,37 @@ type name `{}`, {} bytes, fingerprint `{:016x}`.
         offset_of!(StageSample, name_len),
         offset_of!(StageSample, name),
         eha_msg::STAGE_NAME,
+    );
+    let _ = write!(
+        out,
+        "
+## `{topic}`
+
+The names and units of a controller's own channels, declared once before its first command:
+a blackboard like `sensor` (one entry, key `{NEWEST}u64`) on `eha/<rig-id>/{topic}`, type name
+`{tn}`, {size} bytes, fingerprint `{fp:016x}`. Channel k is `c<k>` of `channels` and the log's
+column `telemetry.<name>`. A name is `[a-z_][a-z0-9_]*`, at most {name} bytes, not a field of
+`telemetry`; a unit is at most {unit} bytes.
+
+| field | offset | type | meaning |
+| --- | --- | --- | --- |
+| `seq` | {} | u64 | which declaration this is: a fresh number for each (0: none yet) |
+| `count` | {} | u32 | channels declared, at most {channels} |
+| `len` | {} | u32 | bytes of `text` in use |
+| `text` | {} | [u8; {text}] | one line per channel, `name<TAB>unit`, UTF-8 |
+",
+        offset_of!(ChannelNames, seq),
+        offset_of!(ChannelNames, count),
+        offset_of!(ChannelNames, len),
+        offset_of!(ChannelNames, text),
+        topic = ChannelNames::TOPIC,
+        tn = ChannelNames::TYPE_NAME,
+        size = size_of::<ChannelNames>(),
+        fp = ChannelNames::fingerprint(),
+        name = eha_msg::CHANNEL_NAME,
+        unit = eha_msg::CHANNEL_UNIT,
+        channels = eha_msg::CHANNELS,
+        text = eha_msg::CHANNEL_TEXT,
     );
     let t = eha_msg::TUNE_TEXT;
     let _ = write!(

@@ -159,6 +159,22 @@ impl Write for Gathered {
     }
 }
 
+/// The Parquet schema of `schema`, and writer properties that carry its Arrow form.
+fn file_layout(dir: &Path, schema: &SchemaRef) -> Result<(TypePtr, WriterPropertiesPtr), LogError> {
+    // Sensor and model floats rarely repeat: dictionaries cost time and save nothing.
+    let mut props = WriterProperties::builder()
+        .set_compression(Compression::SNAPPY)
+        .set_dictionary_enabled(false)
+        .set_statistics_enabled(EnabledStatistics::Chunk)
+        .build();
+    add_encoded_arrow_schema_to_metadata(schema, &mut props);
+    let parquet_schema = ArrowSchemaConverter::new()
+        .convert(schema)
+        .map_err(pq(dir))?
+        .root_schema_ptr();
+    Ok((parquet_schema, std::sync::Arc::new(props)))
+}
+
 /// Writes row groups into `log-NNNNN.parquet`, starting a new file past `max_bytes`.
 pub struct RotatingWriter {
     dir: PathBuf,
@@ -200,21 +216,11 @@ impl RotatingWriter {
                 partial.display()
             );
         }
-        // Sensor and model floats rarely repeat: dictionaries cost time and save nothing.
-        let mut props = WriterProperties::builder()
-            .set_compression(Compression::SNAPPY)
-            .set_dictionary_enabled(false)
-            .set_statistics_enabled(EnabledStatistics::Chunk)
-            .build();
-        add_encoded_arrow_schema_to_metadata(&schema, &mut props);
-        let parquet_schema = ArrowSchemaConverter::new()
-            .convert(&schema)
-            .map_err(pq(dir))?
-            .root_schema_ptr();
+        let (schema, props) = file_layout(dir, &schema)?;
         Ok(Self {
             dir: dir.to_path_buf(),
-            schema: parquet_schema,
-            props: std::sync::Arc::new(props),
+            schema,
+            props,
             max_bytes,
             max_rows,
             rows_in_current: 0,
@@ -224,6 +230,13 @@ impl RotatingWriter {
             bytes: 0,
             room: u64::MAX,
         })
+    }
+
+    /// The schema of the files opened from now on (the recorder learns the controller's
+    /// channels once the run has started).
+    pub fn set_schema(&mut self, schema: SchemaRef) -> Result<(), LogError> {
+        (self.schema, self.props) = file_layout(&self.dir, &schema)?;
+        Ok(())
     }
 
     /// A disk that is full after `bytes` more (a test's; the real one fills by itself).
@@ -512,7 +525,7 @@ mod tests {
     #[test]
     fn a_full_disk_fails_the_write_and_leaves_the_closed_files_readable() {
         let dir = eha_runtime::scratch::fresh("eha-log-", "full").unwrap();
-        let schema = crate::table::schema();
+        let schema = crate::table::schema(&[]);
         let mut lanes = crate::table::Lanes::new(4096);
         for seq in 0..4096 {
             lanes.put(
@@ -527,14 +540,14 @@ mod tests {
         let mut columns = crate::table::ColumnBuffers::default();
         let mut w = RotatingWriter::new(&dir, schema, 1 << 30, 1024).unwrap();
         // Room for a file of 1024 rows and a little: the second fills the disk.
-        w.write_group(|g| lanes.write_columns(0..1024, &whole, &mut columns, g))
+        w.write_group(|g| lanes.write_columns(0..1024, &whole, 0, &mut columns, g))
             .unwrap();
         let one_file = w.bytes;
         w.fill_disk_after(one_file / 2);
         let err = (1..4u64)
             .find_map(|k| {
                 let rows = (k * 1024) as usize..((k + 1) * 1024) as usize;
-                w.write_group(|g| lanes.write_columns(rows, &whole, &mut columns, g))
+                w.write_group(|g| lanes.write_columns(rows, &whole, 0, &mut columns, g))
                     .err()
             })
             .expect("the disk filled");
@@ -566,19 +579,19 @@ mod tests {
     fn a_footerless_file_is_set_aside_on_restart() {
         let dir = std::env::temp_dir().join(format!("eha-log-orphan-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let schema = crate::table::schema();
+        let schema = crate::table::schema(&[]);
         let mut lanes = crate::table::Lanes::new(64);
         lanes.put(0, eha_msg::SensorSample::default());
         let mut columns = crate::table::ColumnBuffers::default();
         let mut first = RotatingWriter::new(&dir, schema.clone(), 1 << 30, 1 << 30).unwrap();
         first
-            .write_group(|g| lanes.write_columns(0..1, &[true], &mut columns, g))
+            .write_group(|g| lanes.write_columns(0..1, &[true], 0, &mut columns, g))
             .unwrap();
         drop(first); // killed: no footer
         let mut second = RotatingWriter::new(&dir, schema, 1 << 30, 1).unwrap();
         assert!(dir.join("log-00000.parquet.partial").exists());
         second
-            .write_group(|g| lanes.write_columns(0..1, &[true], &mut columns, g))
+            .write_group(|g| lanes.write_columns(0..1, &[true], 0, &mut columns, g))
             .unwrap();
         second.close().unwrap();
         assert_eq!(
@@ -596,7 +609,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("eha-log-extent-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         // A file closes at 64 rows.
-        let mut writer = RotatingWriter::new(&dir, crate::table::schema(), 1 << 30, 64).unwrap();
+        let mut writer = RotatingWriter::new(&dir, crate::table::schema(&[]), 1 << 30, 64).unwrap();
         let mut columns = crate::table::ColumnBuffers::default();
         for seqs in [0..40, 40..64, 64..100] {
             let mut lanes = crate::table::Lanes::new(128);
@@ -610,7 +623,7 @@ mod tests {
             }
             let keep = vec![true; n];
             writer
-                .write_group(|g| lanes.write_columns(0..n, &keep, &mut columns, g))
+                .write_group(|g| lanes.write_columns(0..n, &keep, 0, &mut columns, g))
                 .unwrap();
         }
         drop(writer); // killed while the second file was open

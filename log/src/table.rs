@@ -1,5 +1,6 @@
-//! The log's table: one row per tick, one column per message field, named `topic.field`.
-//! The columns come from the messages' own field lists ([`Message::FIELDS`]).
+//! The log's table: one row per tick, one column per message field, named `topic.field`, and
+//! one per channel of the controller's own, `telemetry.<name>`. The columns come from the
+//! messages' own field lists ([`Message::FIELDS`]) and the controller's declaration.
 
 use std::io::Write;
 use std::ops::Range;
@@ -7,9 +8,10 @@ use std::sync::Arc;
 
 use arrow::datatypes::{DataType, Field as ArrowField, Schema, SchemaRef};
 use eha_msg::{
-    CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
+    ChannelSample, CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample,
+    TuningSample,
 };
-use eha_msg::{Field, FieldKind, Message, Scalar, column, gather};
+use eha_msg::{Field, FieldKind, Message, Payload, Scalar, column, gather};
 use parquet::data_type::{DataType as ParquetType, DoubleType, Int32Type, Int64Type};
 use parquet::errors::{ParquetError, Result as ParquetResult};
 use parquet::file::writer::SerializedRowGroupWriter;
@@ -28,20 +30,45 @@ trait EachTopic {
     fn topic<M: Logged>(&mut self) -> Result<(), Self::Error>;
 }
 
-/// The log schema: sensor, command, telemetry, truth, status, tuning, in that order.
-pub fn schema() -> SchemaRef {
-    struct Fields(Vec<ArrowField>);
-    impl EachTopic for Fields {
+/// The controller's own channels, `(name, unit)` in their declared order
+/// ([`eha_msg::ChannelNames`]); none for a controller without.
+pub type Channels = [(String, String)];
+
+/// The fields of `M` that are columns of the log: all, or of the channels the first `count`
+/// values (their `seq` is the row's).
+fn logged_fields<M: Logged>(count: usize) -> &'static [Field] {
+    if M::BIT == ChannelSample::BIT {
+        &M::FIELDS[1..1 + count.min(eha_msg::CHANNELS)]
+    } else {
+        M::FIELDS
+    }
+}
+
+/// The log schema: sensor, command, telemetry, the controller's own channels, truth, status,
+/// tuning, in that order. A column's unit is in its metadata (`unit`).
+pub fn schema(channels: &Channels) -> SchemaRef {
+    struct Fields<'c>(Vec<ArrowField>, &'c Channels);
+    impl EachTopic for Fields<'_> {
         type Error = std::convert::Infallible;
         fn topic<M: Logged>(&mut self) -> Result<(), Self::Error> {
-            for f in M::FIELDS {
-                self.0
-                    .push(ArrowField::new(column::<M>(f), arrow_type(f.kind), true));
+            for (k, f) in logged_fields::<M>(self.1.len()).iter().enumerate() {
+                let (name, unit) = if M::BIT == ChannelSample::BIT {
+                    let (n, u) = &self.1[k];
+                    (format!("{}.{n}", TelemetrySample::TOPIC), u.as_str())
+                } else {
+                    (column::<M>(f), f.unit)
+                };
+                let field = ArrowField::new(name, arrow_type(f.kind), true);
+                self.0.push(if unit.is_empty() {
+                    field
+                } else {
+                    field.with_metadata([("unit".to_string(), unit.to_string())].into())
+                });
             }
             Ok(())
         }
     }
-    let mut fields = Fields(Vec::new());
+    let mut fields = Fields(Vec::new(), channels);
     let Ok(()) = for_each_topic(&mut fields);
     Arc::new(Schema::new(fields.0))
 }
@@ -78,6 +105,7 @@ logged! {
     SensorSample => sensor, 1;
     CommandSample => command, 2;
     TelemetrySample => telemetry, 4;
+    ChannelSample => channels, 64;
     TruthSample => truth, 8;
     StatusSample => status, 16;
     TuningSample => tuning, 32;
@@ -103,6 +131,7 @@ pub struct Lanes {
     sensor: Vec<SensorSample>,
     command: Vec<CommandSample>,
     telemetry: Vec<TelemetrySample>,
+    channels: Vec<ChannelSample>,
     truth: Vec<TruthSample>,
     status: Vec<StatusSample>,
     tuning: Vec<TuningSample>,
@@ -128,6 +157,7 @@ impl Lanes {
             sensor: vec![Default::default(); slots],
             command: vec![Default::default(); slots],
             telemetry: vec![Default::default(); slots],
+            channels: vec![Default::default(); slots],
             truth: vec![Default::default(); slots],
             status: vec![Default::default(); slots],
             tuning: vec![Default::default(); slots],
@@ -165,7 +195,7 @@ impl Lanes {
     }
 
     /// Writes the rows of `slots` into `group`, one column chunk per field in the column order
-    /// of [`schema`], without the slots that `keep` leaves out (a tick no sample came for, or
+    /// of [`schema`] with `channels` channels, without the slots that `keep` leaves out (a tick no sample came for, or
     /// before the log's start); returns the rows written. The columns go from the lanes
     /// straight into Parquet's column writers: no Arrow arrays, null masks or filtered copies
     /// are built on the way (they were a tenth of the writer's CPU).
@@ -173,6 +203,7 @@ impl Lanes {
         &self,
         slots: Range<usize>,
         keep: &[bool],
+        channels: usize,
         bufs: &mut ColumnBuffers,
         group: &mut SerializedRowGroupWriter<'_, W>,
     ) -> ParquetResult<usize> {
@@ -182,6 +213,7 @@ impl Lanes {
         let rows = bufs.kept.len();
         for_each_topic(&mut Columns {
             lanes: self,
+            channels,
             bufs,
             group,
         })?;
@@ -192,6 +224,7 @@ impl Lanes {
 /// A row group's columns being written from the lanes, topic by topic.
 struct Columns<'a, 'g, W: Write + Send> {
     lanes: &'a Lanes,
+    channels: usize,
     bufs: &'a mut ColumnBuffers,
     group: &'a mut SerializedRowGroupWriter<'g, W>,
 }
@@ -202,7 +235,12 @@ impl<W: Write + Send> EachTopic for Columns<'_, '_, W> {
     /// One column chunk per field of `M` over the kept slots: a definition level per row (1:
     /// the slot has `M`, 0: null) and the values of the slots that have it.
     fn topic<M: Logged>(&mut self) -> ParquetResult<()> {
-        let Self { lanes, bufs, group } = self;
+        let Self {
+            lanes,
+            channels,
+            bufs,
+            group,
+        } = self;
         bufs.def_levels.clear();
         bufs.present.clear();
         for &slot in &bufs.kept {
@@ -213,7 +251,7 @@ impl<W: Write + Send> EachTopic for Columns<'_, '_, W> {
             }
         }
         let lane = M::lane(lanes);
-        for f in M::FIELDS {
+        for f in logged_fields::<M>(*channels) {
             let present = bufs.present.iter().map(|&slot| &lane[slot]);
             let def = bufs.def_levels.as_slice();
             match f.kind {
@@ -304,14 +342,49 @@ mod tests {
                 ..Default::default()
             },
         );
-        let mut w = RotatingWriter::new(&dir, schema(), 1 << 30, 1 << 30).unwrap();
+        let mut c = ChannelSample {
+            seq: 0,
+            ..Default::default()
+        };
+        c.values_mut()[..3].copy_from_slice(&[1.5, -2.0, 99.0]);
+        l.put(0, c);
+        let channels = [
+            ("u_ff".to_string(), "A".to_string()),
+            ("k".into(), "".into()),
+        ];
+        let schema = schema(&channels);
+        let mut w = RotatingWriter::new(&dir, schema.clone(), 1 << 30, 1 << 30).unwrap();
         let mut bufs = ColumnBuffers::default();
-        w.write_group(|g| l.write_columns(0..3, &[true, false, true], &mut bufs, g))
-            .unwrap();
+        w.write_group(|g| {
+            l.write_columns(0..3, &[true, false, true], channels.len(), &mut bufs, g)
+        })
+        .unwrap();
         w.close().unwrap();
         let batches = read_log(&dir).unwrap();
-        assert_eq!(batches[0].schema(), schema());
         let at = "test";
+        assert_eq!(batches[0].schema(), schema);
+        // The channels declared are columns after the telemetry, with their units; the
+        // third value has no column.
+        assert_eq!(column_f64(&batches, "telemetry.u_ff", at).unwrap()[0], 1.5);
+        let k = column_f64(&batches, "telemetry.k", at).unwrap();
+        assert!(k[0] == -2.0 && k[1].is_nan());
+        let unit = schema
+            .field_with_name("telemetry.u_ff")
+            .unwrap()
+            .metadata()
+            .get("unit");
+        assert_eq!(unit.map(String::as_str), Some("A"));
+        let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+        let at_k = names.iter().position(|n| *n == "telemetry.k").unwrap();
+        assert_eq!(
+            names[at_k - 2..at_k + 2],
+            [
+                "telemetry.compute_ns",
+                "telemetry.u_ff",
+                "telemetry.k",
+                "truth.seq"
+            ]
+        );
         assert_eq!(column_f64(&batches, "sensor.x", at).unwrap(), [0.25, 0.5]);
         assert_eq!(
             column_u64(&batches, "sensor.seq", at).unwrap(),

@@ -1,7 +1,7 @@
 //! The controller's slot: what the controller loop runs at each tick. A controller owns only
 //! its law; the loop owns waiting, timing, publishing and tuning requests.
 
-use crate::{CommandSample, SensorSample, TelemetrySample, TuningSample};
+use crate::{Channel, CommandSample, SensorSample, TelemetrySample, TuningSample};
 
 /// A controller: one command per sensor sample, and settings that `eha set` may change between
 /// two steps. The built-in laws of the rig file implement it like any other controller.
@@ -17,6 +17,20 @@ pub trait Controller {
     /// A) and fills what applies of `tel` (reference, error, estimates); the loop fills
     /// `compute_ns`.
     fn step(&mut self, s: &SensorSample, tel: &mut TelemetrySample) -> CommandSample;
+
+    /// Channels of the controller's own, `(name, unit)`, at most [`CHANNELS`](crate::CHANNELS):
+    /// asked once, before the first step, and logged as `telemetry.<name>` columns and shown
+    /// as viewer series beside the built-in telemetry. Names are `[a-z_][a-z0-9_]*` and not a
+    /// field of [`TelemetrySample`]; the loop refuses to start on a bad one. By default none.
+    fn channels(&self) -> &[Channel<'_>] {
+        &[]
+    }
+
+    /// Writes this tick's value of each of [`Controller::channels`], in their order, into
+    /// `values` (as long as the declaration); called after each step.
+    fn channel_values(&self, values: &mut [f64]) {
+        let _ = values;
+    }
 
     /// Applies `KEY=VALUE` changes (from `eha set`) from tick `tick` on, all or none; the
     /// reason of a refusal. By default nothing can be changed.

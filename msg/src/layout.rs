@@ -115,6 +115,17 @@ pub trait Message: Payload + Default {
     }
 }
 
+/// What a newest-sample board holds: a payload that tells one sample from the next.
+pub trait Newest: Payload + Default {
+    fn generation(&self) -> u64;
+}
+
+impl<M: Message> Newest for M {
+    fn generation(&self) -> u64 {
+        self.seq()
+    }
+}
+
 /// The fingerprint of a message type's layout.
 pub(crate) fn message_fingerprint<M: Message>() -> u64 {
     let mut h = Fnv::new();

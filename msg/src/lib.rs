@@ -13,6 +13,7 @@
 #[macro_use]
 mod layout;
 mod backend;
+mod channels;
 mod controller;
 mod samples;
 mod stage;
@@ -20,6 +21,7 @@ mod stage;
 mod tests;
 
 pub use backend::{Backend, Reading};
+pub use channels::*;
 pub use controller::Controller;
 pub use layout::*;
 pub use samples::*;

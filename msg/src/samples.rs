@@ -101,6 +101,35 @@ message! {
 }
 
 message! {
+    /// The values of the controller's own channels at tick `seq`: channel k in `c<k>`, in
+    /// the order and units its [`ChannelNames`] declares (the first `count`; the rest are not
+    /// logged). The log has them as `telemetry.<name>` columns, the viewer as series.
+    ChannelSample, topic "channels", type_name "eha::ChannelSample/1" {
+        seq: u64,
+        /// The value of channel k in `c<k>`, in the unit declared for it.
+        c0: f64,
+        c1: f64,
+        c2: f64,
+        c3: f64,
+        c4: f64,
+        c5: f64,
+        c6: f64,
+        c7: f64,
+        c8: f64,
+        c9: f64,
+        c10: f64,
+        c11: f64,
+        c12: f64,
+        c13: f64,
+        c14: f64,
+        c15: f64,
+    }
+}
+
+/// Room for a controller's own channels ([`ChannelSample`]).
+pub const CHANNELS: usize = 16;
+
+message! {
     /// The emulator's truth at tick `seq` (no real rig has it).
     TruthSample, topic "truth", type_name "eha::TruthSample/1" {
         seq: u64,

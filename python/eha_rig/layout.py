@@ -48,7 +48,7 @@ def layout(cls):
 def problems():
     """Every way in which the generated module disagrees with its own ctypes layout."""
     found = []
-    for cls in messages.MESSAGES + messages.BLOCKS + [messages.StageSample]:
+    for cls in messages.MESSAGES + messages.BLOCKS + messages.BY_HAND:
         n = cls.__name__
         if ctypes.sizeof(cls) != cls.SIZE:
             found.append(f"{n}: {ctypes.sizeof(cls)} bytes, Rust has {cls.SIZE}")

@@ -14,6 +14,10 @@ NEWEST = 0
 BLOCK = 64
 TUNE_TEXT = 1024
 STAGE_NAME = 32
+CHANNELS = 16
+CHANNEL_TEXT = 1024
+CHANNEL_NAME = 31
+CHANNEL_UNIT = 15
 
 
 # Bits of SensorSample.flags.
@@ -155,6 +159,53 @@ class TelemetryBlock(Payload):
     FINGERPRINT = 0x0e774bb64d4f7ac5
     LAYOUT = "eha::Block<eha::TelemetrySample/1>/1 size=9224 align=8 fp=0e774bb64d4f7ac5"
     ROW = TelemetrySample
+
+
+
+class ChannelSample(Payload):
+    """The values of the controller's own channels at tick `seq`: channel k in `c<k>`, in the order and units its [`ChannelNames`] declares (the first `count`; the rest are not logged). The log has them as `telemetry.<name>` columns, the viewer as series."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("c0", ctypes.c_double),
+        ("c1", ctypes.c_double),
+        ("c2", ctypes.c_double),
+        ("c3", ctypes.c_double),
+        ("c4", ctypes.c_double),
+        ("c5", ctypes.c_double),
+        ("c6", ctypes.c_double),
+        ("c7", ctypes.c_double),
+        ("c8", ctypes.c_double),
+        ("c9", ctypes.c_double),
+        ("c10", ctypes.c_double),
+        ("c11", ctypes.c_double),
+        ("c12", ctypes.c_double),
+        ("c13", ctypes.c_double),
+        ("c14", ctypes.c_double),
+        ("c15", ctypes.c_double),
+    ]
+    TOPIC = "channels"
+    TYPE_NAME = "eha::ChannelSample/1"
+    SIZE = 136
+    ALIGN = 8
+    FINGERPRINT = 0xf14d9f41e8feeaf0
+    LAYOUT = "eha::ChannelSample/1 size=136 align=8 fp=f14d9f41e8feeaf0"
+    KINDS = {"seq": "u64", "c0": "f64", "c1": "f64", "c2": "f64", "c3": "f64", "c4": "f64", "c5": "f64", "c6": "f64", "c7": "f64", "c8": "f64", "c9": "f64", "c10": "f64", "c11": "f64", "c12": "f64", "c13": "f64", "c14": "f64", "c15": "f64"}
+    OFFSETS = {"seq": 0, "c0": 8, "c1": 16, "c2": 24, "c3": 32, "c4": 40, "c5": 48, "c6": 56, "c7": 64, "c8": 72, "c9": 80, "c10": 88, "c11": 96, "c12": 104, "c13": 112, "c14": 120, "c15": 128}
+    UNITS = {}
+
+
+class ChannelBlock(Payload):
+    """Up to BLOCK consecutive ChannelSamples, the first `len` in use."""
+
+    _fields_ = [("len", ctypes.c_uint64), ("rows", ChannelSample * BLOCK)]
+    TOPIC = "channels/block"
+    TYPE_NAME = "eha::Block<eha::ChannelSample/1>/1"
+    SIZE = 8712
+    ALIGN = 8
+    FINGERPRINT = 0xbef66f0f74de12d5
+    LAYOUT = "eha::Block<eha::ChannelSample/1>/1 size=8712 align=8 fp=bef66f0f74de12d5"
+    ROW = ChannelSample
 
 
 
@@ -332,6 +383,24 @@ class StageSample(Payload):
     LAYOUT = "eha::StageSample/2 size=64 align=8 fp=40b4433905166b4b"
 
 
+class ChannelNames(Payload):
+    """The names and units of a controller's own channels, on the blackboard `channels/names`."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("count", ctypes.c_uint32),
+        ("len", ctypes.c_uint32),
+        ("text", ctypes.c_uint8 * CHANNEL_TEXT),
+    ]
+    TOPIC = "channels/names"
+    TYPE_NAME = "eha::ChannelNames/1"
+    SIZE = 1040
+    ALIGN = 8
+    FINGERPRINT = 0x05d5010a07769072
+    FIELDS_TEXT = "seq:u64 count:u32 len:u32 text:[u8;1024]"
+    LAYOUT = "eha::ChannelNames/1 size=1040 align=8 fp=05d5010a07769072"
+
+
 class TuneRequest(Payload):
     """eha set / eha get to the controller, on the request-response service `tune`."""
 
@@ -350,7 +419,9 @@ class TuneReply(Payload):
     SIZE = 1040
 
 
-MESSAGES = [SensorSample, CommandSample, TelemetrySample, TruthSample, StatusSample,
-            ControlSample, TuningSample]
-BLOCKS = [SensorBlock, CommandBlock, TelemetryBlock, TruthBlock, StatusBlock, ControlBlock,
-          TuningBlock]
+MESSAGES = [SensorSample, CommandSample, TelemetrySample, ChannelSample, TruthSample,
+            StatusSample, ControlSample, TuningSample]
+BLOCKS = [SensorBlock, CommandBlock, TelemetryBlock, ChannelBlock, TruthBlock, StatusBlock,
+          ControlBlock, TuningBlock]
+# Declared by hand, with their fields described in FIELDS_TEXT.
+BY_HAND = [StageSample, ChannelNames]

@@ -20,7 +20,7 @@ fn main() {
     let (mut best_cpu, mut best_wall, mut bytes) = (f64::INFINITY, f64::INFINITY, 0);
     for _ in 0..RUNS {
         let _ = std::fs::remove_dir_all(&dir);
-        let mut writer = RotatingWriter::new(&dir, schema(), u64::MAX, u64::MAX).unwrap();
+        let mut writer = RotatingWriter::new(&dir, schema(&[]), u64::MAX, u64::MAX).unwrap();
         let mut lanes = Lanes::new(batch_rows);
         let mut columns = ColumnBuffers::default();
         let keep = vec![true; batch_rows];
@@ -45,7 +45,7 @@ fn main() {
             }
             let n = chunk.len();
             writer
-                .write_group(|g| lanes.write_columns(0..n, &keep[..n], &mut columns, g))
+                .write_group(|g| lanes.write_columns(0..n, &keep[..n], 0, &mut columns, g))
                 .unwrap();
             lanes.clear(0..n);
         }

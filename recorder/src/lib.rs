@@ -13,8 +13,8 @@ use eha_config::RigFile;
 use std::time::Duration;
 
 use eha_bus::shutdown::Shutdown;
-use eha_bus::{Bus, BusError, Subscriber};
-use eha_msg::{Block, Payload, sensor_flags};
+use eha_bus::{Bus, BusError, NewestReader, Subscriber};
+use eha_msg::{Block, ChannelNames, ChannelSample, Payload, sensor_flags};
 use eha_msg::{
     CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
 };
@@ -50,6 +50,9 @@ pub struct RecorderReport {
     pub missing_command: u64,
     pub missing_telemetry: u64,
     pub missing_truth: u64,
+    /// The controller's own channels the log has as `telemetry.<name>` columns.
+    #[serde(default)]
+    pub channels: Vec<String>,
     pub files: Vec<String>,
     pub bytes: u64,
     /// Rows in which the station closed the loop (not in its safe state) and the controller's
@@ -79,6 +82,7 @@ struct Ports {
     sensor: Subscriber<Block<SensorSample>>,
     command: Subscriber<Block<CommandSample>>,
     telemetry: Subscriber<Block<TelemetrySample>>,
+    channels: Subscriber<Block<ChannelSample>>,
     truth: Subscriber<Block<TruthSample>>,
     status: Subscriber<StatusSample>,
     tuning: Subscriber<TuningSample>,
@@ -114,10 +118,15 @@ trait Out {
 }
 
 /// The topics that come in blocks, by [`Logged::BIT`].
-const BLOCK_TOPICS: u8 =
-    SensorSample::BIT | CommandSample::BIT | TelemetrySample::BIT | TruthSample::BIT;
-/// What a row needs to be complete (and truth, if this recorder has had it).
+const BLOCK_TOPICS: u8 = SensorSample::BIT
+    | CommandSample::BIT
+    | TelemetrySample::BIT
+    | ChannelSample::BIT
+    | TruthSample::BIT;
+/// What a row needs to be complete (and of [`SOME_RIGS`], those this recorder has had).
 const WHOLE: u8 = SensorSample::BIT | CommandSample::BIT | TelemetrySample::BIT;
+/// The topics that only some rigs have: the emulator's truth, a controller's own channels.
+const SOME_RIGS: u8 = TruthSample::BIT | ChannelSample::BIT;
 
 impl Joiner {
     fn new(batch_rows: usize) -> Self {
@@ -211,8 +220,8 @@ impl Joiner {
     }
 
     fn complete(&self, has: u8) -> bool {
-        let truth = TruthSample::BIT & self.seen;
-        has & (WHOLE | truth) == WHOLE | truth
+        let needed = WHOLE | (SOME_RIGS & self.seen);
+        has & needed == needed
     }
 
     /// Whether a row that has topics `has` can be the log's first: a recorder that joins a
@@ -256,6 +265,11 @@ impl Joiner {
 /// Where rows go: the files, and the running statistics.
 struct Sink {
     writer: log::RotatingWriter,
+    /// The controller's channel declaration, read at the first batch (the controller declares
+    /// before its first command, and a batch holds rows that have commands or waited long).
+    names: Option<NewestReader<ChannelNames>>,
+    /// The declaration the log's columns are of, once the first batch is written.
+    declared: Option<ChannelNames>,
     columns: table::ColumnBuffers,
     report: RecorderReport,
     /// Σe² over the report's `closed_rows`.
@@ -301,10 +315,11 @@ impl Out for Sink {
         if self.failure.is_some() {
             return;
         }
+        let channels = self.channels();
         let columns = &mut self.columns;
         let result = self
             .writer
-            .write_group(|group| lanes.write_columns(slots, keep, columns, group));
+            .write_group(|group| lanes.write_columns(slots, keep, channels, columns, group));
         if let Err(e) = result.map_err(RecorderError::from) {
             tracing::error!("recorder: {e}; no further rows are written");
             // The rows of the batch that failed are not in the log.
@@ -318,6 +333,44 @@ impl Out for Sink {
             self.report.fault = Some(e.to_string());
             self.failure = Some(e);
         }
+    }
+}
+
+impl Sink {
+    /// The channels the log has columns for: at the first batch, those declared then (and the
+    /// files' schema with them); a later declaration that differs is warned of, not logged.
+    fn channels(&mut self) -> usize {
+        let Some(names) = &self.names else { return 0 };
+        let now = names.latest();
+        match &self.declared {
+            None => {
+                let channels = now.channels().unwrap_or_else(|e| {
+                    tracing::warn!("recorder: {e}; the controller's own channels are not logged");
+                    Vec::new()
+                });
+                let schema = table::schema(&channels);
+                if let Err(e) = self.writer.set_schema(schema) {
+                    tracing::error!("recorder: {e}; the channels are not logged");
+                    self.declared = Some(ChannelNames::default());
+                    return 0;
+                }
+                self.report.channels = channels.into_iter().map(|(n, _)| n).collect();
+                self.declared = Some(now);
+            }
+            Some(first) if now.seq != first.seq && now.text != first.text => {
+                tracing::warn!(
+                    "recorder: the controller declared other channels after the log started ({:?}); the log keeps the columns of the first, {:?}",
+                    now.channels().unwrap_or_default(),
+                    self.report.channels
+                );
+                self.declared = Some(ChannelNames {
+                    seq: now.seq,
+                    ..*first
+                });
+            }
+            Some(_) => {}
+        }
+        self.report.channels.len()
     }
 }
 
@@ -362,6 +415,7 @@ pub fn run(
     let tuning = bus.subscriber().buffer(64).create()?;
     let status = bus.subscriber().buffer(StatusSample::QUEUE).create()?;
     let truth = bus.block_reader().create()?;
+    let channels = bus.block_reader().create()?;
     let telemetry = bus.block_reader().create()?;
     let command = bus.block_reader().create()?;
     let sensor = bus.block_reader().create()?;
@@ -369,6 +423,7 @@ pub fn run(
         sensor,
         command,
         telemetry,
+        channels,
         truth,
         status,
         tuning,
@@ -384,10 +439,12 @@ pub fn run(
     let mut sink = Sink {
         writer: log::RotatingWriter::new(
             &opts.out,
-            table::schema(),
+            table::schema(&[]),
             opts.max_file_bytes,
             opts.max_file_rows,
         )?,
+        names: Some(bus.newest_reader().create()?),
+        declared: None,
         columns: Default::default(),
         report: RecorderReport::default(),
         sum_e2: 0.0,
@@ -402,6 +459,7 @@ pub fn run(
         let mut got = drain_blocks(&ports.sensor, &mut joiner, &mut sink)?;
         got += drain_blocks(&ports.command, &mut joiner, &mut sink)?;
         got += drain_blocks(&ports.telemetry, &mut joiner, &mut sink)?;
+        got += drain_blocks(&ports.channels, &mut joiner, &mut sink)?;
         got += drain_blocks(&ports.truth, &mut joiner, &mut sink)?;
         got += drain_topic(&ports.status, &mut joiner, &mut sink)?;
         got += drain_topic(&ports.tuning, &mut joiner, &mut sink)?;
@@ -506,7 +564,9 @@ mod tests {
     fn the_error_and_current_leave_out_the_safe_state() {
         let dir = std::env::temp_dir().join(format!("eha-sink-{}", std::process::id()));
         let mut sink = Sink {
-            writer: log::RotatingWriter::new(&dir, table::schema(), 1 << 20, 1 << 20).unwrap(),
+            writer: log::RotatingWriter::new(&dir, table::schema(&[]), 1 << 20, 1 << 20).unwrap(),
+            names: None,
+            declared: None,
             columns: Default::default(),
             report: RecorderReport::default(),
             sum_e2: 0.0,

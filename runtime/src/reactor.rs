@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::clock::now_ns;
 use crate::stats::{Quantiles, RunHistogram, Window};
+use eha_bus::NewestWriter;
 use eha_bus::shutdown::Shutdown;
 use eha_bus::{
     BlockWriter, Bus, BusError, Delivery, NewestReader, PREPARE_AFTER_NS, Publisher, TuneServer,
@@ -14,8 +15,8 @@ use eha_bus::{
 };
 use eha_config::{RigFile, WaitStrategy};
 use eha_msg::{
-    CommandSample, Controller, SensorSample, Stage, TelemetrySample, TuneReply, TuningSample,
-    command_flags, sensor_flags, tune_ops,
+    ChannelNames, ChannelSample, CommandSample, Controller, SensorSample, Stage, TelemetrySample,
+    TuneReply, TuningSample, command_flags, sensor_flags, tune_ops,
 };
 
 /// How long to block between shutdown checks when no sample comes.
@@ -85,9 +86,10 @@ pub fn run(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
     controller: &mut impl Controller,
+    channels: &ChannelNames,
 ) -> Result<ReactorReport, BusError> {
     let _shield = eha_bus::shutdown::shield().ok();
-    let mut reactor = Reactor::open(bus, opts, shutdown, controller)?;
+    let mut reactor = Reactor::open(bus, opts, shutdown, controller, channels)?;
     on_ready();
     crate::clock::tight_timer_slack();
     while !shutdown.requested() {
@@ -109,6 +111,7 @@ struct Reactor<'a> {
     sensor: NewestReader<SensorSample>,
     command: Publisher<CommandSample>,
     telemetry: BlockWriter<TelemetrySample>,
+    channels: Option<Channels>,
     tuning: Publisher<TuningSample>,
     server: TuneServer,
     report: ReactorReport,
@@ -129,18 +132,58 @@ struct Reactor<'a> {
     sent_at: u64,
 }
 
+/// The controller's own channels: their declaration, kept on its board while the controller
+/// runs, and their values, in blocks like the telemetry.
+struct Channels {
+    _names: NewestWriter<ChannelNames>,
+    values: BlockWriter<ChannelSample>,
+    sample: ChannelSample,
+    count: usize,
+}
+
+impl Channels {
+    /// The ports of `names`, declared before the first command; none for a controller
+    /// without channels of its own.
+    fn open(
+        bus: &Bus,
+        delivery: &Delivery,
+        names: &ChannelNames,
+    ) -> Result<Option<Self>, BusError> {
+        if names.count == 0 {
+            return Ok(None);
+        }
+        let board = bus.newest_writer().create()?;
+        board.send(names)?;
+        Ok(Some(Self {
+            _names: board,
+            values: bus.block_writer().delivery(delivery).create()?,
+            sample: ChannelSample::default(),
+            count: names.count as usize,
+        }))
+    }
+
+    fn push(&mut self, seq: u64, controller: &impl Controller) -> Result<(), BusError> {
+        self.sample.seq = seq;
+        controller.channel_values(&mut self.sample.values_mut()[..self.count]);
+        self.values.push(&self.sample)?;
+        Ok(())
+    }
+}
+
 impl<'a> Reactor<'a> {
     fn open(
         bus: &Bus,
         opts: &'a ReactorOptions,
         shutdown: &Shutdown,
         controller: &mut impl Controller,
+        channels: &ChannelNames,
     ) -> Result<Self, BusError> {
         let delivery = &Delivery::for_mode(opts.lockstep, shutdown);
         let sensor = bus.newest_reader().wake().create()?;
         let command = bus.publisher().delivery(delivery).create()?;
         // The controller's inside view is for the log's readers only: it goes out in blocks.
         let telemetry = bus.block_writer().delivery(delivery).create()?;
+        let channels = Channels::open(bus, delivery, channels)?;
         let tuning = bus.publisher().delivery(delivery).create()?;
         let server = bus.tune_server()?;
         let (_, mut settings) = controller.settings();
@@ -151,6 +194,7 @@ impl<'a> Reactor<'a> {
             sensor,
             command,
             telemetry,
+            channels,
             tuning,
             server,
             report: ReactorReport::default(),
@@ -183,6 +227,9 @@ impl<'a> Reactor<'a> {
         self.telem.compute_ns = dt;
         self.command.send(&cmd)?;
         self.telemetry.push(&self.telem)?;
+        if let Some(ch) = &mut self.channels {
+            ch.push(s.seq, controller)?;
+        }
         self.sent_at = now_ns();
         self.prepared = false;
         self.compute.record(dt);
@@ -259,6 +306,9 @@ impl<'a> Reactor<'a> {
 
     fn finish(mut self) -> Result<ReactorReport, BusError> {
         self.telemetry.flush()?;
+        if let Some(ch) = &mut self.channels {
+            ch.values.flush()?;
+        }
         self.report.compute_ns = self.compute.quantiles();
         self.report.cpu_s = crate::clock::cpu_time_s();
         self.report.guard_ns = self.guard;

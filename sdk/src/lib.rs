@@ -49,8 +49,8 @@ use eha_runtime::stage::{Failure, announce_ready, load_rig_file};
 
 pub use eha_config::RigFile;
 pub use eha_msg::{
-    CommandSample, Controller, SensorSample, Stage, TelemetrySample, TuningSample, command_flags,
-    sensor_flags,
+    CHANNELS, Channel, ChannelNames, CommandSample, Controller, SensorSample, Stage,
+    TelemetrySample, TuningSample, command_flags, sensor_flags,
 };
 pub use eha_runtime::reactor::ReactorReport;
 
@@ -119,12 +119,14 @@ pub fn run<C: Controller>(
     eha_runtime::rt::apply(Stage::Controller.name(), &rig.process(Stage::Controller));
     let shutdown = Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     let mut controller = make(&rig).map_err(Failure::Usage)?;
+    let channels = ChannelNames::declare(controller.channels(), declaration_stamp())
+        .map_err(|e| Failure::Usage(format!("the controller's channels: {e}")))?;
     let _part = hold(&rig.rig.id, Role::Controller).map_err(|e| Failure::Failed(e.to_string()))?;
     let bus =
         Bus::open(&rig.rig.id, Stage::Controller.name()).map_err(|e| Failure::Runtime(e.into()))?;
     let opts = ReactorOptions::new(&rig, args.lockstep);
     let ready = || announce_ready(Stage::Controller);
-    let report = reactor::run(&bus, &opts, &shutdown, ready, &mut controller)
+    let report = reactor::run(&bus, &opts, &shutdown, ready, &mut controller, &channels)
         .map_err(|e| Failure::Runtime(e.into()))?;
     if let Some(dir) = &args.out {
         write_report(dir, &report)?;
@@ -133,6 +135,13 @@ pub fn run<C: Controller>(
         Some(why) => Err(Failure::Failed(why.into())),
         None => Ok(()),
     }
+}
+
+/// A number that tells this declaration from a restarted controller's: the wall clock, ns.
+fn declaration_stamp() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_nanos() as u64)
 }
 
 fn write_report(dir: &std::path::Path, report: &ReactorReport) -> Result<(), Failure> {

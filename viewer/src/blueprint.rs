@@ -1,5 +1,5 @@
-//! The layout of the live view: four rows that read at a glance, top to bottom: tracking,
-//! actuator, friction, timing (with the station's log).
+//! The layout of the live view: four rows that read at a glance, top to bottom: tracking
+//! (with the controller's own channels), actuator, friction, timing (with the station's log).
 
 use rerun::blueprint::{
     Blueprint, ContainerLike, Horizontal, TextLogView, TimeSeriesView, Vertical,
@@ -25,6 +25,8 @@ pub fn live() -> Blueprint {
                     &["tracking/x", "tracking/x_d"],
                 ),
                 series("Tracking error e (m)", &["tracking/e"]),
+                // The controller's own channels (`telemetry.<name>` in the log), if it has any.
+                series("Controller's own channels", &["telemetry/**"]),
             ],
         ),
         row(

@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use eha_bus::shutdown::Shutdown;
-use eha_bus::{Bus, BusError, Reader, Subscriber};
-use eha_msg::{Block, Message, Payload, StationState, fault};
+use eha_bus::{Bus, BusError, NewestReader, Reader, Subscriber};
+use eha_msg::{Block, ChannelNames, ChannelSample, Message, Payload, StationState, fault};
 use eha_msg::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
 use serde::{Deserialize, Serialize};
@@ -59,7 +59,7 @@ enum Reduce {
 
 /// One displayed series: decimates by bins of `ticks` samples and buffers points for a batch.
 struct Series {
-    entity: &'static str,
+    entity: String,
     reduce: Reduce,
     ticks: u64,
     /// The ticks of the open bin, if one is open.
@@ -72,9 +72,9 @@ struct Series {
 }
 
 impl Series {
-    fn new(entity: &'static str, reduce: Reduce, ticks: u64) -> Self {
+    fn new(entity: &str, reduce: Reduce, ticks: u64) -> Self {
         Self {
-            entity,
+            entity: entity.to_string(),
             reduce,
             ticks,
             bin: None,
@@ -146,7 +146,7 @@ impl Series {
     fn flush(&mut self, rec: &RecordingStream) -> Result<u64, ViewerError> {
         let n = self.t.len() as u64;
         if n > 0 {
-            send_series(rec, self.entity, &self.t, &self.v)?;
+            send_series(rec, &self.entity, &self.t, &self.v)?;
             self.t.clear();
             self.v.clear();
         }
@@ -316,6 +316,65 @@ fn take_rows<M: Message>(
     Ok(n as u64)
 }
 
+/// The controller's own channels, as series `telemetry/<name>` made when their first values
+/// come (the controller declares them before its first command).
+struct ChannelSeries {
+    values: Subscriber<Block<ChannelSample>>,
+    names: NewestReader<ChannelNames>,
+    series: Option<Vec<Series>>,
+    gaps: Gaps,
+    ticks: u64,
+}
+
+impl ChannelSeries {
+    fn open(bus: &Bus, ticks: u64) -> Result<Self, BusError> {
+        Ok(Self {
+            values: bus.block_reader().reader(Reader::BestEffort).create()?,
+            names: bus.newest_reader().create()?,
+            series: None,
+            gaps: Gaps::default(),
+            ticks,
+        })
+    }
+
+    /// Takes the queued values into their series; returns how many rows there were. The
+    /// series are made once a controller publishes values: it declared their names before.
+    fn take(&mut self, rec: &RecordingStream, ts: f64) -> Result<u64, ViewerError> {
+        let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
+        if self.series.is_none() && self.values.publishers() > 0 {
+            let declared = self.names.latest().channels().unwrap_or_else(|e| {
+                tracing::warn!("viewer: {e}; the controller's own channels are not shown");
+                Vec::new()
+            });
+            let mut series = Vec::new();
+            for (name, unit) in declared {
+                let entity = format!("{}/{name}", TelemetrySample::TOPIC);
+                name_series(rec, &entity, &format!("{name} ({unit}), bin min/max"))?;
+                series.push(Series::new(&entity, Reduce::Extremes, self.ticks));
+            }
+            self.series = Some(series);
+        }
+        let Some(series) = &mut self.series else {
+            return Ok(0);
+        };
+        let gaps = &mut self.gaps;
+        let n = self
+            .values
+            .drain_rows(|c| {
+                gaps.see(c.seq);
+                for (s, v) in series.iter_mut().zip(c.values()) {
+                    s.push(c.seq, *v, ts);
+                }
+            })
+            .map_err(bus_err)?;
+        Ok(n as u64)
+    }
+
+    fn all(&mut self) -> &mut [Series] {
+        self.series.as_deref_mut().unwrap_or_default()
+    }
+}
+
 /// The entity paths this stage logs (for tests and tools).
 pub fn entity_paths() -> Vec<&'static str> {
     SERIES.iter().map(|s| s.0).chain(["station/log"]).collect()
@@ -417,6 +476,7 @@ pub fn run(
         .iter()
         .map(|(entity, _, reduce, _)| Series::new(entity, *reduce, ticks))
         .collect();
+    let mut channels = ChannelSeries::open(bus, ticks).map_err(bus_err)?;
     for (entity, legend, _, _) in SERIES {
         name_series(&rec, entity, legend)?;
     }
@@ -458,6 +518,7 @@ pub fn run(
         got += take_rows(&ports.telemetry, &telemetry, g_telemetry, &mut series, ts)
             .map_err(bus_err)?;
         got += take_rows(&ports.truth, &truth, g_truth, &mut series, ts).map_err(bus_err)?;
+        got += channels.take(&rec, ts)?;
         while let Some(s) = ports.status.try_recv().map_err(bus_err)? {
             got += 1;
             status.push(&mut series, s.seq, &s, ts);
@@ -472,12 +533,10 @@ pub fn run(
         }
         report.samples += got;
         if finishing || last_flush.elapsed() > flush_every {
-            if finishing {
-                for s in &mut series {
+            for s in series.iter_mut().chain(channels.all()) {
+                if finishing {
                     s.close_bin(ts);
                 }
-            }
-            for s in &mut series {
                 report.points += s.flush(&rec)?;
             }
             last_flush = Instant::now();
@@ -489,7 +548,7 @@ pub fn run(
             std::thread::sleep(Duration::from_millis(50));
         }
     }
-    report.dropped = gaps.iter().map(|g| g.missed).sum();
+    report.dropped = gaps.iter().map(|g| g.missed).sum::<u64>() + channels.gaps.missed;
     rec.flush_blocking().map_err(rr)?;
     report.cpu_s = eha_runtime::clock::cpu_time_s();
     Ok(report)

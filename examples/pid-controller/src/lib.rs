@@ -4,10 +4,13 @@
 //! i_v = i_ff(ẋ_d) + k_p e + k_i ∫e dt + k_d ė, with e = x_d − x and the feedforward the
 //! no-load valve current for the reference velocity, A ẋ_d / (C_v √((p_s − p_R)/2)). The
 //! integrator stops while the current is at its limit (anti-windup) and while the station is
-//! tripped, so that the controller takes over again without a jump after `eha reset`.
+//! tripped, so that the controller takes over again without a jump after `eha reset`. Its
+//! four terms are channels of its own: the log's `telemetry.pid_ff`, `telemetry.pid_p`, ...
 
 use eha_controller::reference::Reference;
-use eha_sdk::{CommandSample, Controller, RigFile, SensorSample, TelemetrySample, sensor_flags};
+use eha_sdk::{
+    Channel, CommandSample, Controller, RigFile, SensorSample, TelemetrySample, sensor_flags,
+};
 
 pub struct Pid {
     reference: Reference,
@@ -21,7 +24,17 @@ pub struct Pid {
     i_max: f64,
     integral: f64,
     last_e: Option<f64>,
+    /// This tick's feedforward, P, I and D currents, A ([`CHANNELS`]).
+    terms: [f64; 4],
 }
+
+/// The terms of the command, as channels of the log and the viewer.
+pub const CHANNELS: [Channel<'static>; 4] = [
+    ("pid_ff", "A"),
+    ("pid_p", "A"),
+    ("pid_i", "A"),
+    ("pid_d", "A"),
+];
 
 impl Pid {
     /// The PID of `rig`: k_p from `controller.p_gain`, k_i and k_d for a loop about 10× slower
@@ -39,6 +52,7 @@ impl Pid {
             i_max: rig.i_max(),
             integral: 0.0,
             last_e: None,
+            terms: [0.0; 4],
         }
     }
 }
@@ -49,7 +63,13 @@ impl Controller for Pid {
         let e = r.x - s.x;
         let de = self.last_e.map_or(0.0, |last| (e - last) / self.ts);
         self.last_e = Some(e);
-        let unclamped = self.ff * r.v + self.kp * e + self.ki * self.integral + self.kd * de;
+        self.terms = [
+            self.ff * r.v,
+            self.kp * e,
+            self.ki * self.integral,
+            self.kd * de,
+        ];
+        let unclamped = self.terms.iter().sum::<f64>();
         let i_v = unclamped.clamp(-self.i_max, self.i_max);
         let tripped = s.flags & sensor_flags::SAFE != 0;
         if tripped {
@@ -66,5 +86,13 @@ impl Controller for Pid {
             i_v,
             flags: 0,
         }
+    }
+
+    fn channels(&self) -> &[Channel<'_>] {
+        &CHANNELS
+    }
+
+    fn channel_values(&self, values: &mut [f64]) {
+        values.copy_from_slice(&self.terms);
     }
 }
