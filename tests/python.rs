@@ -48,7 +48,8 @@ fn external(python: &std::path::Path) -> Vec<String> {
 }
 
 /// 2 s in lockstep: a row for every tick, no gap, and every logged command is the example's
-/// P law recomputed here from the run's rig file and the logged position, bit for bit.
+/// P law recomputed here from the run's rig file and the logged position, bit for bit; so
+/// are its telemetry (`telemetry.e`) and its own channel, `telemetry.peak_error`.
 #[test]
 fn the_python_example_is_the_rigs_controller_in_lockstep() {
     let python = venv_python();
@@ -77,6 +78,10 @@ fn the_python_example_is_the_rigs_controller_in_lockstep() {
         panic!("the default rig's reference is a sine");
     };
     let (ts, gain) = (rig.rig.ts, rig.controller.p_gain);
+    let e = column_f64(&log, "telemetry.e", "log").unwrap();
+    let peak = column_f64(&log, "telemetry.peak_error", "log").unwrap();
+    assert_eq!(report(&dir, "recorder.json")["missing_telemetry"], 0);
+    let mut ours_peak = 0.0f64;
     for k in 0..x.len() {
         let t = seq[k].unwrap() as f64;
         let x_d = amplitude * (2.0 * std::f64::consts::PI * frequency * t * ts).sin();
@@ -87,6 +92,9 @@ fn the_python_example_is_the_rigs_controller_in_lockstep() {
             "tick {k}: {ours} against {}",
             i_v[k]
         );
+        ours_peak = ours_peak.max((x[k] - x_d).abs());
+        assert_eq!((x[k] - x_d).to_bits(), e[k].to_bits(), "tick {k}");
+        assert_eq!(ours_peak.to_bits(), peak[k].to_bits(), "tick {k}");
     }
 }
 

@@ -147,6 +147,7 @@ class {name}(Payload):
     ]
     TOPIC = "{topic}"
     TYPE_NAME = "{tn}"
+    QUEUE = {queue}
     SIZE = {size}
     ALIGN = {align}
     FINGERPRINT = 0x{fp:016x}
@@ -162,6 +163,7 @@ class {block}(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", {name} * BLOCK)]
     TOPIC = "{btopic}"
     TYPE_NAME = "{btn}"
+    QUEUE = {bqueue}
     SIZE = {bsize}
     ALIGN = {balign}
     FINGERPRINT = 0x{bfp:016x}
@@ -172,6 +174,8 @@ class {block}(Payload):
         fields = fields.join(",\n        "),
         topic = M::TOPIC,
         tn = M::TYPE_NAME,
+        queue = M::QUEUE,
+        bqueue = Block::<M>::QUEUE,
         size = std::mem::size_of::<M>(),
         align = std::mem::align_of::<M>(),
         fp = M::fingerprint(),

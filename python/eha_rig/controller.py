@@ -30,7 +30,8 @@ import time
 import iceoryx2 as iox
 
 from . import layout, messages
-from .messages import CommandSample, SensorSample
+from .messages import (ChannelBlock, ChannelNames, CommandSample, SensorSample, TelemetryBlock,
+                       TelemetrySample)
 
 # The iceoryx2 prefix of a rig (the tests give each their own), as `eha` reads it.
 PREFIX_ENV = "EHA_IOX2_PREFIX"
@@ -46,9 +47,16 @@ class Controller:
     tripped, `sensor.flags` has the SAFE bit (`SAFE`): the valve is not the controller's,
     and a controller should follow the actuator so that it takes over without a jump after
     `eha reset`.
+
+    Telemetry: in `step`, set what applies of `self.telemetry` (a `TelemetrySample`: `x_d`,
+    `e`, ...; the log's `telemetry.*` columns; `seq` and `i_v` are set for you), and declare
+    channels of your own in `channels`, `(name, unit)` pairs (at most 16, names
+    `[a-z_][a-z0-9_]*`, not a field of TelemetrySample): set `self.values[k]` for channel k in
+    `step`, and the log has it as `telemetry.<name>`, the viewer as a series.
     """
 
     SAFE = messages.SENSOR_SAFE
+    channels = ()
 
     def step(self, sensor):
         raise NotImplementedError("a Controller implements step(sensor) -> current in A")
@@ -87,24 +95,47 @@ def _hold_controller_part(config, rig_id):
     return f
 
 
-def _sensor_board(node, service):
-    """The `sensor` blackboard, opened, or created by whichever side comes first (the
-    controller starts before the station), with the layout attribute either way."""
+def _existing_layout(config, service, pattern):
+    """The layout attribute of service `service` of `pattern`, if it exists."""
+    details = iox.Service.details(service, config, pattern, iox.ServiceType.Ipc)
+    if details is None:
+        return None
+    values = details.attributes().key_values(iox.AttributeKey.new(messages.LAYOUT_KEY))
+    return values[0].to_string() if values else f"an unknown layout (no {messages.LAYOUT_KEY})"
+
+
+class LayoutMismatch(Exception):
+    """The rig's service was made by a build with another layout of the message."""
+
+
+def _check_layout(config, service, cls, pattern):
+    theirs = _existing_layout(config, service, pattern)
+    if theirs is not None and theirs != cls.LAYOUT:
+        raise LayoutMismatch(
+            f"layout mismatch on {service.to_string()}: this program sends {cls.LAYOUT}, the "
+            f"running rig uses {theirs}; regenerate eha_rig.messages from the rig's build "
+            f"(eha messages --python)")
+
+
+def _board(node, config, service, cls):
+    """The blackboard of `cls` (`sensor`, `channels/names`), opened, or created by whichever
+    side comes first, with the layout attribute either way."""
+    _check_layout(config, service, cls, iox.MessagingPattern.Blackboard)
     key = iox.AttributeKey.new(messages.LAYOUT_KEY)
-    value = iox.AttributeValue.new(SensorSample.LAYOUT)
+    value = iox.AttributeValue.new(cls.LAYOUT)
     last = None
     for _ in range(1000):
         try:
             return (node.service_builder(service).blackboard_opener(ctypes.c_uint64)
                     .max_readers(messages.MAX_SUBSCRIBERS).max_nodes(messages.MAX_NODES)
-                    .open_with_attributes(_verifier(SensorSample)))
+                    .open_with_attributes(_verifier(cls)))
         except Exception as e:
             if "DoesNotExist" not in str(e) and "IsMarkedForDestruction" not in str(e):
                 raise
         try:
             return (node.service_builder(service).blackboard_creator(ctypes.c_uint64)
                     .max_readers(messages.MAX_SUBSCRIBERS).max_nodes(messages.MAX_NODES)
-                    .add(ctypes.c_uint64(messages.NEWEST), SensorSample())
+                    .add(ctypes.c_uint64(messages.NEWEST), cls())
                     .create_with_attributes(iox.AttributeSpecifier.new().define(key, value)))
         except Exception as e:
             last = e
@@ -114,9 +145,128 @@ def _sensor_board(node, service):
     raise last
 
 
-def run(controller, rig_id="default", announce=True):
-    """Runs `controller` as rig `rig_id`'s controller until SIGINT or SIGTERM."""
+def _publisher(node, config, service, cls, lossless):
+    """A publisher of `cls` with the rig's service settings. Lossless (lockstep) waits for a
+    full queue of the log's readers; otherwise a full queue drops, and the loop never waits."""
+    _check_layout(config, service, cls, iox.MessagingPattern.PublishSubscribe)
+    queue = (node.service_builder(service).publish_subscribe(cls)
+             .max_publishers(messages.MAX_PUBLISHERS)
+             .max_subscribers(messages.MAX_SUBSCRIBERS)
+             .max_nodes(messages.MAX_NODES).history_size(0)
+             .subscriber_max_buffer_size(cls.QUEUE).subscriber_max_borrowed_samples(2)
+             .enable_safe_overflow(False)
+             .open_or_create_with_attributes(_verifier(cls)))
+    strategy = (iox.BackpressureStrategy.RetryUntilDelivered if lossless
+                else iox.BackpressureStrategy.DiscardData)
+    return queue, queue.publisher_builder().backpressure_strategy(strategy).create()
+
+
+def declaration(channels):
+    """A `ChannelNames` of `(name, unit)` pairs, checked as the Rust side checks them;
+    ValueError says why one is refused."""
+    builtin = {name for name, _ in messages.TelemetrySample._fields_}
+    seen = set()
+    if len(channels) > messages.CHANNELS:
+        raise ValueError(f"{len(channels)} channels declared: at most {messages.CHANNELS}")
+    for name, unit in channels:
+        word = (name and len(name.encode()) <= messages.CHANNEL_NAME
+                and all(c == "_" or "a" <= c <= "z" or (k > 0 and c.isdigit() and c.isascii())
+                        for k, c in enumerate(name)))
+        if not word:
+            raise ValueError(f"channel name {name!r}: not [a-z_][a-z0-9_]* of at most "
+                             f"{messages.CHANNEL_NAME} bytes")
+        if name in builtin:
+            raise ValueError(f"channel name {name!r}: telemetry.{name} is a column of the "
+                             "built-in telemetry")
+        if name in seen:
+            raise ValueError(f"channel name {name!r} is declared twice")
+        seen.add(name)
+        if len(unit.encode()) > messages.CHANNEL_UNIT or any(ord(c) < 32 for c in unit):
+            raise ValueError(f"channel {name}: unit {unit!r} is over {messages.CHANNEL_UNIT} "
+                             "bytes or has a control character")
+    text = "".join(f"{n}\t{u}\n" for n, u in channels).encode()
+    names = messages.ChannelNames(seq=time.time_ns(), count=len(channels), len=len(text))
+    ctypes.memmove(names.text, text, len(text))
+    return names
+
+
+class _Newest:
+    """The newest sample on a blackboard entry, copied once into a fresh SensorSample. The
+    bindings' own `get()`/`decode_as()` copy it twice and their `send_copy()` checks its type
+    on every call: together a third of a Python controller's tick, so the loop calls the
+    methods underneath them (with the public ones where a binding lacks them)."""
+
+    def __init__(self, entry):
+        self._get = getattr(entry, "__get", None)
+        self._current = getattr(entry, "__is_up_to_date", None)
+        if self._get is None or self._current is None:
+            self._get = lambda: (entry, entry.get())
+            self._current = lambda seen: entry.is_up_to_date(seen[1])
+        # The board's value when we came is not a sample to answer (the station publishes
+        # the first only once a controller is there): a new one is a newer generation.
+        self._seen = self._get()[1]
+
+    def is_new(self):
+        return not self._current(self._seen)
+
+    def take(self):
+        """The newest sample. A copy the writer overwrote while it was taken is taken again."""
+        while True:
+            where, generation = self._get()
+            s = SensorSample()
+            if isinstance(where, int):
+                ctypes.memmove(ctypes.addressof(s), where, ctypes.sizeof(s))
+            else:
+                s = generation.decode_as(SensorSample)
+            if self._current(generation):
+                self._seen = generation
+                return s
+
+
+def _sender(publisher):
+    """`publisher.send_copy`, without its per-call type checks where the binding allows."""
+    loan = getattr(publisher, "__loan_uninit", None)
+    if loan is None:
+        return publisher.send_copy
+
+    def send(payload):
+        sample = loan()
+        ctypes.memmove(sample.payload_ptr, ctypes.byref(payload), ctypes.sizeof(payload))
+        getattr(sample, "__assume_init")().send()
+
+    return send
+
+
+class _Ports:
+    """The controller's ports on rig `rig_id`: the sensor board, the command queue, and for
+    the log's readers the telemetry blocks and, with channels of its own, their declaration
+    and blocks."""
+
+    def __init__(self, node, config, rig_id, lockstep, names):
+        name = lambda topic: iox.ServiceName.new(messages.service_name(rig_id, topic))
+        self.board = _board(node, config, name(SensorSample.TOPIC), SensorSample)
+        self.sensor = _Newest(self.board.reader_builder().create().entry(
+            ctypes.c_uint64(messages.NEWEST), SensorSample))
+        # The station reads every command; lossless in both modes, as the Rust controller's.
+        self.commands, self.command = _publisher(
+            node, config, name(CommandSample.TOPIC), CommandSample, True)
+        self.telemetry_queue, self.telemetry = _publisher(
+            node, config, name(TelemetryBlock.TOPIC), TelemetryBlock, lockstep)
+        self.channels = None
+        if names.count:
+            self.names_board = _board(node, config, name(ChannelNames.TOPIC), ChannelNames)
+            self.names_writer = self.names_board.writer_builder().create()
+            self.names_writer.entry(ctypes.c_uint64(messages.NEWEST), ChannelNames) \
+                .update_with_copy(names)
+            self.channels_queue, self.channels = _publisher(
+                node, config, name(ChannelBlock.TOPIC), ChannelBlock, lockstep)
+
+
+def run(controller, rig_id="default", announce=True, lockstep=False):
+    """Runs `controller` as rig `rig_id`'s controller until SIGINT or SIGTERM; returns how
+    many samples it answered."""
     layout.check()
+    names = declaration(controller.channels)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
@@ -125,41 +275,74 @@ def run(controller, rig_id="default", announce=True):
     node = (iox.NodeBuilder.new().config(config)
             .signal_handling_mode(iox.SignalHandlingMode.Disabled)
             .create(iox.ServiceType.Ipc))
-    name = lambda topic: iox.ServiceName.new(messages.service_name(rig_id, topic))
     try:
-        board = _sensor_board(node, name(SensorSample.TOPIC))
-        queue = (node.service_builder(name(CommandSample.TOPIC))
-                 .publish_subscribe(CommandSample)
-                 .max_publishers(messages.MAX_PUBLISHERS)
-                 .max_subscribers(messages.MAX_SUBSCRIBERS)
-                 .max_nodes(messages.MAX_NODES).history_size(0)
-                 .subscriber_max_buffer_size(16384).subscriber_max_borrowed_samples(2)
-                 .enable_safe_overflow(False)
-                 .open_or_create_with_attributes(_verifier(CommandSample)))
+        ports = _Ports(node, config, rig_id, lockstep, names)
+    except LayoutMismatch as e:
+        raise SystemExit(f"rig {rig_id}: {e}")
     except Exception as e:
         raise SystemExit(f"rig {rig_id}: {e} (is its station running, with the layouts "
                          f"{SensorSample.LAYOUT!r} and {CommandSample.LAYOUT!r}?)")
-    entry = board.reader_builder().create().entry(ctypes.c_uint64(messages.NEWEST), SensorSample)
-    publisher = queue.publisher_builder().create()
     if announce:
         print(READY, flush=True)
-    # The board's value when we came is not a sample to answer (the station publishes the
-    # first only once a controller is there): a new one is a newer generation.
-    seen = entry.get()
-    answered = 0
-    while not stop:
-        if entry.is_up_to_date(seen):
-            time.sleep(0)
-            continue
-        seen = entry.get()
-        s = seen.decode_as(SensorSample)
-        out = controller.step(s)
-        command = out if isinstance(out, CommandSample) else CommandSample(seq=s.seq, i_v=float(out))
-        command.seq = s.seq
-        publisher.send_copy(command)
-        answered += 1
+    answered = _loop(controller, ports, names.count, stop)
     lock.close()
     return answered
+
+
+def _loop(controller, ports, count, stop):
+    """Answers every new sample until `stop`; the telemetry and channels go out in blocks."""
+    controller.telemetry = telemetry = TelemetrySample()
+    controller.values = values = (ctypes.c_double * messages.CHANNELS)()
+    tel_block, ch_block = TelemetryBlock(), ChannelBlock()
+    rows, channel_bytes = 0, 8 * count
+    sensor, send = ports.sensor, _sender(ports.command)
+    is_new, take = sensor.is_new, sensor.take
+    clock = time.perf_counter_ns
+    command = CommandSample()
+    answered = idle_since = 0
+    while not stop:
+        if not is_new():
+            # Busy-poll (a sample comes within µs in lockstep), and after 20 µs let a stage
+            # that shares this core run; time.sleep(0) would sleep a timer slack (~60 µs).
+            now = clock()
+            if not idle_since:
+                idle_since = now
+            elif now - idle_since > 20_000:
+                os.sched_yield()
+            continue
+        idle_since = 0
+        s = take()
+        t0 = clock()
+        out = controller.step(s)
+        t1 = clock()
+        if not isinstance(out, CommandSample):
+            command.i_v = out
+            out = command
+        out.seq = s.seq
+        send(out)
+        telemetry.seq, telemetry.i_v, telemetry.compute_ns = s.seq, out.i_v, t1 - t0
+        tel_block.rows[rows] = telemetry
+        if count:
+            row = ch_block.rows[rows]
+            row.seq = s.seq
+            ctypes.memmove(ctypes.addressof(row) + 8, values, channel_bytes)
+        rows += 1
+        answered += 1
+        if rows == messages.BLOCK:
+            _flush(ports, tel_block, ch_block, rows)
+            rows = 0
+    _flush(ports, tel_block, ch_block, rows)
+    return answered
+
+
+def _flush(ports, tel_block, ch_block, rows):
+    if not rows:
+        return
+    tel_block.len = rows
+    ports.telemetry.send_copy(tel_block)
+    if ports.channels is not None:
+        ch_block.len = rows
+        ports.channels.send_copy(ch_block)
 
 
 def main(make):
@@ -167,7 +350,8 @@ def main(make):
     it the run's rig file (with every key resolved) and `--out DIR` [`--lockstep`]:
     `make(rig)` builds the controller from the rig file as a dict, then `run` runs it on that
     rig's id (`--rig-id ID` overrides it). A rig file that cannot be read, or a `make` that
-    raises ValueError, ends the process with one line and exit code 2."""
+    raises ValueError (or a controller whose channels are refused), ends the process with one
+    line and exit code 2."""
     import tomllib
 
     args = sys.argv[1:]
@@ -178,10 +362,11 @@ def main(make):
         with open(path, "rb") as f:
             rig = tomllib.load(f)
         controller = make(rig)
+        declaration(controller.channels)
     except (OSError, tomllib.TOMLDecodeError, ValueError, KeyError) as e:
         print(f"{path}: {e}", file=sys.stderr)
         sys.exit(2)
     rig_id = rig.get("rig", {}).get("id", "default")
     if "--rig-id" in args:
         rig_id = args[args.index("--rig-id") + 1]
-    run(controller, rig_id=rig_id)
+    run(controller, rig_id=rig_id, lockstep="--lockstep" in args)

@@ -58,6 +58,7 @@ class SensorSample(Payload):
     ]
     TOPIC = "sensor"
     TYPE_NAME = "eha::SensorSample/1"
+    QUEUE = 16384
     SIZE = 80
     ALIGN = 8
     FINGERPRINT = 0x51461d7d0964362a
@@ -73,6 +74,7 @@ class SensorBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", SensorSample * BLOCK)]
     TOPIC = "sensor/block"
     TYPE_NAME = "eha::Block<eha::SensorSample/1>/1"
+    QUEUE = 256
     SIZE = 5128
     ALIGN = 8
     FINGERPRINT = 0x87c35b2c5322ec42
@@ -91,6 +93,7 @@ class CommandSample(Payload):
     ]
     TOPIC = "command"
     TYPE_NAME = "eha::CommandSample/1"
+    QUEUE = 16384
     SIZE = 24
     ALIGN = 8
     FINGERPRINT = 0xce5707b3bca1a2e9
@@ -106,6 +109,7 @@ class CommandBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", CommandSample * BLOCK)]
     TOPIC = "command/block"
     TYPE_NAME = "eha::Block<eha::CommandSample/1>/1"
+    QUEUE = 256
     SIZE = 1544
     ALIGN = 8
     FINGERPRINT = 0xce09f9810db3573e
@@ -139,6 +143,7 @@ class TelemetrySample(Payload):
     ]
     TOPIC = "telemetry"
     TYPE_NAME = "eha::TelemetrySample/1"
+    QUEUE = 16384
     SIZE = 144
     ALIGN = 8
     FINGERPRINT = 0xfd31a6491c08a3b4
@@ -154,6 +159,7 @@ class TelemetryBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", TelemetrySample * BLOCK)]
     TOPIC = "telemetry/block"
     TYPE_NAME = "eha::Block<eha::TelemetrySample/1>/1"
+    QUEUE = 256
     SIZE = 9224
     ALIGN = 8
     FINGERPRINT = 0x0e774bb64d4f7ac5
@@ -186,6 +192,7 @@ class ChannelSample(Payload):
     ]
     TOPIC = "channels"
     TYPE_NAME = "eha::ChannelSample/1"
+    QUEUE = 16384
     SIZE = 136
     ALIGN = 8
     FINGERPRINT = 0xf14d9f41e8feeaf0
@@ -201,6 +208,7 @@ class ChannelBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", ChannelSample * BLOCK)]
     TOPIC = "channels/block"
     TYPE_NAME = "eha::Block<eha::ChannelSample/1>/1"
+    QUEUE = 256
     SIZE = 8712
     ALIGN = 8
     FINGERPRINT = 0xbef66f0f74de12d5
@@ -227,6 +235,7 @@ class TruthSample(Payload):
     ]
     TOPIC = "truth"
     TYPE_NAME = "eha::TruthSample/1"
+    QUEUE = 16384
     SIZE = 88
     ALIGN = 8
     FINGERPRINT = 0xb320ec2a4598e938
@@ -242,6 +251,7 @@ class TruthBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", TruthSample * BLOCK)]
     TOPIC = "truth/block"
     TYPE_NAME = "eha::Block<eha::TruthSample/1>/1"
+    QUEUE = 256
     SIZE = 5640
     ALIGN = 8
     FINGERPRINT = 0x3fbae167e760bee8
@@ -267,6 +277,7 @@ class StatusSample(Payload):
     ]
     TOPIC = "status"
     TYPE_NAME = "eha::StatusSample/2"
+    QUEUE = 16384
     SIZE = 64
     ALIGN = 8
     FINGERPRINT = 0xe5c5ebf2c2cd175d
@@ -282,6 +293,7 @@ class StatusBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", StatusSample * BLOCK)]
     TOPIC = "status/block"
     TYPE_NAME = "eha::Block<eha::StatusSample/2>/1"
+    QUEUE = 256
     SIZE = 4104
     ALIGN = 8
     FINGERPRINT = 0x54527c29f6b7bc1f
@@ -299,6 +311,7 @@ class ControlSample(Payload):
     ]
     TOPIC = "control"
     TYPE_NAME = "eha::ControlSample/1"
+    QUEUE = 16384
     SIZE = 16
     ALIGN = 8
     FINGERPRINT = 0xc43372399e92f768
@@ -314,6 +327,7 @@ class ControlBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", ControlSample * BLOCK)]
     TOPIC = "control/block"
     TYPE_NAME = "eha::Block<eha::ControlSample/1>/1"
+    QUEUE = 256
     SIZE = 1032
     ALIGN = 8
     FINGERPRINT = 0x0cc336d6ad75fda0
@@ -339,6 +353,7 @@ class TuningSample(Payload):
     ]
     TOPIC = "tuning"
     TYPE_NAME = "eha::TuningSample/1"
+    QUEUE = 16384
     SIZE = 80
     ALIGN = 8
     FINGERPRINT = 0xd9be27d45d9b4e7b
@@ -354,6 +369,7 @@ class TuningBlock(Payload):
     _fields_ = [("len", ctypes.c_uint64), ("rows", TuningSample * BLOCK)]
     TOPIC = "tuning/block"
     TYPE_NAME = "eha::Block<eha::TuningSample/1>/1"
+    QUEUE = 256
     SIZE = 5128
     ALIGN = 8
     FINGERPRINT = 0x079591e52a155b68
