@@ -137,3 +137,73 @@ fn the_python_example_refuses_bad_input_in_one_line() {
         assert_eq!(e.trim().lines().count(), 1, "{e}");
     }
 }
+
+/// A Python controller whose script ends of itself (exit code 0) in real time trips the
+/// station with `controller-died`, as a killed one does: the rig is not left holding the last
+/// command.
+#[test]
+fn a_python_controller_that_exits_early_trips_the_station() {
+    let python = venv_python();
+    let _one = exclusive();
+    let w = World::new("pyquit");
+    let script = w.dir.join("quitter.py");
+    std::fs::write(
+        &script,
+        format!(
+            "import sys\nsys.path.insert(0, {examples:?})\nimport eha_rig, p_controller\n\n\
+             class Quitter(p_controller.P):\n    def step(self, s):\n        \
+             if s.seq >= 2000:\n            sys.exit(0)\n        return super().step(s)\n\n\
+             eha_rig.main(Quitter)\n",
+            examples = repo().join("examples/python").display().to_string()
+        ),
+    )
+    .unwrap();
+    let mut a = World::external(&[&python.display().to_string(), &script.display().to_string()]);
+    a.extend(["--duration".into(), "3".into()]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let o = w.up("run", &a);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let station = report(&w.out("run"), "station.json");
+    assert_eq!(station["fault"], "controller-died", "{station}");
+    let tripped_at = station["trip_seq"].as_u64();
+    assert!(tripped_at.is_some_and(|t| t >= 2000), "{station}");
+}
+
+/// A Python controller whose messages have another layout than the running rig's (a module
+/// generated from another build) is refused, and the refusal names both layouts.
+#[test]
+fn a_python_controller_with_another_layout_is_refused_naming_both() {
+    let python = venv_python();
+    let w = World::new("pylayout");
+    let script = w.dir.join("other_layout.py");
+    std::fs::write(
+        &script,
+        format!(
+            "import ctypes, sys\nsys.path.insert(0, {examples:?})\n\
+             import eha_rig, p_controller\nfrom eha_rig import controller, layout, messages\n\n\
+             class CommandSample(messages.CommandSample):\n    \
+             _fields_ = [(\"extra\", ctypes.c_double)]\n    \
+             KINDS = {{**messages.CommandSample.KINDS, \"extra\": \"f64\"}}\n\n\
+             CommandSample.LAYOUT = layout.layout(CommandSample)\n\
+             controller.CommandSample = CommandSample\n\
+             print(CommandSample.LAYOUT, file=sys.stderr)\n\
+             eha_rig.main(p_controller.P)\n",
+            examples = repo().join("examples/python").display().to_string()
+        ),
+    )
+    .unwrap();
+    let mut a = World::external(&[&python.display().to_string(), &script.display().to_string()]);
+    a.extend(["--lockstep".into(), "--duration".into(), "1".into()]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let o = w.up("run", &a);
+    let e = stderr(&o);
+    assert!(!o.status.success(), "{e}");
+    let ours = e.lines().next().unwrap_or_default().trim().to_string();
+    assert!(ours.starts_with("eha::CommandSample/1 size=32 "), "{e}");
+    let rust = eha_bus::layout_value::<eha_msg::CommandSample>();
+    let refusal = e
+        .lines()
+        .find(|l| l.contains("layout mismatch"))
+        .unwrap_or_default();
+    assert!(refusal.contains(&ours) && refusal.contains(&rust), "{e}");
+}
