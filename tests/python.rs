@@ -207,3 +207,88 @@ fn a_python_controller_with_another_layout_is_refused_naming_both() {
         .unwrap_or_default();
     assert!(refusal.contains(&ours) && refusal.contains(&rust), "{e}");
 }
+
+/// `eha_rig.live` beside a running rig (the Rust PID example as its controller, for its own
+/// channels): the blocks it reads as numpy arrays hold what the log holds, value for value,
+/// the controller's channels under their declared names; and examples/python/live_reader.py
+/// runs against the same rig.
+#[test]
+fn the_live_reader_reads_what_the_log_holds() {
+    let python = venv_python();
+    let _one = exclusive();
+    let w = World::new("pylive");
+    let pid = eha().with_file_name("pid-controller").display().to_string();
+    let mut a = World::external(&[&pid]);
+    a.extend(["--duration".into(), "4".into()]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let child = w.spawn_up("run", &a);
+    w.wait_running(&w.rig_id());
+    let script = "import json, sys, time\nfrom eha_rig.live import Live\n\
+        got, end = {}, time.monotonic() + 2.5\n\
+        with Live(rig_id=sys.argv[1], topics=('sensor', 'telemetry', 'channels')) as live:\n    \
+            for topic, rows in live.blocks(stop=lambda: len(got.get('channels', [])) >= 2000 or time.monotonic() > end):\n        \
+                field = {'sensor': 'x', 'telemetry': 'e', 'channels': 'pid_p'}[topic]\n        \
+                got.setdefault(topic, []).extend(zip(rows['seq'].tolist(), rows[field].view('<u8').tolist()))\n    \
+            got['missed'] = live.missed\n\
+        json.dump(got, open(sys.argv[2], 'w'))\n";
+    let example = w
+        .beside(&python)
+        .args([
+            "examples/python/live_reader.py",
+            "--rig-id",
+            &w.rig_id(),
+            "--seconds",
+            "1.5",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = w.dir.join("live.json");
+    let o = w
+        .beside(&python)
+        .args(["-c", script, &w.rig_id(), &out.display().to_string()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let example = example.wait_with_output().unwrap();
+    let ended = child.wait_with_output().unwrap();
+    assert!(ended.status.success(), "{}", stderr(&ended));
+    let printed = String::from_utf8_lossy(&example.stdout);
+    assert!(
+        example.status.success() && printed.contains("telemetry rows"),
+        "{printed}{}",
+        stderr(&example)
+    );
+    let got: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let log = read_log(&w.out("run")).unwrap();
+    let seq = column_u64(&log, "sensor.seq", "log").unwrap();
+    let row_of: std::collections::HashMap<u64, usize> = seq
+        .iter()
+        .enumerate()
+        .map(|(k, s)| (s.unwrap(), k))
+        .collect();
+    for (topic, column) in [
+        ("sensor", "sensor.x"),
+        ("telemetry", "telemetry.e"),
+        ("channels", "telemetry.pid_p"),
+    ] {
+        let logged = column_f64(&log, column, "log").unwrap();
+        let rows = got[topic].as_array().unwrap();
+        assert!(
+            rows.len() >= 2000,
+            "{topic}: {} rows, missed {}",
+            rows.len(),
+            got["missed"]
+        );
+        for r in rows {
+            let (s, v) = (r[0].as_u64().unwrap(), r[1].as_u64().unwrap());
+            assert_eq!(
+                v,
+                logged[row_of[&s]].to_bits(),
+                "{topic} at tick {s}"
+            );
+        }
+    }
+}

@@ -1,7 +1,9 @@
 """Python stages for the eha rig.
 
 `eha_rig.Controller`, `eha_rig.run` and `eha_rig.main` run a controller of yours as the rig's
-controller process (they need iceoryx2's Python bindings). `eha_rig.messages` holds every
+controller process, and `eha_rig.live.Live` reads a running rig's log blocks as numpy arrays
+(they need iceoryx2's Python bindings; `eha_rig.bus` builds the services as the Rust side
+does). `eha_rig.messages` holds every
 message of the rig as a ctypes structure, generated from the Rust declarations;
 `eha_rig.layout.check()` recomputes each one's size, offsets and layout fingerprint from
 Python's own ctypes layout and refuses a module that drifted from the Rust side (these two

@@ -27,14 +27,10 @@ import signal
 import sys
 import time
 
-import iceoryx2 as iox
-
-from . import layout, messages
+from . import bus, layout, messages
 from .messages import (ChannelBlock, ChannelNames, CommandSample, SensorSample, TelemetryBlock,
                        TelemetrySample)
 
-# The iceoryx2 prefix of a rig (the tests give each their own), as `eha` reads it.
-PREFIX_ENV = "EHA_IOX2_PREFIX"
 # The line `eha up` waits for before it starts the next stage.
 READY = "eha-ready controller"
 
@@ -62,19 +58,6 @@ class Controller:
         raise NotImplementedError("a Controller implements step(sensor) -> current in A")
 
 
-def _config():
-    config = iox.config.default()
-    prefix = os.environ.get(PREFIX_ENV)
-    if prefix:
-        config.global_cfg.prefix = iox.FileName.new(prefix)
-    return config
-
-
-def _verifier(cls):
-    return iox.AttributeVerifier.new().require(
-        iox.AttributeKey.new(messages.LAYOUT_KEY), iox.AttributeValue.new(cls.LAYOUT))
-
-
 def _hold_controller_part(config, rig_id):
     """The rig's controller lock, as `eha_bus::hold` takes it: an exclusive flock on
     `<root><prefix>eha-<rig-id>.controller.lock` with this process's pid in it."""
@@ -93,72 +76,6 @@ def _hold_controller_part(config, rig_id):
     f.write(str(os.getpid()))
     f.flush()
     return f
-
-
-def _existing_layout(config, service, pattern):
-    """The layout attribute of service `service` of `pattern`, if it exists."""
-    details = iox.Service.details(service, config, pattern, iox.ServiceType.Ipc)
-    if details is None:
-        return None
-    values = details.attributes().key_values(iox.AttributeKey.new(messages.LAYOUT_KEY))
-    return values[0].to_string() if values else f"an unknown layout (no {messages.LAYOUT_KEY})"
-
-
-class LayoutMismatch(Exception):
-    """The rig's service was made by a build with another layout of the message."""
-
-
-def _check_layout(config, service, cls, pattern):
-    theirs = _existing_layout(config, service, pattern)
-    if theirs is not None and theirs != cls.LAYOUT:
-        raise LayoutMismatch(
-            f"layout mismatch on {service.to_string()}: this program sends {cls.LAYOUT}, the "
-            f"running rig uses {theirs}; regenerate eha_rig.messages from the rig's build "
-            f"(eha messages --python)")
-
-
-def _board(node, config, service, cls):
-    """The blackboard of `cls` (`sensor`, `channels/names`), opened, or created by whichever
-    side comes first, with the layout attribute either way."""
-    _check_layout(config, service, cls, iox.MessagingPattern.Blackboard)
-    key = iox.AttributeKey.new(messages.LAYOUT_KEY)
-    value = iox.AttributeValue.new(cls.LAYOUT)
-    last = None
-    for _ in range(1000):
-        try:
-            return (node.service_builder(service).blackboard_opener(ctypes.c_uint64)
-                    .max_readers(messages.MAX_SUBSCRIBERS).max_nodes(messages.MAX_NODES)
-                    .open_with_attributes(_verifier(cls)))
-        except Exception as e:
-            if "DoesNotExist" not in str(e) and "IsMarkedForDestruction" not in str(e):
-                raise
-        try:
-            return (node.service_builder(service).blackboard_creator(ctypes.c_uint64)
-                    .max_readers(messages.MAX_SUBSCRIBERS).max_nodes(messages.MAX_NODES)
-                    .add(ctypes.c_uint64(messages.NEWEST), cls())
-                    .create_with_attributes(iox.AttributeSpecifier.new().define(key, value)))
-        except Exception as e:
-            last = e
-            if "AlreadyExists" not in str(e) and "IsBeingCreated" not in str(e):
-                raise
-        time.sleep(0.001)
-    raise last
-
-
-def _publisher(node, config, service, cls, lossless):
-    """A publisher of `cls` with the rig's service settings. Lossless (lockstep) waits for a
-    full queue of the log's readers; otherwise a full queue drops, and the loop never waits."""
-    _check_layout(config, service, cls, iox.MessagingPattern.PublishSubscribe)
-    queue = (node.service_builder(service).publish_subscribe(cls)
-             .max_publishers(messages.MAX_PUBLISHERS)
-             .max_subscribers(messages.MAX_SUBSCRIBERS)
-             .max_nodes(messages.MAX_NODES).history_size(0)
-             .subscriber_max_buffer_size(cls.QUEUE).subscriber_max_borrowed_samples(2)
-             .enable_safe_overflow(False)
-             .open_or_create_with_attributes(_verifier(cls)))
-    strategy = (iox.BackpressureStrategy.RetryUntilDelivered if lossless
-                else iox.BackpressureStrategy.DiscardData)
-    return queue, queue.publisher_builder().backpressure_strategy(strategy).create()
 
 
 def declaration(channels):
@@ -243,22 +160,22 @@ class _Ports:
     and blocks."""
 
     def __init__(self, node, config, rig_id, lockstep, names):
-        name = lambda topic: iox.ServiceName.new(messages.service_name(rig_id, topic))
-        self.board = _board(node, config, name(SensorSample.TOPIC), SensorSample)
+        name = lambda topic: bus.service(rig_id, topic)
+        self.board = bus.board(node, config, name(SensorSample.TOPIC), SensorSample)
         self.sensor = _Newest(self.board.reader_builder().create().entry(
             ctypes.c_uint64(messages.NEWEST), SensorSample))
         # The station reads every command; lossless in both modes, as the Rust controller's.
-        self.commands, self.command = _publisher(
+        self.commands, self.command = bus.publisher(
             node, config, name(CommandSample.TOPIC), CommandSample, True)
-        self.telemetry_queue, self.telemetry = _publisher(
+        self.telemetry_queue, self.telemetry = bus.publisher(
             node, config, name(TelemetryBlock.TOPIC), TelemetryBlock, lockstep)
         self.channels = None
         if names.count:
-            self.names_board = _board(node, config, name(ChannelNames.TOPIC), ChannelNames)
+            self.names_board = bus.board(node, config, name(ChannelNames.TOPIC), ChannelNames)
             self.names_writer = self.names_board.writer_builder().create()
             self.names_writer.entry(ctypes.c_uint64(messages.NEWEST), ChannelNames) \
                 .update_with_copy(names)
-            self.channels_queue, self.channels = _publisher(
+            self.channels_queue, self.channels = bus.publisher(
                 node, config, name(ChannelBlock.TOPIC), ChannelBlock, lockstep)
 
 
@@ -270,14 +187,12 @@ def run(controller, rig_id="default", announce=True, lockstep=False):
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
-    config = _config()
+    config = bus.config()
     lock = _hold_controller_part(config, rig_id)
-    node = (iox.NodeBuilder.new().config(config)
-            .signal_handling_mode(iox.SignalHandlingMode.Disabled)
-            .create(iox.ServiceType.Ipc))
+    node = bus.node(config)
     try:
         ports = _Ports(node, config, rig_id, lockstep, names)
-    except LayoutMismatch as e:
+    except bus.LayoutMismatch as e:
         raise SystemExit(f"rig {rig_id}: {e}")
     except Exception as e:
         raise SystemExit(f"rig {rig_id}: {e} (is its station running, with the layouts "

@@ -65,7 +65,12 @@ impl World {
     }
 
     pub fn command(&self) -> Command {
-        let mut c = Command::new(eha());
+        self.beside(eha())
+    }
+
+    /// `program`, run from the repository root on this world's bus (a reader beside its rig).
+    pub fn beside(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        let mut c = Command::new(program);
         c.current_dir(repo())
             .env("EHA_IOX2_PREFIX", &self.prefix)
             .env_remove("RUST_LOG")
