@@ -284,11 +284,7 @@ fn the_live_reader_reads_what_the_log_holds() {
         );
         for r in rows {
             let (s, v) = (r[0].as_u64().unwrap(), r[1].as_u64().unwrap());
-            assert_eq!(
-                v,
-                logged[row_of[&s]].to_bits(),
-                "{topic} at tick {s}"
-            );
+            assert_eq!(v, logged[row_of[&s]].to_bits(), "{topic} at tick {s}");
         }
     }
 }

@@ -1,6 +1,7 @@
-//! `eha bench controller --command PROGRAM`: the built-in law against a controller of your own
-//! (`law = "external"`), interleaved in one invocation: the real-time round trip (station and
-//! controller alone, 5 kHz) and the lockstep factor (no recorder, no viewer) of each.
+//! `eha bench controller --command PROGRAM [--command PROGRAM]...`: the built-in law against
+//! controllers of your own (`law = "external"`, a Rust one through the SDK, a Python one),
+//! interleaved in one invocation: the real-time round trip (station and controller alone,
+//! 5 kHz) and the lockstep factor (no recorder, no viewer) of each.
 
 use std::path::{Path, PathBuf};
 
@@ -12,13 +13,15 @@ use crate::{Scratch, bench_watchdog, machine, median, quantiles_of, run_rig, wri
 
 #[derive(Args, Debug, Clone)]
 pub struct ControllerArgs {
-    /// The controller to compare, e.g. target/release/pid-controller.
-    #[arg(long, value_name = "PROGRAM")]
-    pub command: PathBuf,
+    /// A controller to compare, as a command line split at spaces, e.g.
+    /// target/release/pid-controller or "target/eha-venv/bin/python
+    /// examples/python/p_controller.py" (repeatable).
+    #[arg(long, value_name = "COMMAND", required = true)]
+    pub command: Vec<String>,
     /// Seconds of each real-time run.
     #[arg(allow_negative_numbers = true, long, default_value_t = 5.0)]
     pub seconds: f64,
-    /// Rounds of the two controllers, interleaved.
+    /// Rounds of the controllers, interleaved.
     #[arg(allow_negative_numbers = true, long, default_value_t = 3)]
     pub rounds: u32,
     /// Also write the results as JSON.
@@ -37,15 +40,21 @@ struct Runs {
     lockstep: Vec<f64>,
 }
 
+/// An external controller's runs.
+#[derive(Debug, Serialize)]
+struct External {
+    command: String,
+    runs: Runs,
+    /// Its p50 over the built-in law's, medians.
+    p50_ratio: f64,
+}
+
+/// `lockstep` is simulated seconds per wall second.
 #[derive(Debug, Serialize)]
 struct Report {
     machine: String,
-    command: String,
     builtin: Runs,
-    external: Runs,
-    /// External p50 over built-in p50, medians. `lockstep` is simulated seconds per wall
-    /// second.
-    p50_ratio: f64,
+    external: Vec<External>,
 }
 
 pub fn bench_controller(args: &ControllerArgs) -> Result<(), Failure> {
@@ -54,49 +63,63 @@ pub fn bench_controller(args: &ControllerArgs) -> Result<(), Failure> {
         return Err(Failure::Usage("--rounds 0: must be >= 1".into()));
     }
     let rig = load_rig_file(&args.rig, &[])?;
-    let command = std::path::absolute(&args.command)
-        .ok()
-        .filter(|p| p.exists())
-        .ok_or_else(|| {
-            Failure::Usage(format!("--command {}: not found", args.command.display()))
-        })?;
-    let external = [
-        "--set".to_string(),
-        "controller.law=\"external\"".to_string(),
-        "--set".to_string(),
-        format!("controller.command=[\"{}\"]", command.display()),
-    ];
+    let externals = args
+        .command
+        .iter()
+        .map(|c| external_flags(c))
+        .collect::<Result<Vec<_>, _>>()?;
     let run = || -> anyhow::Result<Report> {
         let tmp = Scratch::new("controller")?;
-        let (mut builtin, mut ext) = (Runs::default(), Runs::default());
+        let mut builtin = Runs::default();
+        let mut runs: Vec<Runs> = externals.iter().map(|_| Runs::default()).collect();
         for round in 0..args.rounds {
-            for (name, extra, runs) in [
-                ("builtin", &[][..], &mut builtin),
-                ("external", &external[..], &mut ext),
-            ] {
-                eprintln!("round {}: {name} ...", round + 1);
-                measure(
-                    &args.rig,
-                    &tmp.join(&format!("{name}-{round}")),
-                    args,
-                    extra,
-                    rig.rig.ts,
-                    runs,
-                )?;
+            let legs = std::iter::once((&[][..], &mut builtin))
+                .chain(externals.iter().map(|e| &e[..]).zip(runs.iter_mut()));
+            for (k, (extra, runs)) in legs.enumerate() {
+                eprintln!("round {}: controller {k} ...", round + 1);
+                let dir = tmp.join(&format!("{k}-{round}"));
+                measure(&args.rig, &dir, args, extra, rig.rig.ts, runs)?;
             }
         }
-        let ratio = median(&ext.p50_ns) as f64 / median(&builtin.p50_ns).max(1) as f64;
+        let base = median(&builtin.p50_ns).max(1) as f64;
+        let external = args
+            .command
+            .iter()
+            .zip(runs)
+            .map(|(command, runs)| External {
+                command: command.clone(),
+                p50_ratio: median(&runs.p50_ns) as f64 / base,
+                runs,
+            })
+            .collect();
         Ok(Report {
             machine: machine(),
-            command: command.display().to_string(),
             builtin,
-            external: ext,
-            p50_ratio: ratio,
+            external,
         })
     };
     let report = run().map_err(Failure::Runtime)?;
     print(&report);
     write_json(args.json.as_deref(), &report)
+}
+
+/// The `--set` flags that put `command` (a command line split at spaces) in the controller's
+/// place; a usage error if its program is not there.
+fn external_flags(command: &str) -> Result<Vec<String>, Failure> {
+    let words: Vec<&str> = command.split_whitespace().collect();
+    let program = words.first().map(PathBuf::from).unwrap_or_default();
+    let program = std::path::absolute(&program)
+        .ok()
+        .filter(|p| p.is_file())
+        .ok_or_else(|| Failure::Usage(format!("--command {command}: program not found")))?;
+    let rest = words[1..].iter().map(|w| format!(", \"{w}\""));
+    let list = format!("[\"{}\"{}]", program.display(), rest.collect::<String>());
+    Ok(vec![
+        "--set".into(),
+        "controller.law=\"external\"".into(),
+        "--set".into(),
+        format!("controller.command={list}"),
+    ])
 }
 
 /// A real-time run and a lockstep run of the rig with `extra` flags.
@@ -144,18 +167,19 @@ fn print(r: &Report) {
         let hi = f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         format!("{:.0}x ({lo:.0}-{hi:.0}x)", median(f))
     };
-    println!("machine: {}", r.machine);
-    println!(
-        "controller: built-in law against {}, interleaved, median (range)",
-        r.command
-    );
-    for (name, runs) in [("built-in", &r.builtin), ("external", &r.external)] {
+    let line = |name: &str, runs: &Runs| {
         println!(
-            "  {name:<9} round trip p50 {}, p99 {}; lockstep {}",
+            "  {name}\n      round trip p50 {}, p99 {}; lockstep {}",
             us(&runs.p50_ns),
             us(&runs.p99_ns),
             factor(&runs.lockstep)
-        );
+        )
+    };
+    println!("machine: {}", r.machine);
+    println!("controllers, interleaved, median (range):");
+    line("built-in law", &r.builtin);
+    for e in &r.external {
+        line(&e.command, &e.runs);
+        println!("      p50 / built-in: {:.2}", e.p50_ratio);
     }
-    println!("  p50 external / built-in: {:.2}", r.p50_ratio);
 }
