@@ -1,4 +1,4 @@
-//! Fitting one million samples, `static` and `memory` (issue 5 targets: ≤ 2 s and ≤ 10 s).
+//! Fitting one million samples, `static` and `memory` (targets in BENCHMARKS.md: ≤ 1 s and ≤ 3 s).
 //!
 //! `cargo bench -p eha-friction-id --bench fit`. The samples are a 2 Hz, 0.44 m/s sine
 //! velocity through the memory model with the paper's rig parameters and 10 N of noise, so
