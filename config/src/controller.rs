@@ -134,6 +134,69 @@ impl Default for VelocityConfig {
     }
 }
 
+/// The controller's own model of the actuator (`[controller.model]`), apart from the plant's
+/// truth in `[actuator]`: a real rig's nominal values, or a mismatch to study. An absent key
+/// takes the actuator's value; the law keeps the actuator's areas, stroke and gravity.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// Effective bulk modulus β_e, Pa.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub beta_e: Option<f64>,
+    /// Bottom chamber volume at the centre, m³.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v_b0: Option<f64>,
+    /// Top chamber volume at the centre, m³.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v_t0: Option<f64>,
+    /// Valve coefficient C_v, m³/(s·A·√Pa); the actuator's valve rating's when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub c_v: Option<f64>,
+    /// Cross-piston leakage C_L, m³/(s·Pa).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub c_l: Option<f64>,
+    /// Moving mass m_p, kg.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub m_p: Option<f64>,
+    /// Supply pressure p_s, Pa. Given, the law takes it (and the actuator's p_r) in place of
+    /// the pressure transducers' supply and return readings.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p_s: Option<f64>,
+}
+
+impl ModelConfig {
+    /// The actuator as the law sees it, and its valve coefficient C_v.
+    pub fn apply(&self, act: &ActuatorParams) -> (ActuatorParams, f64) {
+        let mut a = act.clone();
+        let take = |v: Option<f64>, into: &mut f64| {
+            if let Some(v) = v {
+                *into = v;
+            }
+        };
+        take(self.beta_e, &mut a.beta_e);
+        take(self.v_b0, &mut a.v_b0);
+        take(self.v_t0, &mut a.v_t0);
+        take(self.c_l, &mut a.c_l);
+        take(self.m_p, &mut a.m_p);
+        take(self.p_s, &mut a.p_s);
+        (a, self.c_v.unwrap_or_else(|| act.valve.c_v()))
+    }
+
+    /// Validates the keys given, and the actuator they make, under `controller.model`.
+    pub fn validate(&self, act: &ActuatorParams) -> Result<(), ParamError> {
+        if let Some(c_v) = self.c_v
+            && !(c_v.is_finite() && c_v > 0.0)
+        {
+            return Err(ParamError {
+                key: "controller.model.c_v".into(),
+                value: c_v,
+                allowed: "> 0 m³/(s·A·√Pa)".into(),
+            });
+        }
+        self.apply(act).0.validate("controller.model")
+    }
+}
+
 /// The rig file's `[controller]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -160,6 +223,7 @@ pub struct ControllerConfig {
     pub resume_time: f64,
     /// The external load the law compensates (Ḟ_L = k v + c ẍ); none by default.
     pub load: LoadParams,
+    pub model: ModelConfig,
     pub estimate: EstimateConfig,
     pub velocity: VelocityConfig,
 }
@@ -178,6 +242,7 @@ impl Default for ControllerConfig {
             feedforward: true,
             resume_time: 1.0,
             load: LoadParams::default(),
+            model: ModelConfig::default(),
             estimate: EstimateConfig::default(),
             velocity: VelocityConfig::default(),
         }

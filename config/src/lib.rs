@@ -157,7 +157,9 @@ impl RigFile {
         self.rig.validate()?;
         self.actuator.validate("actuator")?;
         self.plant.validate("plant")?;
+        self.plant.validate_with(&self.actuator, self.rig.ts)?;
         self.controller.validate(self.actuator.valve.i_r)?;
+        self.controller.model.validate(&self.actuator)?;
         self.reference.validate(self.actuator.x_max)?;
         self.station.validate(self.rig.ts)?;
         self.recorder.validate()?;

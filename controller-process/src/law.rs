@@ -36,31 +36,84 @@ impl FrictionEstimate {
     }
 }
 
-/// What the near-IO law needs of the actuator model (its nominal parameters).
+/// What the near-IO law needs of the actuator model: `[controller.model]` over `[actuator]`.
 #[derive(Debug, Clone)]
 struct Model {
     act: ActuatorParams,
     c_v: f64,
     load: LoadParams,
+    /// The law's own supply and return pressure, Pa, when `[controller.model] p_s` is given;
+    /// else the transducers'.
+    supply: Option<(f64, f64)>,
 }
 
 impl Model {
-    /// f_F(x, v, p_L) = −β A c(x)(A v + C_L p_L), N/s (docs/physics.md §3.2).
-    fn f_big_f(&self, c: f64, v: f64, p_l: f64) -> f64 {
-        let a = &self.act;
-        -a.beta_e * a.a_p * c * (a.a_p * v + a.c_l * p_l)
+    fn new(rig: &RigFile) -> Self {
+        let (act, c_v) = rig.controller.model.apply(&rig.actuator);
+        let supply = rig.controller.model.p_s.map(|p_s| (p_s, act.p_r));
+        Self {
+            act,
+            c_v,
+            load: rig.controller.load,
+            supply,
+        }
     }
 
-    /// g_F(x, p_L, s) = β A C_v sqrt(Δp/2) sqrt(max(1 − s p_L/Δp, ε)) c(x), N/(s·A), with
-    /// Δp = p_s − p_R. The floor ε keeps g_F finite and positive for any pressure reading.
-    fn g_big_f(&self, c: f64, p_l: f64, sign: f64, dp: f64, eps: f64) -> f64 {
+    /// f_F: the piston force's rate at zero current, N/s (docs/physics.md §3.2 and §8).
+    fn f_big_f(&self, s: &SensorSample, v: f64) -> f64 {
         let a = &self.act;
-        a.beta_e
-            * a.a_p
-            * self.c_v
-            * (dp / 2.0).sqrt()
-            * (1.0 - sign * p_l / dp).max(eps).sqrt()
-            * c
+        if a.is_symmetric() {
+            // −β A c(x)(A v + C_L p_L)
+            let (c, p_l) = (a.capacitance(s.x), s.p_b - s.p_t);
+            return -a.beta_e * a.a_p * c * (a.a_p * v + a.c_l * p_l);
+        }
+        let (vb, vt) = a.volumes(s.x);
+        let (a_b, a_t) = (a.a_b(), a.a_t());
+        -a.beta_e * v * (a_b * a_b / vb + a_t * a_t / vt)
+            - a.beta_e * a.c_l * (s.p_b - s.p_t) * (a_b / vb + a_t / vt)
+    }
+
+    /// g_F: the piston force's rate per ampere for a current of sign `sign`, N/(s·A), with
+    /// every square-root argument floored at ε of the supply drop so that g_F stays finite and
+    /// positive for any pressure reading. Symmetric: β A C_v sqrt(Δp/2) sqrt(max(1 − s p_L/Δp,
+    /// ε)) c(x); single-rod: β C_v (A_b/V_b √Δp_b + A_t/V_t √Δp_t) over the open lands.
+    fn g_big_f(&self, s: &SensorSample, sign: f64, (p_s, p_r): (f64, f64), eps: f64) -> f64 {
+        let a = &self.act;
+        let dp = p_s - p_r;
+        if a.is_symmetric() {
+            let (c, p_l) = (a.capacitance(s.x), s.p_b - s.p_t);
+            return a.beta_e
+                * a.a_p
+                * self.c_v
+                * (dp / 2.0).sqrt()
+                * (1.0 - sign * p_l / dp).max(eps).sqrt()
+                * c;
+        }
+        let (vb, vt) = a.volumes(s.x);
+        let (drop_b, drop_t) = if sign > 0.0 {
+            (p_s - s.p_b, s.p_t - p_r)
+        } else {
+            (s.p_b - p_r, p_s - s.p_t)
+        };
+        let root = |d: f64| d.max(eps * dp).sqrt();
+        a.beta_e * self.c_v * (a.a_b() / vb * root(drop_b) + a.a_t() / vt * root(drop_t))
+    }
+
+    /// The no-load current that moves the piston at velocity v (docs/physics.md §8: the
+    /// steady extend and retract velocities; (p_s − p_R)/2 for a symmetric cylinder).
+    fn no_load_current(&self, v: f64, (p_s, p_r): (f64, f64)) -> f64 {
+        let a = &self.act;
+        if a.is_symmetric() {
+            return v * a.a_p / (self.c_v * ((p_s - p_r) / 2.0).sqrt());
+        }
+        let alpha = a.area_ratio();
+        let cube = 1.0 + alpha * alpha * alpha;
+        let drop = if v >= 0.0 {
+            (p_s - alpha * p_r) / cube
+        } else {
+            (alpha * p_s - p_r) / cube
+        };
+        v * a.a_b() / (self.c_v * drop.max(f64::MIN_POSITIVE).sqrt())
     }
 }
 
@@ -124,11 +177,7 @@ impl Law {
         };
         Ok(Self {
             law,
-            model: Model {
-                act: rig.actuator.clone(),
-                c_v: rig.actuator.valve.c_v(),
-                load: c.load,
-            },
+            model: Model::new(rig),
             reference: Reference::new(&rig.reference),
             velocity: VelocityEstimator::new(&c.velocity, rig.rig.ts),
             ts: rig.rig.ts,
@@ -210,14 +259,18 @@ impl Law {
         }
     }
 
-    /// Supply minus return pressure from the transducers, or the nominal value when the reading
-    /// is not usable (a real rig may lack a return transducer).
-    fn supply_drop(&self, s: &SensorSample) -> f64 {
+    /// Supply and return pressure, Pa: the law's own model's when it gives p_s, else the
+    /// transducers', or the nominal values when their reading is not usable (a real rig may
+    /// lack a return transducer).
+    fn supply(&self, s: &SensorSample) -> (f64, f64) {
+        if let Some(own) = self.model.supply {
+            return own;
+        }
         let dp = s.p_s - s.p_r;
         if dp.is_finite() && dp > 0.0 {
-            dp
+            (s.p_s, s.p_r)
         } else {
-            self.model.act.p_s - self.model.act.p_r
+            (self.model.act.p_s, self.model.act.p_r)
         }
     }
 
@@ -235,9 +288,8 @@ impl Law {
         };
         let m = &self.model;
         let act = &m.act;
-        let p_l = s.p_b - s.p_t;
-        let dp = self.supply_drop(s);
-        let c = act.capacitance(s.x);
+        let f_piston = act.piston_force(s.p_b, s.p_t);
+        let supply = self.supply(s);
 
         // Velocity from position and an acceleration: the accelerometer, or the model's
         // â = (A p_L − F̂_f(v̂) − F_L)/m − g with the previous velocity estimate.
@@ -250,7 +302,7 @@ impl Law {
             AccelSource::Model => {
                 let model_accel = |v: f64| {
                     let (f, _) = estimate.at(v);
-                    (act.a_p * p_l - f - m.load.force(s.x, v)) / act.m_p - act.g
+                    (f_piston - f - m.load.force(s.x, v)) / act.m_p - act.g
                 };
                 let a_in = model_accel(self.velocity.velocity().unwrap_or(r.v));
                 let (x_hat, v_hat) = self.velocity.update(s.seq, s.x, a_in, r.v);
@@ -259,7 +311,7 @@ impl Law {
             }
         };
 
-        let f_big_f = m.f_big_f(c, v_hat, p_l);
+        let f_big_f = m.f_big_f(s, v_hat);
         let f_hat_dot = df_dv * a_used;
         let f_load_dot = m.load.force_rate(v_hat, a_used);
         // Eq 13: ν = x⃛_d − k₃(ẍ − ẍ_d) − k₂(ẋ − ẋ_d) − k₁(x − x_d).
@@ -272,7 +324,7 @@ impl Law {
             SignMode::Previous if self.i_prev != 0.0 => sign_of(self.i_prev),
             _ => sign_of(n),
         };
-        let g_big_f = m.g_big_f(c, p_l, sign, dp, *eps);
+        let g_big_f = m.g_big_f(s, sign, supply, *eps);
 
         tel.x_hat = x_hat;
         tel.v_hat = v_hat;
@@ -295,10 +347,9 @@ impl Law {
         feedforward: bool,
         tel: &mut TelemetrySample,
     ) -> f64 {
-        let act = &self.model.act;
         let (x_hat, v_hat) = self.velocity.update(s.seq, s.x, s.a, r.v);
         let ff = if feedforward {
-            r.v * act.a_p / (self.model.c_v * (self.supply_drop(s) / 2.0).sqrt())
+            self.model.no_load_current(r.v, self.supply(s))
         } else {
             0.0
         };

@@ -114,12 +114,20 @@ impl ValveRating {
     }
 }
 
-/// The symmetric (double-rod) cylinder, its oil and its supply (docs/physics.md §6).
+/// The cylinder, its oil and its supply (docs/physics.md §6 and §8): a symmetric
+/// (double-rod) cylinder by `a_p` alone, a single-rod one by `a_b` and `a_t`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActuatorParams {
-    /// Effective piston area A_p = A_b = A_t, m².
+    /// Piston area of a symmetric cylinder, A_p = A_b = A_t, m²: the shorthand for `a_b` and
+    /// `a_t` when they are absent.
     pub a_p: f64,
+    /// Bottom (cap-side) piston area A_b, m², which the pressure p_b acts on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub a_b: Option<f64>,
+    /// Top (rod-side) annulus area A_t, m², which the pressure p_t acts on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub a_t: Option<f64>,
     /// Moving mass m_p, kg.
     pub m_p: f64,
     /// Effective bulk modulus β_e, Pa.
@@ -145,6 +153,8 @@ impl Default for ActuatorParams {
     fn default() -> Self {
         Self {
             a_p: 1.235e-3,
+            a_b: None,
+            a_t: None,
             m_p: 11.0,
             beta_e: 6.89e8,
             v_b0: 8.27e-5,
@@ -163,6 +173,17 @@ impl ActuatorParams {
     pub fn validate(&self, prefix: &str) -> Result<(), ParamError> {
         let c = Check::new(prefix);
         c.positive("a_p", self.a_p, "m²")?;
+        match (self.a_b, self.a_t) {
+            (Some(a_b), Some(a_t)) => {
+                c.positive("a_b", a_b, "m²")?;
+                c.positive("a_t", a_t, "m²")?;
+            }
+            (None, None) => {}
+            (a_b, _) => {
+                let (key, value) = if a_b.is_some() { ("a_t", f64::NAN) } else { ("a_b", f64::NAN) };
+                c.that(key, value, false, "given with the other of a_b and a_t (a single-rod cylinder has both; a symmetric one takes a_p alone)")?;
+            }
+        }
         c.positive("m_p", self.m_p, "kg")?;
         c.positive("beta_e", self.beta_e, "Pa")?;
         c.positive("v_b0", self.v_b0, "m³")?;
@@ -170,19 +191,16 @@ impl ActuatorParams {
         c.positive("x_max", self.x_max, "m")?;
         // Both chambers must keep a positive volume at either end stop, or the capacitance of
         // Eq (3) diverges inside the stroke.
-        let swept = self.a_p * self.x_max;
-        c.that(
-            "v_b0",
-            self.v_b0,
-            self.v_b0 > swept,
-            format!("> a_p·x_max = {swept:.4e} m³ (positive volume over the whole stroke)"),
-        )?;
-        c.that(
-            "v_t0",
-            self.v_t0,
-            self.v_t0 > swept,
-            format!("> a_p·x_max = {swept:.4e} m³ (positive volume over the whole stroke)"),
-        )?;
+        for (key, volume, area) in [("v_b0", self.v_b0, self.a_b()), ("v_t0", self.v_t0, self.a_t())] {
+            let swept = area * self.x_max;
+            let side = if key == "v_b0" { "a_b" } else { "a_t" };
+            c.that(
+                key,
+                volume,
+                volume > swept,
+                format!("> {side}·x_max = {swept:.4e} m³ (positive volume over the whole stroke)"),
+            )?;
+        }
         c.non_negative("c_l", self.c_l, "m³/(s·Pa)")?;
         c.non_negative("p_r", self.p_r, "Pa")?;
         c.that(
@@ -195,22 +213,62 @@ impl ActuatorParams {
         self.valve.validate(&join(prefix, "valve"))
     }
 
-    /// Chamber volumes (V_b + A x, V_t − A x) at position x, m³. x is clamped to the stroke so
-    /// that an end-stop penetration never produces a zero or negative volume.
-    pub fn volumes(&self, x: f64) -> (f64, f64) {
-        let x = x.clamp(-self.x_max, self.x_max);
-        (self.v_b0 + self.a_p * x, self.v_t0 - self.a_p * x)
+    /// Bottom (cap-side) area A_b, m².
+    pub fn a_b(&self) -> f64 {
+        self.a_b.unwrap_or(self.a_p)
     }
 
-    /// Capacitance factor c(x) = 1/(V_b + A x) + 1/(V_t − A x), 1/m³ (docs/physics.md §3.1).
+    /// Top (rod-side) area A_t, m².
+    pub fn a_t(&self) -> f64 {
+        self.a_t.unwrap_or(self.a_p)
+    }
+
+    /// A_b = A_t: the paper's cylinder, for which Merritt's p_b + p_t = p_s + p_R holds and
+    /// the three-state model and the law's p_L form apply.
+    pub fn is_symmetric(&self) -> bool {
+        self.a_b() == self.a_t()
+    }
+
+    /// Area ratio α = A_t / A_b (1 for a symmetric cylinder).
+    pub fn area_ratio(&self) -> f64 {
+        self.a_t() / self.a_b()
+    }
+
+    /// Piston force A_b p_b − A_t p_t, N. A symmetric cylinder takes A (p_b − p_t), the form
+    /// its load pressure p_L gives, so that its numbers do not depend on the generalization.
+    pub fn piston_force(&self, p_b: f64, p_t: f64) -> f64 {
+        if self.is_symmetric() {
+            self.a_b() * (p_b - p_t)
+        } else {
+            self.a_b() * p_b - self.a_t() * p_t
+        }
+    }
+
+    /// Chamber volumes (V_b + A_b x, V_t − A_t x) at position x, m³. x is clamped to the
+    /// stroke so that an end-stop penetration never produces a zero or negative volume.
+    pub fn volumes(&self, x: f64) -> (f64, f64) {
+        let x = x.clamp(-self.x_max, self.x_max);
+        (self.v_b0 + self.a_b() * x, self.v_t0 - self.a_t() * x)
+    }
+
+    /// Capacitance factor c(x) = 1/(V_b + A x) + 1/(V_t − A x), 1/m³, of a symmetric cylinder
+    /// (docs/physics.md §3.1).
     pub fn capacitance(&self, x: f64) -> f64 {
         let (vb, vt) = self.volumes(x);
         1.0 / vb + 1.0 / vt
     }
 
-    /// Hydraulic natural frequency ω_h(x) = sqrt(β A² c(x) / m), rad/s (docs/physics.md §7.1).
+    /// Hydraulic stiffness β (A_b²/V_b + A_t²/V_t) at position x, N/m.
+    pub fn hydraulic_stiffness(&self, x: f64) -> f64 {
+        let (vb, vt) = self.volumes(x);
+        let (a_b, a_t) = (self.a_b(), self.a_t());
+        self.beta_e * (a_b * a_b / vb + a_t * a_t / vt)
+    }
+
+    /// Hydraulic natural frequency ω_h(x) = sqrt(β (A_b²/V_b + A_t²/V_t) / m), rad/s
+    /// (docs/physics.md §7.1; β A² c(x) / m for a symmetric cylinder).
     pub fn hydraulic_frequency(&self, x: f64) -> f64 {
-        (self.beta_e * self.a_p * self.a_p * self.capacitance(x) / self.m_p).sqrt()
+        (self.hydraulic_stiffness(x) / self.m_p).sqrt()
     }
 }
 

@@ -7,7 +7,7 @@ use crate::friction::{Friction, PlantFriction};
 use crate::integrate::rk4_step;
 use crate::params::{ActuatorParams, Check, LoadParams, ParamError, join};
 use crate::sensors::{Measurement, SensorConfig, Sensors};
-use crate::valve::{SpoolModel, ValveDynamics, land_flows, load_flow, saturate};
+use crate::valve::{SpoolModel, Supply, ValveDynamics, land_flows, load_flow, saturate};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -98,6 +98,32 @@ impl PlantConfig {
         self.load.validate(&join(prefix, "load"))?;
         self.sensors.validate(&join(prefix, "sensors"))
     }
+
+    /// What this plant needs of the actuator and the tick `ts`: Merritt's three-state model a
+    /// symmetric cylinder, and enough substeps for RK4 to be stable ([`crate::stability`]).
+    pub fn validate_with(&self, act: &ActuatorParams, ts: f64) -> Result<(), ParamError> {
+        Check::new("rig").positive("ts", ts, "s")?;
+        let c = Check::new("plant");
+        if self.model == HydraulicModel::ThreeState && !act.is_symmetric() {
+            c.that(
+                "model",
+                f64::NAN,
+                false,
+                "\"four-state\" for a single-rod cylinder (a_b ≠ a_t: Merritt's p_b + p_t = p_s + p_R of the three-state model does not hold)",
+            )?;
+        }
+        let stiffest = crate::stability::stiffest(act, self);
+        let needed = stiffest.substeps(ts);
+        c.that(
+            "substeps",
+            self.substeps as f64,
+            self.substeps >= needed,
+            format!(
+                ">= {needed} for RK4 to be stable at ts = {ts} s; the stiffest path is {}",
+                stiffest.what
+            ),
+        )
+    }
 }
 
 /// A physical state of the actuator. For the three-state model p_b and p_t follow Merritt's
@@ -150,6 +176,7 @@ const N: usize = 8;
 struct Rhs {
     act: ActuatorParams,
     c_v: f64,
+    supply: Supply,
     model: HydraulicModel,
     valve: ValveDynamics,
     friction: Friction,
@@ -181,21 +208,22 @@ impl Rhs {
         };
         let (vol_b, vol_t) = a.volumes(x);
         let mut dy = [0.0; N];
-        let p_l = match self.model {
+        let f_piston = match self.model {
             HydraulicModel::ThreeState => {
                 // Eqs (1), (3), (4): ṗ_L = β c(x) (q_L − A v − C_L p_L).
                 let p_l = y[P1];
-                let q_l = load_flow(self.c_v, i, p_l, a.p_s, a.p_r);
+                let q_l = load_flow(self.c_v, i, p_l, &self.supply);
                 dy[P1] = a.beta_e * (1.0 / vol_b + 1.0 / vol_t) * (q_l - a.a_p * v - a.c_l * p_l);
-                p_l
+                a.a_p * p_l
             }
             HydraulicModel::FourState => {
+                // docs/physics.md §8: each chamber's own area; q_t flows into the top chamber.
                 let (p_b, p_t) = (y[P1], y[P2]);
-                let (q_b, q_t) = land_flows(self.c_v, i, p_b, p_t, a.p_s, a.p_r);
+                let (q_b, q_t) = land_flows(self.c_v, i, p_b, p_t, &self.supply);
                 let q_leak = a.c_l * (p_b - p_t);
-                dy[P1] = a.beta_e / vol_b * (q_b - a.a_p * v - q_leak);
-                dy[P2] = a.beta_e / vol_t * (q_t + a.a_p * v + q_leak);
-                p_b - p_t
+                dy[P1] = a.beta_e / vol_b * (q_b - a.a_b() * v - q_leak);
+                dy[P2] = a.beta_e / vol_t * (q_t + a.a_t() * v + q_leak);
+                a.piston_force(p_b, p_t)
             }
         };
         let fr = self.friction.evaluate(v, y[Z], y[VL]);
@@ -203,7 +231,7 @@ impl Rhs {
         let f_stop = self.end_stop.force(x, v, a.x_max);
         // Eq (7) with the end-stop contact; a multiply by 1/m, which does not wait for the
         // friction, instead of a division at the end of the path.
-        let acc = (a.a_p * p_l - f_load - fr.force - a.m_p * a.g + f_stop) * (1.0 / a.m_p);
+        let acc = (f_piston - f_load - fr.force - a.m_p * a.g + f_stop) * (1.0 / a.m_p);
         dy[X] = v;
         dy[V] = acc;
         dy[Z] = fr.z_dot;
@@ -242,7 +270,7 @@ impl Plant {
     ) -> Result<Self, ParamError> {
         act.validate("actuator")?;
         cfg.validate("plant")?;
-        Check::new("rig").positive("ts", ts, "s")?;
+        cfg.validate_with(act, ts)?;
         let model = cfg.model;
         let mut y = [0.0; N];
         y[X] = initial.x;
@@ -262,6 +290,11 @@ impl Plant {
             rhs: Rhs {
                 act: act.clone(),
                 c_v: act.valve.c_v(),
+                supply: Supply {
+                    p_s: act.p_s,
+                    p_r: act.p_r,
+                    p_tr: cfg.valve.p_laminar,
+                },
                 model,
                 valve: cfg.valve,
                 friction: Friction::new(&cfg.friction),
@@ -273,7 +306,11 @@ impl Plant {
             dt: ts / cfg.substeps as f64,
             substeps: cfg.substeps,
             sensors: Sensors::new(cfg.sensors, cfg.seed),
-            p_max: 2.0 * act.p_s,
+            p_max: match model {
+                // p_b = (p_s + p_R + p_L)/2 and p_t = (p_s + p_R − p_L)/2 stay above vacuum.
+                HydraulicModel::ThreeState => act.p_s + act.p_r,
+                HydraulicModel::FourState => 2.0 * act.p_s,
+            },
         })
     }
 
@@ -288,18 +325,18 @@ impl Plant {
     ) -> PlantState {
         let friction = Friction::new(&cfg.friction);
         let f_f = friction.steady(v);
-        let p_l = (act.m_p * (a + act.g) + f_f + cfg.load.force(x, v)) / act.a_p;
+        let force = act.m_p * (a + act.g) + f_f + cfg.load.force(x, v);
         let (z, v_l) = friction.steady_states(v);
-        // The spool opening that delivers q_L = A v + C_L p_L at this load pressure.
-        let q = act.a_p * v + act.c_l * p_l;
-        let sign = if q >= 0.0 { 1.0 } else { -1.0 };
-        let drop = ((act.p_s - act.p_r - sign * p_l) / 2.0).max(1.0);
-        let i_s = saturate(q / (act.valve.c_v() * drop.sqrt()), act.valve.i_r);
+        let (p_b, p_t, i_s) = if act.is_symmetric() {
+            symmetric_equilibrium(act, force, v)
+        } else {
+            single_rod_equilibrium(act, force, v)
+        };
         PlantState {
             x,
             v,
-            p_b: (act.p_s + act.p_r + p_l) / 2.0,
-            p_t: (act.p_s + act.p_r - p_l) / 2.0,
+            p_b,
+            p_t,
             z,
             v_l,
             i_s,
@@ -404,6 +441,47 @@ impl Plant {
     pub fn load_pressure(&self) -> f64 {
         self.rhs.p_l(&self.y)
     }
+}
+
+/// Chamber pressures and spool current of a symmetric cylinder pushing `force` at velocity
+/// v, under Merritt's p_b + p_t = p_s + p_R.
+fn symmetric_equilibrium(act: &ActuatorParams, force: f64, v: f64) -> (f64, f64, f64) {
+    let p_l = force / act.a_p;
+    // The spool opening that delivers q_L = A v + C_L p_L at this load pressure.
+    let q = act.a_p * v + act.c_l * p_l;
+    let sign = if q >= 0.0 { 1.0 } else { -1.0 };
+    let drop = ((act.p_s - act.p_r - sign * p_l) / 2.0).max(1.0);
+    let i_s = saturate(q / (act.valve.c_v() * drop.sqrt()), act.valve.i_r);
+    (
+        (act.p_s + act.p_r + p_l) / 2.0,
+        (act.p_s + act.p_r - p_l) / 2.0,
+        i_s,
+    )
+}
+
+/// The same for a single-rod cylinder (docs/physics.md §8): the two lands pass A_b v and A_t v
+/// (leakage left out of the split), so their drops stand in the ratio α² and, with
+/// A_b p_b − A_t p_t = force, fix both pressures.
+fn single_rod_equilibrium(act: &ActuatorParams, force: f64, v: f64) -> (f64, f64, f64) {
+    let (a_b, a_t, alpha) = (act.a_b(), act.a_t(), act.area_ratio());
+    let k = a_b / (alpha * alpha) + a_t;
+    let (p_b, p_t, land_drop) = if v >= 0.0 {
+        // Extending: p_s − p_b = (p_t − p_R)/α².
+        let p_t = (a_b * act.p_s + a_b * act.p_r / (alpha * alpha) - force) / k;
+        let p_b = act.p_s - (p_t - act.p_r) / (alpha * alpha);
+        (p_b, p_t, act.p_s - p_b)
+    } else {
+        // Retracting: p_b − p_R = (p_s − p_t)/α².
+        let p_t = (a_b * act.p_r + a_b * act.p_s / (alpha * alpha) - force) / k;
+        let p_b = act.p_r + (act.p_s - p_t) / (alpha * alpha);
+        (p_b, p_t, p_b - act.p_r)
+    };
+    let q_b = a_b * v + act.c_l * (p_b - p_t);
+    let i_s = saturate(
+        q_b / (act.valve.c_v() * land_drop.max(1.0).sqrt()),
+        act.valve.i_r,
+    );
+    (p_b, p_t, i_s)
 }
 
 #[cfg(test)]

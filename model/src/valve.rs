@@ -28,6 +28,10 @@ pub struct ValveDynamics {
     pub omega: f64,
     /// Second-order damping ratio ζ_v.
     pub zeta: f64,
+    /// Transition pressure drop p_tr of each land's orifice, Pa: below it the flow is laminar
+    /// ([`orifice`]), so that the flow's slope stays finite at Δp = 0 (a stalled or end-stopped
+    /// piston, a land at a chamber's pressure).
+    pub p_laminar: f64,
 }
 
 impl Default for ValveDynamics {
@@ -37,6 +41,7 @@ impl Default for ValveDynamics {
             tau: 1e-3,
             omega: 2.0 * std::f64::consts::PI * 150.0,
             zeta: 0.7,
+            p_laminar: 1e5,
         }
     }
 }
@@ -44,6 +49,7 @@ impl Default for ValveDynamics {
 impl ValveDynamics {
     pub fn validate(&self, prefix: &str) -> Result<(), ParamError> {
         let c = Check::new(prefix);
+        c.positive("p_laminar", self.p_laminar, "Pa")?;
         match self.kind {
             SpoolModel::Ideal => Ok(()),
             SpoolModel::FirstOrder => c.positive("tau", self.tau, "s"),
@@ -81,28 +87,51 @@ pub fn signed_sqrt(y: f64) -> f64 {
     y.signum() * y.abs().sqrt()
 }
 
+/// The orifice's flow per unit opening at pressure drop `dp`, √Pa: turbulent, sgn(Δp)·√|Δp|,
+/// above the transition drop `p_tr`; below it the odd cubic (Δp/(4√p_tr))·(5 − (Δp/p_tr)²),
+/// which meets the root with the same value and slope at ±p_tr and has the finite slope
+/// 5/(4√p_tr) at Δp = 0 where the root's is infinite (docs/physics.md §9). Above p_tr it is
+/// the root itself, bit for bit.
+pub fn orifice(dp: f64, p_tr: f64) -> f64 {
+    if dp.abs() >= p_tr {
+        signed_sqrt(dp)
+    } else {
+        let r = dp / p_tr;
+        dp / (4.0 * p_tr.sqrt()) * (5.0 - r * r)
+    }
+}
+
 /// Flows into the bottom and into the top chamber (q_b, q_t), m³/s, of a matched, critically
-/// centred four-way valve at spool current `i`: each land is a turbulent orifice
-/// q = C_v·i·sgn(Δp)·sqrt(|Δp|) (docs/physics.md §3.6, plant side).
-pub fn land_flows(c_v: f64, i: f64, p_b: f64, p_t: f64, p_s: f64, p_r: f64) -> (f64, f64) {
+/// centred four-way valve at spool current `i`: each land an [`orifice`],
+/// q = C_v·i·sgn(Δp)·sqrt(|Δp|) above the transition drop `p_tr` (docs/physics.md §3.6, plant side).
+pub fn land_flows(c_v: f64, i: f64, p_b: f64, p_t: f64, p: &Supply) -> (f64, f64) {
     if i >= 0.0 {
         (
-            c_v * i * signed_sqrt(p_s - p_b),
-            -c_v * i * signed_sqrt(p_t - p_r),
+            c_v * i * orifice(p.p_s - p_b, p.p_tr),
+            -c_v * i * orifice(p_t - p.p_r, p.p_tr),
         )
     } else {
         (
-            c_v * i * signed_sqrt(p_b - p_r),
-            -c_v * i * signed_sqrt(p_s - p_t),
+            c_v * i * orifice(p_b - p.p_r, p.p_tr),
+            -c_v * i * orifice(p.p_s - p_t, p.p_tr),
         )
     }
 }
 
-/// Load flow of the three-state model, Eq (4) form with a signed root:
+/// What a land's flow depends on besides the chambers: supply and return pressure and the
+/// orifice's transition drop, Pa.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Supply {
+    pub p_s: f64,
+    pub p_r: f64,
+    pub p_tr: f64,
+}
+
+/// Load flow of the three-state model, Eq (4) form with an [`orifice`]:
 /// q_L = C_v·i·sgnsqrt((p_s − p_R − sgn(i)·p_L)/2), m³/s.
-pub fn load_flow(c_v: f64, i: f64, p_l: f64, p_s: f64, p_r: f64) -> f64 {
+pub fn load_flow(c_v: f64, i: f64, p_l: f64, p: &Supply) -> f64 {
     let sign = if i >= 0.0 { 1.0 } else { -1.0 };
-    c_v * i * signed_sqrt((p_s - p_r - sign * p_l) / 2.0)
+    c_v * i * orifice((p.p_s - p.p_r - sign * p_l) / 2.0, p.p_tr)
 }
 
 #[cfg(test)]
@@ -110,21 +139,30 @@ mod tests {
     use super::*;
     use crate::params::ActuatorParams;
 
+    fn supply(a: &ActuatorParams) -> Supply {
+        Supply {
+            p_s: a.p_s,
+            p_r: a.p_r,
+            p_tr: ValveDynamics::default().p_laminar,
+        }
+    }
+
     /// docs/physics.md §7.4: q_L(i, p_L) = −q_L(−i, −p_L), and the rated flow is recovered.
     #[test]
     fn load_flow_is_odd_and_recovers_rated_flow() {
         let a = ActuatorParams::default();
         let c_v = a.valve.c_v();
+        let p = supply(&a);
         for (i, p_l) in [(0.01, 1e6), (0.05, -3e6), (0.002, 19e6), (0.03, -25e6)] {
-            let q = load_flow(c_v, i, p_l, a.p_s, a.p_r);
-            let q_neg = load_flow(c_v, -i, -p_l, a.p_s, a.p_r);
+            let q = load_flow(c_v, i, p_l, &p);
+            let q_neg = load_flow(c_v, -i, -p_l, &p);
             assert!(
                 (q + q_neg).abs() <= 1e-15 * q.abs().max(1e-12),
                 "{q} {q_neg}"
             );
         }
         let p_l = a.p_s - a.p_r - a.valve.dp_r;
-        let q = load_flow(c_v, a.valve.i_r, p_l, a.p_s, a.p_r);
+        let q = load_flow(c_v, a.valve.i_r, p_l, &p);
         assert!((q - a.valve.q_r).abs() / a.valve.q_r < 1e-12);
     }
 
@@ -132,14 +170,41 @@ mod tests {
     fn land_flows_reduce_to_load_flow_under_merritt() {
         let a = ActuatorParams::default();
         let c_v = a.valve.c_v();
+        let p = supply(&a);
         for (i, p_l) in [(0.02, 2e6), (-0.03, -5e6), (0.01, -1e6)] {
             let p_b = (a.p_s + a.p_r + p_l) / 2.0;
             let p_t = (a.p_s + a.p_r - p_l) / 2.0;
-            let (q_b, q_t) = land_flows(c_v, i, p_b, p_t, a.p_s, a.p_r);
-            let q_l = load_flow(c_v, i, p_l, a.p_s, a.p_r);
+            let (q_b, q_t) = land_flows(c_v, i, p_b, p_t, &p);
+            let q_l = load_flow(c_v, i, p_l, &p);
             assert!((q_b - q_l).abs() < 1e-15);
             assert!((q_t + q_l).abs() < 1e-15);
         }
+    }
+
+    /// The laminar region meets the root with its value and slope, is odd, and leaves the
+    /// root's bits above the transition.
+    #[test]
+    fn the_orifice_is_laminar_below_its_transition_and_turbulent_above() {
+        let p_tr = 1e5;
+        let slope = |f: &dyn Fn(f64) -> f64, y: f64| (f(y + 1.0) - f(y - 1.0)) / 2.0;
+        let o = |y: f64| orifice(y, p_tr);
+        for y in [p_tr - 1e-6, p_tr] {
+            assert!((o(y) - p_tr.sqrt()).abs() < 1e-6, "{}", o(y));
+        }
+        let inside = slope(&|y| o(y), p_tr - 2.0);
+        let outside = slope(&|y| o(y), p_tr + 2.0);
+        assert!((inside / outside - 1.0).abs() < 1e-4, "{inside} {outside}");
+        assert_eq!(o(0.0), 0.0);
+        assert!((slope(&|y| o(y), 0.0) - 5.0 / (4.0 * p_tr.sqrt())).abs() < 1e-9);
+        for y in [1.0, 3e4, 9.9e4, 2e5, 1e7] {
+            assert_eq!(o(-y), -o(y));
+        }
+        for y in [1e5, 2e5, 1.23e7] {
+            assert_eq!(o(y).to_bits(), signed_sqrt(y).to_bits());
+        }
+        // Monotonic through the transition: more drop, more flow.
+        let ys: Vec<f64> = (0..400).map(|k| k as f64 * 500.0).collect();
+        assert!(ys.windows(2).all(|w| o(w[1]) > o(w[0])));
     }
 
     #[test]
