@@ -113,8 +113,8 @@ pub fn prepare(opts: &Options) -> Result<(FitData, usize), FitError> {
             if !(moving && e.valid[k] && e.t[k] >= opts.skip_s && travel >= opts.settle_m) {
                 continue;
             }
-            // Eq 7: m ẍ = A p_L − F_L − F_f − m g.
-            let f = act.a_p * (e.p_b[k] - e.p_t[k])
+            // Eq 7: m ẍ = A_b p_b − A_t p_t − F_L − F_f − m g.
+            let f = act.piston_force(e.p_b[k], e.p_t[k])
                 - act.m_p * e.a[k]
                 - act.m_p * act.g
                 - load.force(e.x[k], vk);

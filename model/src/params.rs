@@ -180,7 +180,11 @@ impl ActuatorParams {
             }
             (None, None) => {}
             (a_b, _) => {
-                let (key, value) = if a_b.is_some() { ("a_t", f64::NAN) } else { ("a_b", f64::NAN) };
+                let (key, value) = if a_b.is_some() {
+                    ("a_t", f64::NAN)
+                } else {
+                    ("a_b", f64::NAN)
+                };
                 c.that(key, value, false, "given with the other of a_b and a_t (a single-rod cylinder has both; a symmetric one takes a_p alone)")?;
             }
         }
@@ -191,7 +195,10 @@ impl ActuatorParams {
         c.positive("x_max", self.x_max, "m")?;
         // Both chambers must keep a positive volume at either end stop, or the capacitance of
         // Eq (3) diverges inside the stroke.
-        for (key, volume, area) in [("v_b0", self.v_b0, self.a_b()), ("v_t0", self.v_t0, self.a_t())] {
+        for (key, volume, area) in [
+            ("v_b0", self.v_b0, self.a_b()),
+            ("v_t0", self.v_t0, self.a_t()),
+        ] {
             let swept = area * self.x_max;
             let side = if key == "v_b0" { "a_b" } else { "a_t" };
             c.that(

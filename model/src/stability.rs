@@ -49,7 +49,10 @@ fn friction_slope(cfg: &PlantConfig) -> (f64, &'static str) {
     match f.effective_law() {
         FrictionLaw::None => (0.0, "no friction"),
         FrictionLaw::Viscous => (max(&|s| s.f_v), "F_v"),
-        FrictionLaw::Static => (max(&|s| s.f_v + (s.f_s - s.f_c) / s.c_s), "F_v + (F_s − F_c)/C_s"),
+        FrictionLaw::Static => (
+            max(&|s| s.f_v + (s.f_s - s.f_c) / s.c_s),
+            "F_v + (F_s − F_c)/C_s",
+        ),
         FrictionLaw::Smooth => (
             max(&|s| s.f_v + FRAC_2_PI * f.gamma * s.f_s),
             "F_v + 2γF_s/π",

@@ -363,3 +363,142 @@ fn noise_free_measurement_is_truth_and_seeded_noise_reproduces() {
     cfg.seed = 1;
     assert_ne!(run(&cfg), other);
 }
+
+/// The 63/36 mm single-rod cylinder of launch/single-rod.toml.
+fn single_rod() -> ActuatorParams {
+    ActuatorParams {
+        a_b: Some(3.117e-3),
+        a_t: Some(2.099e-3),
+        m_p: 15.0,
+        v_b0: 1.783e-4,
+        v_t0: 1.266e-4,
+        ..Default::default()
+    }
+}
+
+/// Horizontal, no friction or leakage: the piston driven at constant current `i` from the
+/// centre for `seconds`.
+fn single_rod_at(i: f64, seconds: f64) -> (ActuatorParams, Plant) {
+    let act = ActuatorParams {
+        g: 0.0,
+        c_l: 0.0,
+        ..single_rod()
+    };
+    let cfg = frictionless();
+    let init = Plant::equilibrium(&act, &cfg, -0.045 * i.signum(), 0.0, 0.0);
+    let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+    for _ in 0..(seconds / 2e-4) as usize {
+        plant.step(i);
+    }
+    (act, plant)
+}
+
+/// docs/physics.md §8: each land passes its chamber's A·v (volume balance), the force balance
+/// A_b p_b = A_t p_t holds, and the extend and retract velocities are the analytic ones, in
+/// the analytic ratio √((α p_s − p_R)/(p_s − α p_R)).
+#[test]
+fn single_rod_steady_velocities_are_the_analytic_ones() {
+    let i = 0.2 * ActuatorParams::default().valve.i_r;
+    let mut v = [0.0; 2];
+    for (k, i) in [i, -i].into_iter().enumerate() {
+        // The start's ringing, damped by the orifices alone, is gone after 0.8 s.
+        let (act, plant) = single_rod_at(i, 0.8);
+        let s = plant.state();
+        let supply = Supply {
+            p_s: act.p_s,
+            p_r: act.p_r,
+            p_tr: 1e5,
+        };
+        let (q_b, q_t) = land_flows(act.valve.c_v(), i, s.p_b, s.p_t, &supply);
+        assert!(
+            (q_b / (act.a_b() * s.v) - 1.0).abs() < 1e-6,
+            "{q_b} {}",
+            s.v
+        );
+        assert!(
+            (-q_t / (act.a_t() * s.v) - 1.0).abs() < 1e-6,
+            "{q_t} {}",
+            s.v
+        );
+        assert!(act.piston_force(s.p_b, s.p_t).abs() < 1e-3, "{s:?}");
+        let (alpha, cube) = (act.area_ratio(), 1.0 + act.area_ratio().powi(3));
+        let drop = if i > 0.0 {
+            (act.p_s - alpha * act.p_r) / cube
+        } else {
+            (alpha * act.p_s - act.p_r) / cube
+        };
+        let want = act.valve.c_v() * i * drop.sqrt() / act.a_b();
+        assert!((s.v / want - 1.0).abs() < 1e-6, "{} vs {want}", s.v);
+        v[k] = s.v;
+    }
+    let act = single_rod();
+    let alpha = act.area_ratio();
+    assert!((alpha - 0.673).abs() < 1e-3, "{alpha}");
+    let ratio = ((alpha * act.p_s - act.p_r) / (act.p_s - alpha * act.p_r)).sqrt();
+    assert!((-v[1] / v[0] / ratio - 1.0).abs() < 1e-6, "{v:?}");
+    assert!((ratio - 0.815).abs() < 1e-3, "{ratio}");
+}
+
+/// A cylinder whose areas differ by a part in 10⁹ takes the general form and moves as the
+/// symmetric one does; with a_b = a_t = a_p given, it is the symmetric one bit for bit.
+#[test]
+fn the_symmetric_limit_of_the_single_rod_model_is_the_symmetric_model() {
+    let cfg = PlantConfig::default();
+    let run = |act: &ActuatorParams| {
+        let init = Plant::equilibrium(act, &cfg, -0.02, 0.0, 0.0);
+        let mut plant = Plant::new(act, &cfg, 2e-4, &init).unwrap();
+        (0..2_000)
+            .map(|k| {
+                plant.step(0.01 * (k as f64 * 2e-3).sin());
+                plant.state()
+            })
+            .collect::<Vec<_>>()
+    };
+    let sym = ActuatorParams::default();
+    let reference = run(&sym);
+    let explicit = run(&ActuatorParams {
+        a_b: Some(sym.a_p),
+        a_t: Some(sym.a_p),
+        ..sym.clone()
+    });
+    assert_eq!(reference, explicit);
+    let near = run(&ActuatorParams {
+        a_b: Some(sym.a_p),
+        a_t: Some(sym.a_p * (1.0 - 1e-9)),
+        ..sym.clone()
+    });
+    let x_peak = reference.iter().map(|s| s.x.abs()).fold(0.0, f64::max);
+    for (a, b) in reference.iter().zip(&near) {
+        assert!((a.x - b.x).abs() < 1e-6 * x_peak, "{a:?} {b:?}");
+        assert!((a.p_b - b.p_b).abs() < 1e-3 * sym.p_s, "{a:?} {b:?}");
+    }
+}
+
+/// A stalled, end-stopped piston: full current against the stop for 10 s of simulated time
+/// stays finite and at rest with the chamber at supply, because the orifice is laminar near
+/// Δp = 0 (its turbulent root's infinite slope would make the RK4 step unstable there).
+#[test]
+fn a_stalled_end_stopped_piston_stays_stable() {
+    for act in [ActuatorParams::default(), single_rod()] {
+        let cfg = PlantConfig::default();
+        let init = Plant::equilibrium(&act, &cfg, act.x_max - 1e-3, 0.0, 0.0);
+        let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+        let mut worst_v: f64 = 0.0;
+        for k in 0..50_000 {
+            plant.step(act.valve.i_r);
+            let s = plant.state();
+            assert!(
+                s.x.is_finite() && s.p_b.is_finite() && s.p_t.is_finite(),
+                "{k}: {s:?}"
+            );
+            if k > 5_000 {
+                worst_v = worst_v.max(s.v.abs());
+            }
+        }
+        let s = plant.state();
+        assert!(s.x > act.x_max && s.x < act.x_max + 1e-3, "{s:?}");
+        assert!(worst_v < 1e-4, "{worst_v} m/s");
+        assert!((s.p_b - act.p_s).abs() < 0.01 * act.p_s, "{s:?}");
+        assert!((s.p_t - act.p_r).abs() < 0.01 * act.p_s, "{s:?}");
+    }
+}
