@@ -321,6 +321,13 @@ impl ControllerConfig {
         }
         self.estimate.sets().validate("controller.estimate")?;
         self.load.validate("controller.load")?;
+        if self.load.profile.is_some() || self.load.repeat {
+            return err(
+                "load.profile",
+                f64::NAN,
+                "absent: a load profile is the plant's ([plant.load]), a disturbance the law does not know",
+            );
+        }
         let v = &self.velocity;
         if !(v.sigma_x.is_finite() && v.sigma_x > 0.0) {
             return err("velocity.sigma_x", v.sigma_x, "> 0 m");

@@ -146,6 +146,20 @@ impl RigFile {
             rig.notes
                 .insert("friction_file".into(), path.display().to_string());
         }
+        if let Some(file) = rig.plant.load.profile.take() {
+            let path = if file.is_absolute() {
+                file
+            } else {
+                dir.join(file)
+            };
+            let fail = |message: String| ConfigError::Parse {
+                path: origin.into(),
+                message: format!("plant.load.profile: {}: {message}", path.display()),
+            };
+            let text = std::fs::read_to_string(&path).map_err(|e| fail(e.to_string()))?;
+            rig.plant.load.samples = eha_model::LoadSamples::parse(&text).map_err(fail)?;
+            rig.plant.load.profile = Some(std::path::absolute(&path).unwrap_or(path));
+        }
         rig.validate().map_err(|source| ConfigError::Invalid {
             path: origin.into(),
             source,
@@ -157,7 +171,6 @@ impl RigFile {
         self.rig.validate()?;
         self.actuator.validate("actuator")?;
         self.plant.validate("plant")?;
-        self.plant.validate_with(&self.actuator, self.rig.ts)?;
         self.controller.validate(self.actuator.valve.i_r)?;
         self.controller.model.validate(&self.actuator)?;
         self.reference.validate(self.actuator.x_max)?;
@@ -184,7 +197,8 @@ impl RigFile {
         for (name, o) in &self.stage {
             o.validate(name)?;
         }
-        Ok(())
+        // After every key's own range, so that a bad key is named before what it makes.
+        self.plant.validate_with(&self.actuator, self.rig.ts)
     }
 
     /// The `[process.<name>]` settings of a stage (defaults when absent).

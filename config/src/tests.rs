@@ -211,3 +211,68 @@ fn resolved_file_round_trips() {
     let again = RigFile::parse(&rig.to_toml(), "t", &[]).unwrap();
     assert_eq!(rig, again);
 }
+
+/// A load profile is read relative to the rig file, its path made absolute so that the resolved
+/// file stands alone; a bad row is refused naming the file and its line; the law refuses one.
+#[test]
+fn a_load_profile_is_read_with_the_rig_file() {
+    let dir = std::env::temp_dir().join(format!("eha-profile-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("press.csv"), "t,F\n0,0\n0.5,1500\n1.0,0\n").unwrap();
+    std::fs::write(
+        dir.join("rig.toml"),
+        "[plant.load]\nprofile = \"press.csv\"\nrepeat = true\nforce = 100.0\n",
+    )
+    .unwrap();
+    let rig = RigFile::load(&dir.join("rig.toml"), &[]).unwrap();
+    let load = &rig.plant.load;
+    assert_eq!(load.samples.t, [0.0, 0.5, 1.0]);
+    assert_eq!(load.force_at(1.25, 0.0, 0.0), 100.0 + 750.0);
+    let again = RigFile::parse(&rig.to_toml(), "resolved", &[]).unwrap();
+    assert_eq!(again.plant.load, rig.plant.load);
+
+    std::fs::write(dir.join("press.csv"), "t,F\n0,0\n0.5,lots\n").unwrap();
+    let e = RigFile::load(&dir.join("rig.toml"), &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("plant.load.profile") && e.contains("press.csv") && e.contains("line 3"),
+        "{e}"
+    );
+    let e = RigFile::parse("[controller.load]\nprofile = \"press.csv\"\n", "t", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("controller.load.profile"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A rig RK4 cannot integrate at its substeps is refused with one line that names the
+/// smallest stable count and the stiffest path; with that count it loads.
+#[test]
+fn a_rig_that_cannot_be_integrated_is_refused_with_the_substeps_it_needs() {
+    let e = RigFile::parse("[plant.friction]\ngamma = 5e4\n", "t", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(!e.contains('\n'), "{e}");
+    assert!(
+        e.contains("plant.substeps = 4: must be >= ") && e.contains("friction slope"),
+        "{e}"
+    );
+    let needed: u32 = e
+        .split(">= ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(needed > 4, "{e}");
+    let ok = format!("[plant]\nsubsteps = {needed}\n[plant.friction]\ngamma = 5e4\n");
+    RigFile::parse(&ok, "t", &[]).unwrap();
+    let short = format!(
+        "[plant]\nsubsteps = {}\n[plant.friction]\ngamma = 5e4\n",
+        needed - 1
+    );
+    assert!(RigFile::parse(&short, "t", &[]).is_err());
+}

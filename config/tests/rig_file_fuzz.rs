@@ -45,6 +45,9 @@ fn valid_settings() -> impl Strategy<Value = Vec<String>> {
                     format!("recorder.batch_rows={rows}"),
                     format!("station.watchdog_misses={misses}"),
                     format!("rig.ts={ts}"),
+                    // Enough for RK4 at any of these: a 0.5 kg piston on the end stop at a
+                    // 0.5 ms tick needs 20.
+                    "plant.substeps=200".to_string(),
                 ]
             },
         )

@@ -54,7 +54,7 @@ impl Model {
         Self {
             act,
             c_v,
-            load: rig.controller.load,
+            load: rig.controller.load.clone(),
             supply,
         }
     }

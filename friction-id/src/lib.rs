@@ -117,7 +117,7 @@ pub fn prepare(opts: &Options) -> Result<(FitData, usize), FitError> {
             let f = act.piston_force(e.p_b[k], e.p_t[k])
                 - act.m_p * e.a[k]
                 - act.m_p * act.g
-                - load.force(e.x[k], vk);
+                - load.force_at(e.t[k], e.x[k], vk);
             data.points.push(fit::Point {
                 series,
                 index: k,

@@ -16,7 +16,7 @@ pub mod stability;
 pub mod valve;
 
 pub use friction::{FrictionLaw, FrictionSets, LugreParams, PlantFriction, StribeckSet};
-pub use params::{ActuatorParams, LoadParams, ParamError, ValveRating};
+pub use params::{ActuatorParams, LoadParams, LoadSamples, ParamError, ValveRating};
 pub use plant::{HydraulicModel, Plant, PlantConfig, PlantState, TrueState};
 pub use sensors::{Channel, Measurement, SensorConfig};
 pub use valve::{SpoolModel, ValveDynamics};

@@ -287,23 +287,113 @@ pub(crate) fn join(prefix: &str, name: &str) -> String {
     }
 }
 
-/// External load F_L(x, v) = k x + c v (tensile positive, Eq 7), N. Zero by default (the
-/// paper's 11 kg mass without specimen).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// External load F_L(t, x, v) = k x + c v + F_0 + F_p(t) (tensile positive, Eq 7), N: a
+/// specimen's spring and damper, a constant force and a force profile over time. Zero by
+/// default (the paper's 11 kg mass without specimen).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LoadParams {
     /// Specimen stiffness k, N/m.
     pub stiffness: f64,
     /// Specimen damping c, N·s/m.
     pub damping: f64,
+    /// Constant force F_0, N (a press's or a dead weight's).
+    pub force: f64,
+    /// A CSV file of `t,F` rows (s, N; a header line is allowed), relative to the rig file:
+    /// F_p(t), linear between rows, the last row's force after it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile: Option<std::path::PathBuf>,
+    /// Repeat the profile with the period of its last row's time (a fatigue test's cycle).
+    pub repeat: bool,
+    /// The profile's rows, read when the rig file is loaded.
+    #[serde(skip)]
+    pub samples: LoadSamples,
+}
+
+/// A force profile's rows (t ascending from 0, s; F, N).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct LoadSamples {
+    pub t: Vec<f64>,
+    pub f: Vec<f64>,
+}
+
+impl LoadSamples {
+    /// Parses `t,F` rows; a first line that is not numbers is a header. The error names the
+    /// line.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let mut out = Self::default();
+        for (k, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+            let nums: Option<Vec<f64>> = cells.iter().map(|c| c.parse().ok()).collect();
+            let row = match nums {
+                Some(v) if v.len() == 2 && v.iter().all(|x: &f64| x.is_finite()) => v,
+                _ if out.t.is_empty() && k == 0 => continue,
+                _ => {
+                    return Err(format!(
+                        "line {}: expected `t,F` (two finite numbers, s and N), found `{line}`",
+                        k + 1
+                    ));
+                }
+            };
+            if out.t.last().is_some_and(|&last| row[0] <= last) || row[0] < 0.0 {
+                return Err(format!(
+                    "line {}: t = {} s must be >= 0 and after the row before",
+                    k + 1,
+                    row[0]
+                ));
+            }
+            out.t.push(row[0]);
+            out.f.push(row[1]);
+        }
+        if out.t.is_empty() {
+            return Err("no `t,F` rows".into());
+        }
+        Ok(out)
+    }
+
+    /// F_p(t), N: linear between rows, held before the first and after the last, or with
+    /// `repeat` periodic in the last row's time.
+    pub fn at(&self, t: f64, repeat: bool) -> f64 {
+        let (ts, fs) = (&self.t, &self.f);
+        let Some(&end) = ts.last() else { return 0.0 };
+        let t = if repeat && end > 0.0 {
+            t.rem_euclid(end)
+        } else {
+            t
+        };
+        let k = ts.partition_point(|&x| x <= t);
+        if k == 0 {
+            return fs[0];
+        }
+        if k == ts.len() {
+            return fs[k - 1];
+        }
+        let w = (t - ts[k - 1]) / (ts[k] - ts[k - 1]);
+        fs[k - 1] + w * (fs[k] - fs[k - 1])
+    }
 }
 
 impl LoadParams {
-    pub fn force(&self, x: f64, v: f64) -> f64 {
-        self.stiffness * x + self.damping * v
+    /// The load at time t, N.
+    pub fn force_at(&self, t: f64, x: f64, v: f64) -> f64 {
+        let f = self.force(x, v);
+        if self.samples.t.is_empty() {
+            f
+        } else {
+            f + self.samples.at(t, self.repeat)
+        }
     }
 
-    /// Ḟ_L = k v + c a.
+    /// The part of the load that does not depend on time, k x + c v + F_0, N.
+    pub fn force(&self, x: f64, v: f64) -> f64 {
+        self.stiffness * x + self.damping * v + self.force
+    }
+
+    /// Ḟ_L = k v + c a (of the spring and damper; the law takes no profile).
     pub fn force_rate(&self, v: f64, a: f64) -> f64 {
         self.stiffness * v + self.damping * a
     }
@@ -311,7 +401,17 @@ impl LoadParams {
     pub fn validate(&self, prefix: &str) -> Result<(), ParamError> {
         let c = Check::new(prefix);
         c.non_negative("stiffness", self.stiffness, "N/m")?;
-        c.non_negative("damping", self.damping, "N·s/m")
+        c.non_negative("damping", self.damping, "N·s/m")?;
+        c.that("force", self.force, true, "finite, N")?;
+        if self.profile.is_some() && self.samples.t.is_empty() {
+            return c.that(
+                "profile",
+                f64::NAN,
+                false,
+                "read with the rig file (RigFile::load); this one's rows are missing",
+            );
+        }
+        Ok(())
     }
 }
 

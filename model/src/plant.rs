@@ -198,7 +198,8 @@ impl Rhs {
         }
     }
 
-    fn eval(&self, y: &[f64; N], u: f64) -> Derivative {
+    /// `f_p` is the load profile's force over this substep, N.
+    fn eval(&self, y: &[f64; N], u: f64, f_p: f64) -> Derivative {
         let a = &self.act;
         let (x, v) = (y[X], y[V]);
         let i = match self.valve.kind {
@@ -227,7 +228,7 @@ impl Rhs {
             }
         };
         let fr = self.friction.evaluate(v, y[Z], y[VL]);
-        let f_load = self.load.force(x, v);
+        let f_load = self.load.force(x, v) + f_p;
         let f_stop = self.end_stop.force(x, v, a.x_max);
         // Eq (7) with the end-stop contact; a multiply by 1/m, which does not wait for the
         // friction, instead of a division at the end of the path.
@@ -257,6 +258,10 @@ pub struct Plant {
     substeps: u32,
     sensors: Sensors,
     p_max: f64,
+    /// Ticks stepped, for the load profile's time.
+    ticks: u64,
+    /// The load profile's force now, N.
+    f_p: f64,
 }
 
 impl Plant {
@@ -298,7 +303,7 @@ impl Plant {
                 model,
                 valve: cfg.valve,
                 friction: Friction::new(&cfg.friction),
-                load: cfg.load,
+                load: cfg.load.clone(),
                 end_stop: cfg.end_stop,
             },
             y,
@@ -311,6 +316,8 @@ impl Plant {
                 HydraulicModel::ThreeState => act.p_s + act.p_r,
                 HydraulicModel::FourState => 2.0 * act.p_s,
             },
+            ticks: 0,
+            f_p: cfg.load.samples.at(0.0, cfg.load.repeat),
         })
     }
 
@@ -325,7 +332,7 @@ impl Plant {
     ) -> PlantState {
         let friction = Friction::new(&cfg.friction);
         let f_f = friction.steady(v);
-        let force = act.m_p * (a + act.g) + f_f + cfg.load.force(x, v);
+        let force = act.m_p * (a + act.g) + f_f + cfg.load.force_at(0.0, x, v);
         let (z, v_l) = friction.steady_states(v);
         let (p_b, p_t, i_s) = if act.is_symmetric() {
             symmetric_equilibrium(act, force, v)
@@ -387,7 +394,7 @@ impl Plant {
 
     /// The truth at the current instant.
     pub fn truth(&self) -> TrueState {
-        let d = self.rhs.eval(&self.y, self.u);
+        let d = self.rhs.eval(&self.y, self.u, self.f_p);
         let (p_b, p_t) = self.chamber_pressures();
         let a = &self.rhs.act;
         TrueState {
@@ -418,14 +425,18 @@ impl Plant {
         })
     }
 
-    /// Holds the coil current `i_cmd` (saturated at the rated current) over one tick.
+    /// Holds the coil current `i_cmd` (saturated at the rated current) over one tick. The
+    /// load profile's force is held over each substep at its value at the substep's start.
     pub fn step(&mut self, i_cmd: f64) {
         let u = saturate(i_cmd, self.rhs.act.valve.i_r);
         self.u = u;
         let rhs = &self.rhs;
+        let load = &rhs.load;
         let p_max = self.p_max;
-        for _ in 0..self.substeps {
-            rk4_step(&mut self.y, self.dt, |y| rhs.eval(y, u).dy);
+        let t0 = self.ticks as f64 * self.dt * self.substeps as f64;
+        for k in 0..self.substeps {
+            let f_p = load.samples.at(t0 + k as f64 * self.dt, load.repeat);
+            rk4_step(&mut self.y, self.dt, |y| rhs.eval(y, u, f_p).dy);
             // Chamber pressures cannot fall below vacuum (cavitation) or rise without bound.
             match rhs.model {
                 HydraulicModel::ThreeState => self.y[P1] = self.y[P1].clamp(-p_max, p_max),
@@ -435,6 +446,11 @@ impl Plant {
                 }
             }
         }
+        self.ticks += 1;
+        self.f_p = load.samples.at(
+            self.ticks as f64 * self.dt * self.substeps as f64,
+            load.repeat,
+        );
     }
 
     /// Load pressure p_L = p_b − p_t, Pa.

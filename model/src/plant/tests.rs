@@ -2,6 +2,7 @@
 
 use super::*;
 use crate::friction::{FrictionLaw, StribeckSet};
+use crate::params::LoadSamples;
 
 fn frictionless() -> PlantConfig {
     PlantConfig {
@@ -215,6 +216,7 @@ fn stall_against_a_stiff_load() {
         load: LoadParams {
             stiffness: 1e6,
             damping: 2e4,
+            ..Default::default()
         },
         substeps: 20,
         ..Default::default()
@@ -501,4 +503,54 @@ fn a_stalled_end_stopped_piston_stays_stable() {
         assert!((s.p_b - act.p_s).abs() < 0.01 * act.p_s, "{s:?}");
         assert!((s.p_t - act.p_r).abs() < 0.01 * act.p_s, "{s:?}");
     }
+}
+
+/// A constant force and a force profile move the piston as the same force in the spring's
+/// place would: the profile's force at each instant, linear between its rows, periodic with
+/// `repeat`.
+#[test]
+fn a_load_profile_is_felt_at_its_time() {
+    let samples = LoadSamples::parse("t,F\n0,0\n0.1,2000\n0.2,0\n").unwrap();
+    assert_eq!(samples.at(0.05, false), 1000.0);
+    assert_eq!(samples.at(0.3, false), 0.0);
+    assert!((samples.at(0.25, true) - 1000.0).abs() < 1e-9);
+    assert!(
+        LoadSamples::parse("t,F\n0,1\n0,2\n")
+            .unwrap_err()
+            .contains("line 3")
+    );
+    assert!(
+        LoadSamples::parse("0,1\nx,2\n")
+            .unwrap_err()
+            .contains("line 2")
+    );
+
+    let act = ActuatorParams::default();
+    let run = |load: LoadParams| {
+        let cfg = PlantConfig {
+            load,
+            ..Default::default()
+        };
+        let init = Plant::equilibrium(&act, &cfg, 0.0, 0.0, 0.0);
+        let mut plant = Plant::new(&act, &cfg, 2e-4, &init).unwrap();
+        (0..1_000)
+            .map(|_| {
+                plant.step(0.0);
+                plant.truth().a
+            })
+            .collect::<Vec<_>>()
+    };
+    // Held under a closed valve, a constant 2 kN and a profile standing at 2 kN are one load.
+    let constant = run(LoadParams {
+        force: 2000.0,
+        ..Default::default()
+    });
+    let profile = run(LoadParams {
+        profile: Some("p.csv".into()),
+        samples: LoadSamples::parse("0,2000\n1,2000\n").unwrap(),
+        ..Default::default()
+    });
+    assert_eq!(constant, profile);
+    let none = run(LoadParams::default());
+    assert_ne!(constant, none);
 }
