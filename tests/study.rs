@@ -53,7 +53,7 @@ fn max_friction_error(rig: &RigFile, plant_scale: f64, estimate: &str) -> f64 {
 }
 
 #[test]
-fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
+fn the_study_reproduces_the_papers_claims_and_the_model_errors_and_both_paths_agree() {
     let _one = exclusive();
     let w = World::new("study");
     let run = |name: &str, extra: &[&str]| {
@@ -63,6 +63,7 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
             .arg("launch/emulator.toml")
             .arg("--out")
             .arg(w.out(name))
+            .arg("--robustness")
             .args(extra)
             .output()
             .unwrap();
@@ -78,7 +79,18 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
     let a = std::fs::read_to_string(dir.join("study.csv")).unwrap();
     let b = std::fs::read_to_string(w.out("inproc").join("study.csv")).unwrap();
     assert_eq!(a, b);
-    for f in ["study.md", "fig3.png", "fig4.png", "fig5.png", "study.rrd"] {
+    let a = std::fs::read_to_string(dir.join("robustness.csv")).unwrap();
+    let b = std::fs::read_to_string(w.out("inproc").join("robustness.csv")).unwrap();
+    assert_eq!(a, b);
+    model_errors_are_what_the_table_says(&dir);
+    for f in [
+        "study.md",
+        "fig3.png",
+        "fig4.png",
+        "fig5.png",
+        "study.rrd",
+        "robustness.png",
+    ] {
         let len = std::fs::metadata(dir.join(f)).map(|m| m.len()).unwrap_or(0);
         assert!(len > 1000, "{f}: {len} bytes");
     }
@@ -154,6 +166,110 @@ fn the_study_reproduces_the_papers_claims_and_both_paths_agree() {
         md.contains(&format!("γ = {} s/m", gammas.join(" / "))),
         "{md}"
     );
+}
+
+/// One row of robustness.csv.
+struct Row {
+    rig: String,
+    case: String,
+    peak: f64,
+    near: f64,
+    elsewhere: f64,
+    ratio: f64,
+}
+
+fn robustness_rows(dir: &std::path::Path) -> Vec<Row> {
+    let text = std::fs::read_to_string(dir.join("robustness.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    lines
+        .map(|l| {
+            let cells: BTreeMap<&str, &str> = header.iter().copied().zip(l.split(',')).collect();
+            let f = |c: &str| {
+                cells[c]
+                    .parse::<f64>()
+                    .unwrap_or_else(|_| panic!("{l}: {c}"))
+            };
+            Row {
+                rig: cells["rig"].into(),
+                case: cells["case"].into(),
+                peak: f("peak_error_m"),
+                near: f("peak_error_near_reversal_m"),
+                elsewhere: f("peak_error_elsewhere_m"),
+                ratio: f("peak_error_ratio"),
+            }
+        })
+        .collect()
+}
+
+/// Every sentence of study.md's model-error section, recomputed from robustness.csv: the
+/// model error that matters most, how many are larger than the paper's friction question,
+/// and where the worst one's error lies; and what the physics says of a few cases.
+fn model_errors_are_what_the_table_says(dir: &std::path::Path) {
+    let rows = robustness_rows(dir);
+    let md = std::fs::read_to_string(dir.join("study.md")).unwrap();
+    assert!(
+        md.contains("## Beyond friction: the controller's model errors"),
+        "{md}"
+    );
+    let rigs = ["default", "single-rod"];
+    assert_eq!(rows.len(), 2 * 14);
+    for rig in rigs {
+        let of: Vec<&Row> = rows.iter().filter(|r| r.rig == rig).collect();
+        assert_eq!(of.len(), 14, "{rig}");
+        let nominal = of.iter().find(|r| r.case == "nominal").unwrap();
+        for r in &of {
+            assert!(
+                (r.ratio - r.peak / nominal.peak).abs() < 1e-12,
+                "{rig} {}",
+                r.case
+            );
+        }
+        let others: Vec<&&Row> = of.iter().filter(|r| r.case != "nominal").collect();
+        let worst = others
+            .iter()
+            .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
+            .unwrap();
+        assert!(
+            md.contains(&format!(
+                "On the {rig} rig the model error that matters most is {} (",
+                worst.case
+            )) && md.contains(&format!("{:.2}× the nominal", worst.ratio)),
+            "{rig}: {}",
+            worst.case
+        );
+        let friction = others.iter().find(|r| r.case == "friction-x2").unwrap();
+        let larger = others
+            .iter()
+            .filter(|r| r.case != "friction-x2" && r.ratio > friction.ratio)
+            .count();
+        assert!(
+            md.contains(&format!(
+                "friction doubled ({:.2}× nominal), is smaller than {larger} of the 12 other",
+                friction.ratio
+            )),
+            "{rig}: {larger}"
+        );
+        let place = if worst.near >= worst.elsewhere {
+            "near"
+        } else {
+            "away from"
+        };
+        assert!(
+            md.contains(&format!(
+                "The error of {} concentrates {place} the velocity",
+                worst.case
+            )),
+            "{rig}"
+        );
+        // A law that believes the oil twice as stiff puts in half the current its error
+        // dynamics need: a larger error. A slower spool the law does not know costs more.
+        let peak = |c: &str| of.iter().find(|r| r.case == c).unwrap().peak;
+        assert!(peak("beta-x2") > nominal.peak, "{rig}");
+        assert!(peak("spool-50hz") > peak("spool-100hz"), "{rig}");
+        assert!(peak("spool-100hz") > peak("spool-200hz"), "{rig}");
+        assert!(peak("spool-200hz") > nominal.peak, "{rig}");
+    }
 }
 
 #[test]

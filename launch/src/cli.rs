@@ -138,6 +138,14 @@ pub struct StudyArgs {
     /// Run the cases in this process instead of through the real processes in lockstep.
     #[arg(long)]
     pub in_process: bool,
+    /// Also run the law's other model errors (β_e, m_p, C_v, C_L, supply, spool bandwidth,
+    /// friction ×2 beside them) on the rig and on `--single-rod`: robustness.csv,
+    /// robustness.png and a section of study.md.
+    #[arg(long)]
+    pub robustness: bool,
+    /// The second rig of `--robustness`, a single-rod cylinder.
+    #[arg(long, value_name = "FILE", default_value = "launch/single-rod.toml")]
+    pub single_rod: PathBuf,
     /// Length of each case, s (the first cycle is not measured).
     #[arg(
         allow_negative_numbers = true,

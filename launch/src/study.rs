@@ -130,8 +130,24 @@ pub fn study(args: &StudyArgs) -> Result<(), Failure> {
     } else {
         "through the real processes in lockstep"
     };
+    let rigs = if args.robustness {
+        let single = RigFile::load(&args.single_rod, &args.rig.set)
+            .map_err(|e| Failure::Usage(e.to_string()))?;
+        Window::of(&single, duration)
+            .map_err(|e| Failure::Usage(format!("{}: {e}", args.single_rod.display())))?;
+        if single.rig.id == rig.rig.id {
+            return Err(Failure::Usage(format!(
+                "--single-rod {}: its rig.id `{}` is the rig's own; the tables tell the rigs apart by it",
+                args.single_rod.display(),
+                single.rig.id
+            )));
+        }
+        vec![rig.clone(), single]
+    } else {
+        Vec::new()
+    };
     let t0 = Instant::now();
-    let n = eha_study::cases().len() as u64;
+    let n = (eha_study::cases().len() + rigs.len() * eha_study::robustness::errors().len()) as u64;
     let bar = indicatif::ProgressBar::new(n).with_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -154,11 +170,15 @@ pub fn study(args: &StudyArgs) -> Result<(), Failure> {
         shutdown: &shutdown,
         done: 0,
     };
-    let results = eha_study::run(&rig, duration, &mut runner, |id| {
+    let mut progress = |id: &str| {
         bar.set_message(id.to_string());
         bar.inc(1);
+    };
+    let results = eha_study::run(&rig, duration, &mut runner, &mut progress).and_then(|r| {
+        let rows = eha_study::robustness::run(&rigs, duration, &mut runner, &mut progress)?;
+        Ok((r, rows))
     });
-    let results = match results {
+    let (results, robustness) = match results {
         Ok(results) => results,
         Err(_) if shutdown.requested() => {
             bar.abandon();
@@ -183,6 +203,9 @@ pub fn study(args: &StudyArgs) -> Result<(), Failure> {
         wall_s: t0.elapsed().as_secs_f64(),
     };
     let claims = eha_study::write(&out, &results, &ctx).map_err(Failure::Failed)?;
+    if args.robustness {
+        eha_study::write_robustness(&out, &robustness).map_err(Failure::Failed)?;
+    }
     let wall = t0.elapsed().as_secs_f64();
 
     println!(
@@ -213,10 +236,45 @@ pub fn study(args: &StudyArgs) -> Result<(), Failure> {
             println!("{:<18} what fails: {why}", "");
         }
     }
+    print_robustness(&robustness);
+    let also = if args.robustness {
+        ", robustness.csv, robustness.png"
+    } else {
+        ""
+    };
     println!(
-        "\n{} cases {mode} in {wall:.1} s wall; study.csv, study.md, fig3-5.png, study.rrd in {}",
-        results.len(),
+        "\n{} cases {mode} in {wall:.1} s wall; study.csv, study.md, fig3-5.png, study.rrd{also} in {}",
+        results.len() + robustness.len(),
         out.display()
     );
     Ok(())
+}
+
+fn print_robustness(rows: &[eha_study::robustness::Row]) {
+    if rows.is_empty() {
+        return;
+    }
+    println!(
+        "\n{:<12} {:<14} {:>9} {:>12} {:>12} {:>7}",
+        "rig", "model error", "peak µm", "near rev. µm", "elsewhere µm", "ratio"
+    );
+    for r in rows {
+        let m = &r.metrics;
+        println!(
+            "{:<12} {:<14} {:>9.1} {:>12.1} {:>12.1} {:>7.2}",
+            r.rig,
+            r.case,
+            m.peak_error_m * 1e6,
+            m.peak_error_near_reversal_m * 1e6,
+            m.peak_error_elsewhere_m * 1e6,
+            r.ratio
+        );
+    }
+    let mut rigs: Vec<&str> = rows.iter().map(|r| r.rig.as_str()).collect();
+    rigs.dedup();
+    for rig in rigs {
+        for f in eha_study::robustness::findings(rows, rig) {
+            println!("{f}");
+        }
+    }
 }

@@ -1,6 +1,9 @@
 //! `eha-study`: the paper's robustness study (§V, Figs. 3-5) as data: run every case, measure
 //! it, and write the table, the claims and the figures.
 //!
+//! [`robustness`] asks the same question of the law's other model errors, on more than one
+//! rig.
+//!
 //! How a case is run is the caller's: [`InProcess`] steps the closed loop in this process;
 //! `eha study` also runs every case through the real processes in lockstep and reads their
 //! logs back, with the same numbers.
@@ -10,6 +13,7 @@ pub mod claims;
 pub mod metrics;
 pub mod plots;
 pub mod report;
+pub mod robustness;
 pub mod trace;
 
 use std::path::Path;
@@ -108,6 +112,18 @@ pub fn write(
     plots::fig5(&dir.join("fig5.png"), results, &ctx.window)?;
     rrd(&dir.join("study.rrd"), results).map_err(|e| e.to_string())?;
     Ok(claims)
+}
+
+/// Writes robustness.csv and robustness.png into `dir`, and the section of `rows` at the end
+/// of its study.md.
+pub fn write_robustness(dir: &Path, rows: &[robustness::Row]) -> Result<(), String> {
+    let csv = dir.join("robustness.csv");
+    std::fs::write(&csv, robustness::csv(rows)).map_err(|e| format!("{}: {e}", csv.display()))?;
+    plots::tornado(&dir.join("robustness.png"), rows)?;
+    let md = dir.join("study.md");
+    let mut text = std::fs::read_to_string(&md).unwrap_or_default();
+    text.push_str(&robustness::markdown(rows));
+    std::fs::write(&md, text).map_err(|e| format!("{}: {e}", md.display()))
 }
 
 /// All cases in one rerun recording, one entity tree per case.
