@@ -175,6 +175,13 @@ const N: usize = 8;
 #[derive(Debug, Clone)]
 struct Rhs {
     act: ActuatorParams,
+    /// A_b, A_t and whether they are equal, taken out of `act` once: the right-hand side is
+    /// evaluated 16 times a tick.
+    a_b: f64,
+    a_t: f64,
+    symmetric: bool,
+    /// A load profile is given (else its force is 0 and never looked up).
+    profile: bool,
     c_v: f64,
     supply: Supply,
     model: HydraulicModel,
@@ -207,7 +214,9 @@ impl Rhs {
             // The spool has mechanical stops at full opening.
             _ => y[IS].clamp(-a.valve.i_r, a.valve.i_r),
         };
-        let (vol_b, vol_t) = a.volumes(x);
+        // ActuatorParams::volumes, with the areas at hand.
+        let xc = x.clamp(-a.x_max, a.x_max);
+        let (vol_b, vol_t) = (a.v_b0 + self.a_b * xc, a.v_t0 - self.a_t * xc);
         let mut dy = [0.0; N];
         let f_piston = match self.model {
             HydraulicModel::ThreeState => {
@@ -222,9 +231,14 @@ impl Rhs {
                 let (p_b, p_t) = (y[P1], y[P2]);
                 let (q_b, q_t) = land_flows(self.c_v, i, p_b, p_t, &self.supply);
                 let q_leak = a.c_l * (p_b - p_t);
-                dy[P1] = a.beta_e / vol_b * (q_b - a.a_b() * v - q_leak);
-                dy[P2] = a.beta_e / vol_t * (q_t + a.a_t() * v + q_leak);
-                a.piston_force(p_b, p_t)
+                dy[P1] = a.beta_e / vol_b * (q_b - self.a_b * v - q_leak);
+                dy[P2] = a.beta_e / vol_t * (q_t + self.a_t * v + q_leak);
+                // ActuatorParams::piston_force.
+                if self.symmetric {
+                    self.a_b * (p_b - p_t)
+                } else {
+                    self.a_b * p_b - self.a_t * p_t
+                }
             }
         };
         let fr = self.friction.evaluate(v, y[Z], y[VL]);
@@ -294,6 +308,10 @@ impl Plant {
         Ok(Self {
             rhs: Rhs {
                 act: act.clone(),
+                a_b: act.a_b(),
+                a_t: act.a_t(),
+                symmetric: act.is_symmetric(),
+                profile: !cfg.load.samples.t.is_empty(),
                 c_v: act.valve.c_v(),
                 supply: Supply {
                     p_s: act.p_s,
@@ -435,7 +453,11 @@ impl Plant {
         let p_max = self.p_max;
         let t0 = self.ticks as f64 * self.dt * self.substeps as f64;
         for k in 0..self.substeps {
-            let f_p = load.samples.at(t0 + k as f64 * self.dt, load.repeat);
+            let f_p = if rhs.profile {
+                load.samples.at(t0 + k as f64 * self.dt, load.repeat)
+            } else {
+                0.0
+            };
             rk4_step(&mut self.y, self.dt, |y| rhs.eval(y, u, f_p).dy);
             // Chamber pressures cannot fall below vacuum (cavitation) or rise without bound.
             match rhs.model {

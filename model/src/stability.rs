@@ -75,7 +75,7 @@ fn mechanical(act: &ActuatorParams, cfg: &PlantConfig) -> Stiffest {
     let c = slope + cfg.end_stop.damping + cfg.load.damping;
     Stiffest {
         what: format!(
-            "the piston: friction slope {name} = {slope:.4} N·s/m, oil and end-stop stiffness {k:.4} N/m, mass {} kg",
+            "the piston: friction slope {name} = {slope:.3e} N·s/m, oil and end-stop stiffness {k:.3e} N/m, mass {} kg",
             act.m_p
         ),
         rate: c / act.m_p + (k / act.m_p).sqrt(),

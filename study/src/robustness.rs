@@ -334,7 +334,11 @@ mod tests {
             }
         }
         // robustness.csv has no quoting.
-        assert!(errors().iter().all(|e| !e.what.contains(',') && !e.id.contains(',')));
+        assert!(
+            errors()
+                .iter()
+                .all(|e| !e.what.contains(',') && !e.id.contains(','))
+        );
         let ids: Vec<&str> = errors().iter().map(|e| e.id).collect();
         assert_eq!(ids[0], NOMINAL);
         assert!(ids.contains(&FRICTION));

@@ -48,7 +48,8 @@ impl Pid {
             kp,
             ki: kp * 5.0,
             kd: kp * 0.002,
-            ff: a.a_p / (a.valve.c_v() * ((a.p_s - a.p_r) / 2.0).sqrt()),
+            // The symmetric no-load current per m/s (for a single-rod cylinder the cap side's).
+            ff: a.a_b() / (a.valve.c_v() * ((a.p_s - a.p_r) / 2.0).sqrt()),
             i_max: rig.i_max(),
             integral: 0.0,
             last_e: None,
