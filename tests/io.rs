@@ -354,8 +354,20 @@ fn a_trip_latches_until_eha_reset() {
     // The controller stays stopped until the station reports the trip (SLACK's 250 ticks,
     // 125 ms, ride through ordinary stalls). At 2 kHz the unoptimized test build keeps its
     // deadlines after the reset (at 5 kHz on two shared cores it misses a tenth of them, and
-    // the loop it closes degrades).
-    let child = hil(&w, "run", 3, &["--duration", "6", "--set", "rig.ts=0.0005"]);
+    // the loop it closes degrades). The plant keeps its 50 µs step, which RK4 needs.
+    let child = hil(
+        &w,
+        "run",
+        3,
+        &[
+            "--duration",
+            "6",
+            "--set",
+            "rig.ts=0.0005",
+            "--set",
+            "plant.substeps=10",
+        ],
+    );
     let dir = w.out("run");
     let rig_id = format!("{}-run", w.rig_id());
     let ctl = stage_pid(&dir, "controller");
