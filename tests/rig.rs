@@ -3,6 +3,8 @@
 
 mod common;
 
+use std::collections::BTreeMap;
+use std::path::Path;
 use std::time::Duration;
 
 use common::*;
@@ -676,7 +678,7 @@ fn two_rigs_of_one_id_started_at_once_run_one() {
 
 /// Rotation by size and CSV export: the same rows, the log's column names, exact numbers.
 #[test]
-fn logs_rotate_and_export_to_csv() {
+fn logs_rotate_and_export_to_csv_and_mcap() {
     let _one = exclusive();
     let w = World::new("rotate");
     let o = w.up(
@@ -710,6 +712,103 @@ fn logs_rotate_and_export_to_csv() {
         assert_eq!(v.to_bits(), x[k].to_bits(), "row {k}");
     }
     assert!(header.contains(&"telemetry.e") && header.contains(&"truth.f_friction"));
+    mcap_reads_back_as_the_log(&w, &dir, &log);
+}
+
+/// The run as MCAP, read back with the mcap crate: a channel per topic with a JSON Schema,
+/// every row's message of the per-tick topics, log times in order and equal to sensor.t_ns,
+/// a few columns equal to the Parquet log's bit for bit, and the sidecar as metadata.
+fn mcap_reads_back_as_the_log(w: &World, dir: &Path, log: &[arrow::array::RecordBatch]) {
+    let file = w.dir.join("run.mcap");
+    let o = w
+        .command()
+        .args(["log", "export"])
+        .arg(dir)
+        .arg("--mcap")
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&file).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    let mut topics: Vec<String> = summary.channels.values().map(|c| c.topic.clone()).collect();
+    topics.sort();
+    assert_eq!(
+        topics,
+        [
+            "command",
+            "sensor",
+            "status",
+            "telemetry",
+            "truth",
+            "tuning"
+        ]
+    );
+    for c in summary.channels.values() {
+        let schema = c.schema.as_ref().expect("a schema");
+        assert_eq!(
+            (schema.encoding.as_str(), c.message_encoding.as_str()),
+            ("jsonschema", "json")
+        );
+        let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        assert_eq!(s["type"], "object", "{}", c.topic);
+    }
+    let t_ns = column_u64(log, "sensor.t_ns", "log").unwrap();
+    let columns = [("sensor", "x"), ("command", "i_v"), ("telemetry", "e")];
+    let logged: Vec<Vec<f64>> = columns
+        .iter()
+        .map(|(t, f)| column_f64(log, &format!("{t}.{f}"), "log").unwrap())
+        .collect();
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    let mut last = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let k = seen.entry(m.channel.topic.clone()).or_insert(0);
+        assert!(
+            m.log_time >= last,
+            "log times out of order at {}",
+            m.log_time
+        );
+        last = m.log_time;
+        let body: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if let Some(c) = columns.iter().position(|(t, _)| *t == m.channel.topic) {
+            assert_eq!(
+                Some(m.log_time),
+                t_ns[*k],
+                "{} message {k}",
+                m.channel.topic
+            );
+            let v = body[columns[c].1].as_f64().unwrap();
+            assert_eq!(
+                v.to_bits(),
+                logged[c][*k].to_bits(),
+                "{} row {k}",
+                m.channel.topic
+            );
+        }
+        *k += 1;
+    }
+    for topic in ["sensor", "command", "telemetry", "truth"] {
+        assert_eq!(seen[topic], 10_000, "{topic}");
+    }
+    let meta: Vec<_> = summary
+        .metadata_indexes
+        .iter()
+        .map(|i| mcap::read::metadata(&bytes, i).unwrap())
+        .collect();
+    let run = meta
+        .iter()
+        .find(|m| m.name == "run")
+        .expect("the run's metadata");
+    assert!(
+        run.metadata.contains_key("versions.eha") && run.metadata.contains_key("layouts.sensor")
+    );
+    let rig = meta.iter().find(|m| m.name == "rig").expect("the rig file");
+    assert!(
+        rig.metadata["toml"].contains("[actuator]"),
+        "{:?}",
+        rig.metadata
+    );
 }
 
 /// Every subcommand, given a wrong flag, a file that is not there (those that read one) and a

@@ -247,13 +247,19 @@ pub struct FrictionFitArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum LogCmd {
-    /// Write a run's rows as CSV (header: the log's column names, `topic.field`).
+    /// Write a run's rows as CSV (header: the log's column names, `topic.field`) and/or as
+    /// MCAP (one channel per topic, JSON messages with JSON Schemas, log times from
+    /// sensor.t_ns, the sidecar as metadata: Foxglove opens it).
+    #[command(group(clap::ArgGroup::new("format").required(true).multiple(true).args(["csv", "mcap"])))]
     Export {
         /// Run folder (or one log-*.parquet file).
         log: PathBuf,
         /// CSV file to write.
         #[arg(long, value_name = "FILE")]
-        csv: PathBuf,
+        csv: Option<PathBuf>,
+        /// MCAP file to write.
+        #[arg(long, value_name = "FILE")]
+        mcap: Option<PathBuf>,
     },
 }
 

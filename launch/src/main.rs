@@ -58,10 +58,8 @@ fn main() {
         } => friction::fit(args),
         Cmd::Clean => clean(),
         Cmd::Log {
-            cmd: LogCmd::Export { log, csv },
-        } => eha_log::export_csv(log, csv)
-            .map(|rows| println!("wrote {rows} rows to {}", csv.display()))
-            .map_err(|e| Failure::Usage(e.to_string())),
+            cmd: LogCmd::Export { log, csv, mcap },
+        } => export(log, csv.as_deref(), mcap.as_deref()),
         Cmd::Bench { cmd } => eha_bench::run(cmd),
         Cmd::Messages { python } => {
             if *python {
@@ -112,6 +110,30 @@ fn clean() -> Result<(), Failure> {
         return Err(Failure::Failed(format!(
             "{failed} dead node(s) could not be cleaned (permissions?)"
         )));
+    }
+    Ok(())
+}
+
+/// `eha log export`: CSV and/or MCAP of one run.
+fn export(
+    log: &std::path::Path,
+    csv: Option<&std::path::Path>,
+    mcap: Option<&std::path::Path>,
+) -> Result<(), Failure> {
+    let usage = |e: eha_log::LogError| Failure::Usage(e.to_string());
+    if let Some(csv) = csv {
+        let rows = eha_log::export_csv(log, csv).map_err(usage)?;
+        println!("wrote {rows} rows to {}", csv.display());
+    }
+    if let Some(mcap) = mcap {
+        let r = eha_log::mcap::export_mcap(log, mcap).map_err(usage)?;
+        let topics: Vec<String> = r.messages.iter().map(|(t, n)| format!("{t} {n}")).collect();
+        println!(
+            "wrote {} rows to {} as messages of {}",
+            r.rows,
+            mcap.display(),
+            topics.join(", ")
+        );
     }
     Ok(())
 }
