@@ -46,10 +46,7 @@ fn mcap_error(out: &Path) -> impl Fn(mcap::McapError) -> LogError + '_ {
 pub fn export_mcap(log: &Path, out: &Path) -> Result<McapReport, LogError> {
     let batches = read_log(log)?;
     let Some(first) = batches.first() else {
-        return Err(LogError::Sidecar(format!(
-            "{}: no rows to export",
-            log.display()
-        )));
+        return Err(LogError::Empty(log.display().to_string()));
     };
     let schema = first.schema();
     let time = schema
@@ -68,20 +65,7 @@ pub fn export_mcap(log: &Path, out: &Path) -> Result<McapReport, LogError> {
         .library(concat!("eha-rig ", env!("CARGO_PKG_VERSION")))
         .create(BufWriter::new(file))
         .map_err(&fail)?;
-    let mut topics = topics(first);
-    for t in &mut topics {
-        let json_schema = json_schema(&t.name, &t.fields, first);
-        let id = w
-            .add_schema(
-                &format!("eha.{}", t.name),
-                "jsonschema",
-                json_schema.as_bytes(),
-            )
-            .map_err(&fail)?;
-        t.channel = w
-            .add_channel(id, &t.name, "json", &BTreeMap::new())
-            .map_err(&fail)?;
-    }
+    let topics = declare(&mut w, first, &fail)?;
     for (name, meta) in sidecar_metadata(log) {
         w.write_metadata(&mcap::records::Metadata {
             name,
@@ -119,6 +103,31 @@ pub fn export_mcap(log: &Path, out: &Path) -> Result<McapReport, LogError> {
     }
     w.finish().map_err(&fail)?;
     Ok(report)
+}
+
+type Out = mcap::Writer<BufWriter<File>>;
+
+/// A schema and a channel of each topic of the log.
+fn declare(
+    w: &mut Out,
+    first: &RecordBatch,
+    fail: &impl Fn(mcap::McapError) -> LogError,
+) -> Result<Vec<Topic>, LogError> {
+    let mut topics = topics(first);
+    for t in &mut topics {
+        let json_schema = json_schema(&t.name, &t.fields, first);
+        let id = w
+            .add_schema(
+                &format!("eha.{}", t.name),
+                "jsonschema",
+                json_schema.as_bytes(),
+            )
+            .map_err(fail)?;
+        t.channel = w
+            .add_channel(id, &t.name, "json", &BTreeMap::new())
+            .map_err(fail)?;
+    }
+    Ok(topics)
 }
 
 /// The log's columns grouped by topic (`topic.field`), in the order of the log.

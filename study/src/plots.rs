@@ -8,6 +8,7 @@ use eha_figures::plotters::prelude::*;
 use eha_figures::{Axes, COLORS, canvas, err, key, legend};
 use eha_model::FrictionSets;
 
+use crate::robustness::{FRICTION, NOMINAL, Row};
 use crate::{CaseResult, Group, Window};
 
 type PlotResult = Result<(), String>;
@@ -201,8 +202,7 @@ pub fn fig5(path: &Path, results: &[CaseResult], w: &Window) -> PlotResult {
 /// error over the rig's nominal case's, on a log axis (a law made unstable by one error and
 /// a 10 % change by another both read), largest at the top; the paper's friction question in
 /// black, errors that make it worse in red, better in blue.
-pub fn tornado(path: &Path, rows: &[crate::robustness::Row]) -> PlotResult {
-    use crate::robustness::{FRICTION, NOMINAL, Row};
+pub fn tornado(path: &Path, rows: &[Row]) -> PlotResult {
     let mut rigs: Vec<&str> = rows.iter().map(|r| r.rig.as_str()).collect();
     rigs.dedup();
     let root = canvas(path)?;
@@ -212,66 +212,78 @@ pub fn tornado(path: &Path, rows: &[crate::robustness::Row]) -> PlotResult {
             .map(|r| r.ratio)
             .filter(|r| r.is_finite() && *r > 0.0)
     };
-    let hi = finite().fold(2.0, f64::max) * 1.5;
-    let lo = finite().fold(0.5, f64::min) / 1.5;
+    let span = (
+        finite().fold(0.5, f64::min) / 1.5,
+        finite().fold(2.0, f64::max) * 1.5,
+    );
     for (area, rig) in panels.iter().zip(&rigs) {
         let mut cases: Vec<&Row> = rows
             .iter()
             .filter(|r| r.rig == *rig && r.case != NOMINAL)
             .collect();
         cases.sort_by(|a, b| a.ratio.ln().abs().total_cmp(&b.ratio.ln().abs()));
-        let n = cases.len();
-        let names: Vec<String> = cases.iter().map(|r| r.case.to_string()).collect();
-        let label = |y: &f64| {
-            let k = y.round();
-            if (y - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < n {
-                names[k as usize].clone()
-            } else {
-                String::new()
-            }
-        };
-        let x_label = |x: &f64| format!("{x}×");
-        let mut chart = ChartBuilder::on(area)
-            .caption(
-                format!("rig {rig}: peak tracking error"),
-                ("sans-serif", 26),
-            )
-            .margin(16)
-            .x_label_area_size(60)
-            .y_label_area_size(170)
-            .build_cartesian_2d((lo..hi).log_scale(), -0.6..(n as f64 - 0.4))
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("over the nominal case's (log scale)")
-            .x_label_formatter(&x_label)
-            .y_labels(n.max(1))
-            .y_label_formatter(&label)
-            .disable_y_mesh()
-            .label_style(("sans-serif", 18))
-            .axis_desc_style(("sans-serif", 22))
-            .draw()
-            .map_err(err)?;
-        chart
-            .draw_series(cases.iter().enumerate().map(|(k, r)| {
-                let color = match r.case {
-                    FRICTION => COLORS[0],
-                    _ if r.ratio > 1.0 => COLORS[1],
-                    _ => COLORS[2],
-                };
-                let y = k as f64;
-                Rectangle::new(
-                    [(1.0, y - 0.35), (r.ratio.clamp(lo, hi), y + 0.35)],
-                    color.filled(),
-                )
-            }))
-            .map_err(err)?;
-        chart
-            .draw_series(std::iter::once(PathElement::new(
-                [(1.0, -0.6), (1.0, n as f64 - 0.4)],
-                BLACK.stroke_width(2),
-            )))
-            .map_err(err)?;
+        tornado_panel(area, rig, &cases, span)?;
     }
     root.present().map_err(err)
+}
+
+/// One rig's bars, the smallest change at the bottom, over the ratio axis `(lo, hi)`.
+fn tornado_panel(
+    area: &DrawingArea<BitMapBackend<'_>, eha_figures::plotters::coord::Shift>,
+    rig: &str,
+    cases: &[&Row],
+    (lo, hi): (f64, f64),
+) -> PlotResult {
+    let n = cases.len();
+    let label = |y: &f64| {
+        let k = y.round();
+        match cases.get(k as usize) {
+            Some(r) if (y - k).abs() < 1e-6 && k >= 0.0 => r.case.to_string(),
+            _ => String::new(),
+        }
+    };
+    let x_label = |x: &f64| format!("{x}×");
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!("rig {rig}: peak tracking error"),
+            ("sans-serif", 26),
+        )
+        .margin(16)
+        .x_label_area_size(60)
+        .y_label_area_size(170)
+        .build_cartesian_2d((lo..hi).log_scale(), -0.6..(n as f64 - 0.4))
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("over the nominal case's (log scale)")
+        .x_label_formatter(&x_label)
+        .y_labels(n.max(1))
+        .y_label_formatter(&label)
+        .disable_y_mesh()
+        .label_style(("sans-serif", 18))
+        .axis_desc_style(("sans-serif", 22))
+        .draw()
+        .map_err(err)?;
+    let bar = |(k, r): (usize, &&Row)| {
+        let color = match r.case {
+            FRICTION => COLORS[0],
+            _ if r.ratio > 1.0 => COLORS[1],
+            _ => COLORS[2],
+        };
+        let y = k as f64;
+        Rectangle::new(
+            [(1.0, y - 0.35), (r.ratio.clamp(lo, hi), y + 0.35)],
+            color.filled(),
+        )
+    };
+    chart
+        .draw_series(cases.iter().enumerate().map(bar))
+        .map_err(err)?;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            [(1.0, -0.6), (1.0, n as f64 - 0.4)],
+            BLACK.stroke_width(2),
+        )))
+        .map_err(err)?;
+    Ok(())
 }
