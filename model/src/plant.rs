@@ -290,6 +290,11 @@ impl Plant {
         act.validate("actuator")?;
         cfg.validate("plant")?;
         cfg.validate_with(act, ts)?;
+        Ok(Self::unchecked(act, cfg, ts, initial))
+    }
+
+    /// [`Plant::new`] without the checks (the tests integrate what the checks refuse).
+    fn unchecked(act: &ActuatorParams, cfg: &PlantConfig, ts: f64, initial: &PlantState) -> Self {
         let model = cfg.model;
         let mut y = [0.0; N];
         y[X] = initial.x;
@@ -305,7 +310,7 @@ impl Plant {
         y[VL] = initial.v_l;
         y[IS] = initial.i_s;
         y[ISD] = initial.i_s_dot;
-        Ok(Self {
+        Self {
             rhs: Rhs {
                 act: act.clone(),
                 a_b: act.a_b(),
@@ -336,7 +341,7 @@ impl Plant {
             },
             ticks: 0,
             f_p: cfg.load.samples.at(0.0, cfg.load.repeat),
-        })
+        }
     }
 
     /// The steady state that moves at velocity v with acceleration a through position x

@@ -554,3 +554,73 @@ fn a_load_profile_is_felt_at_its_time() {
     let none = run(LoadParams::default());
     assert_ne!(constant, none);
 }
+
+/// The substep check names what RK4 needs, not an arbitrary count. A plant whose friction is
+/// smoothed with γ = 5·10⁴ s/m (a slope of 1.3·10⁷ N·s/m within |v| ≲ 1/γ) is converged at the
+/// count the check names (twice as many change the friction's total variation by less than
+/// 1e-9); at a third of it the step is unstable inside that band, which the nonlinearity
+/// bounds: not a divergence but a friction that chatters at the reversals, its total
+/// variation more than 10 % above the converged one.
+#[test]
+fn the_substeps_the_check_names_are_what_rk4_needs() {
+    let act = ActuatorParams::default();
+    let mut cfg = PlantConfig::default();
+    cfg.friction.gamma = 5e4;
+    let ts = 2e-4;
+    let needed = crate::stability::stiffest(&act, &cfg).substeps(ts);
+    let variation = |substeps: u32| {
+        let cfg = PlantConfig {
+            substeps,
+            ..cfg.clone()
+        };
+        let init = Plant::equilibrium(&act, &cfg, 0.0, 0.0, 0.0);
+        let mut plant = Plant::unchecked(&act, &cfg, ts, &init);
+        let (mut total, mut last) = (0.0, 0.0);
+        for k in 0..2_000 {
+            // Slow reversals through v = 0, where the friction is steepest.
+            plant.step(0.1 * act.valve.i_r * (k as f64 * ts * 20.0).sin());
+            let f = plant.truth().f_friction;
+            total += (f - last).abs();
+            last = f;
+        }
+        total
+    };
+    let short = PlantConfig {
+        substeps: needed - 1,
+        ..cfg.clone()
+    };
+    assert!(Plant::new(&act, &short, ts, &PlantState::default()).is_err());
+    let converged = variation(2 * needed);
+    assert!((variation(needed) / converged - 1.0).abs() < 1e-9);
+    let chatter = variation(needed / 3);
+    assert!(chatter > 1.1 * converged, "{chatter} against {converged} N");
+}
+
+/// The same for the chamber's pressure path, which decides the default rig's count (4): a
+/// piston stalled on its end stop at full current comes to rest with the 4 substeps the check
+/// names, and keeps oscillating numerically with 3 (the pressure clamps bound it, so it does
+/// not diverge).
+#[test]
+fn a_stalled_piston_settles_only_with_the_substeps_the_check_names() {
+    let act = ActuatorParams::default();
+    let needed = crate::stability::stiffest(&act, &PlantConfig::default()).substeps(2e-4);
+    assert_eq!(needed, 4);
+    let residual_speed = |substeps: u32| {
+        let cfg = PlantConfig {
+            substeps,
+            ..Default::default()
+        };
+        let init = Plant::equilibrium(&act, &cfg, act.x_max - 1e-3, 0.0, 0.0);
+        let mut plant = Plant::unchecked(&act, &cfg, 2e-4, &init);
+        let mut worst: f64 = 0.0;
+        for k in 0..20_000 {
+            plant.step(act.valve.i_r);
+            if k > 5_000 {
+                worst = worst.max(plant.state().v.abs());
+            }
+        }
+        worst
+    };
+    assert!(residual_speed(needed) < 1e-9);
+    assert!(residual_speed(needed - 1) > 1e-5);
+}
