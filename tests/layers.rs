@@ -78,8 +78,19 @@ fn each_layer_builds_without_the_layers_above_it() {
                 "rerun",
                 "parquet",
                 "eha-launch",
+                "eha-bridge",
+                "zenoh",
             ],
         ),
+        // The network side is a reader of the bus: it knows no laws, plant or logs.
+        (
+            "eha-bridge",
+            &["zenoh", "eha-bus", "eha-msg"],
+            &["eha-controller", "eha-plant", "eha-log", "eha-recorder", "rerun"],
+        ),
+        // Only the tools that reach other machines bring the network in.
+        ("eha-runtime", &[], &["zenoh"]),
+        ("eha-controller", &[], &["zenoh"]),
     ];
     for (package, needed, banned) in rules {
         let t = tree(package);

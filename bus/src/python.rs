@@ -7,9 +7,9 @@
 use std::fmt::Write;
 
 use eha_msg::{
-    Block, ChannelNames, ChannelSample, CommandSample, ControlSample, FieldKind, Message, Payload,
-    SensorSample, StageSample, StatusSample, TelemetrySample, TruthSample, TuneReply, TuneRequest,
-    TuningSample,
+    Block, BridgeSample, ChannelNames, ChannelSample, CommandSample, ControlSample, FieldKind,
+    Message, Payload, SensorSample, StageSample, StatusSample, TelemetrySample, TruthSample,
+    TuneReply, TuneRequest, TuningSample,
 };
 
 use crate::{LAYOUT_KEY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, NEWEST, layout_value};
@@ -76,6 +76,7 @@ class Payload(ctypes.Structure):
     message::<ChannelSample>(&mut out);
     message::<TruthSample>(&mut out);
     message::<StatusSample>(&mut out);
+    message::<BridgeSample>(&mut out);
     message::<ControlSample>(&mut out);
     message::<TuningSample>(&mut out);
     by_hand(&mut out);
@@ -84,9 +85,9 @@ class Payload(ctypes.Structure):
         r#"
 
 MESSAGES = [SensorSample, CommandSample, TelemetrySample, ChannelSample, TruthSample,
-            StatusSample, ControlSample, TuningSample]
+            StatusSample, BridgeSample, ControlSample, TuningSample]
 BLOCKS = [SensorBlock, CommandBlock, TelemetryBlock, ChannelBlock, TruthBlock, StatusBlock,
-          ControlBlock, TuningBlock]
+          BridgeBlock, ControlBlock, TuningBlock]
 # Declared by hand, with their fields described in FIELDS_TEXT.
 BY_HAND = [StageSample, ChannelNames]
 "#

@@ -6,9 +6,9 @@
 use std::fmt::Write;
 
 use eha_msg::{
-    Block, ChannelNames, ChannelSample, CommandSample, ControlSample, Field, FieldKind, Message,
-    Payload, SensorSample, StageSample, StatusSample, TelemetrySample, TruthSample, TuneReply,
-    TuneRequest, TuningSample,
+    Block, BridgeSample, ChannelNames, ChannelSample, CommandSample, ControlSample, Field,
+    FieldKind, Message, Payload, SensorSample, StageSample, StatusSample, TelemetrySample,
+    TruthSample, TuneReply, TuneRequest, TuningSample,
 };
 
 use crate::{LAYOUT_KEY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, NEWEST};
@@ -61,7 +61,11 @@ pub fn markdown() -> String {
         &mut out,
         queue("station, about every 10 ms", "eha status, recorder, viewer"),
     );
-    message::<ControlSample>(&mut out, queue("the launcher, eha reset", "station"));
+    message::<BridgeSample>(&mut out, queue("bridge, about every 200 ms", "eha status"));
+    message::<ControlSample>(
+        &mut out,
+        queue("the launcher, eha reset, bridge", "station"),
+    );
     message::<TuningSample>(&mut out, queue("controller", "recorder, viewer"));
     blocks(&mut out);
     by_hand(&mut out);

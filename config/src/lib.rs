@@ -12,6 +12,7 @@ use eha_model::{ActuatorParams, FrictionSets, LoadParams, ParamError, PlantConfi
 pub use eha_msg::Stage;
 use serde::{Deserialize, Serialize};
 
+mod bridge;
 mod controller;
 mod detectors;
 mod friction;
@@ -24,6 +25,7 @@ mod station;
 mod tests;
 mod viewer;
 
+pub use bridge::*;
 pub use controller::*;
 pub use detectors::*;
 pub use friction::*;
@@ -75,6 +77,7 @@ pub struct RigFile {
     pub station: StationConfig,
     pub recorder: RecorderConfig,
     pub viewer: ViewerConfig,
+    pub bridge: BridgeConfig,
     pub process: BTreeMap<String, ProcessConfig>,
     /// Observers of the user's, by name.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
@@ -176,6 +179,7 @@ impl RigFile {
         self.reference.validate(self.actuator.x_max)?;
         self.station.validate(self.rig.ts)?;
         self.recorder.validate()?;
+        self.bridge.validate()?;
         let rate = self.viewer.rate;
         if !(rate.is_finite() && rate > 0.0 && rate <= 1.0 / self.rig.ts) {
             return Err(ParamError {

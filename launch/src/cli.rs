@@ -58,7 +58,7 @@ pub enum Cmd {
     /// Stage: the hardware station: a DAQ over UDP, or a replayed log (started by `eha up`).
     Io(StageArgs),
     /// Clear a latched trip of a running station.
-    Reset(RigArgs),
+    Reset(ResetArgs),
     /// Change the controller's settings on a running rig (poles, γ, estimate, P gain,
     /// reference amplitude and frequency), e.g. eha set controller.estimate.gamma=50.
     Set(SetArgs),
@@ -68,8 +68,12 @@ pub enum Cmd {
     Status(StatusArgs),
     /// Stage: the controller process (started by `eha up`).
     Controller(StageArgs),
-    /// Stage: the Parquet recorder (started by `eha up`).
-    Recorder(StageArgs),
+    /// Stage: the Parquet recorder (started by `eha up`); with --remote, of a rig on another
+    /// machine, through its bridge.
+    Recorder(RecorderArgs),
+    /// Stage: the rig's topics, status and tuning over Zenoh for other machines (started by
+    /// `eha up` when `[bridge] enabled = true`).
+    Bridge(StageArgs),
 }
 
 #[derive(Args, Debug, Clone)]
@@ -93,6 +97,54 @@ pub struct LiveArgs {
     /// The running rig's id (rig.id of its rig file).
     #[arg(long, value_name = "ID", default_value = "default", value_parser = eha_config::rig_id_arg)]
     pub rig_id: String,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+}
+
+/// A rig on another machine, through its bridge (`[bridge]` of its rig file).
+#[derive(Args, Debug, Clone, Default)]
+pub struct RemoteArgs {
+    /// The rig's bridge, a Zenoh endpoint such as tcp/192.168.1.20:7447, instead of this
+    /// machine's shared memory.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub remote: Option<String>,
+    /// For a tls/ endpoint: the certificate authority of the bridge's certificate (PEM).
+    #[arg(long, value_name = "FILE", requires = "remote")]
+    pub tls_ca: Option<String>,
+    /// For a bridge with mutual TLS: this side's certificate and key (PEM).
+    #[arg(long, value_name = "FILE", requires_all = ["tls_ca", "tls_key"])]
+    pub tls_cert: Option<String>,
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<String>,
+}
+
+impl RemoteArgs {
+    /// The TLS settings of the flags, if there are any.
+    pub fn tls(&self) -> Option<eha_config::TlsConfig> {
+        let ca = self.tls_ca.clone()?;
+        Some(eha_config::TlsConfig {
+            root_ca_certificate: ca,
+            certificate: self.tls_cert.clone().unwrap_or_default(),
+            private_key: self.tls_key.clone().unwrap_or_default(),
+            mtls: self.tls_cert.is_some(),
+        })
+    }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ResetArgs {
+    #[command(flatten)]
+    pub rig: RigArgs,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct RecorderArgs {
+    #[command(flatten)]
+    pub stage: StageArgs,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
 }
 
 #[derive(Args, Debug, Clone)]

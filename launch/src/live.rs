@@ -6,10 +6,14 @@ use std::time::{Duration, Instant};
 use eha_bus::{Bus, BusError, Reader};
 use eha_msg::tune_ops;
 use eha_msg::{
-    Stage, StageSample, StationState, StatusSample, TuneReply, TuneRequest, fault, stage_states,
+    BridgeSample, Payload, Stage, StageSample, StationState, StatusSample, TuneReply, TuneRequest,
+    fault, stage_states,
 };
 
-use crate::cli::{LiveArgs, RigArgs, SetArgs, StatusArgs};
+use eha_bridge::BridgeError;
+use eha_bridge::remote::{Feed, Remote};
+
+use crate::cli::{LiveArgs, RemoteArgs, ResetArgs, SetArgs, StatusArgs};
 use crate::stages::load_rig;
 use eha_runtime::stage::Failure;
 
@@ -24,8 +28,35 @@ fn open(live: &LiveArgs, tool: &str) -> Result<Bus, Failure> {
     Bus::open(&live.rig_id, &format!("{tool}-{}", std::process::id())).map_err(runtime)
 }
 
+/// A remote tool's failure: a bad endpoint or a foreign layout is the user's to fix (exit 2),
+/// a bridge that does not answer is exit 1.
+pub fn remote_failure(e: BridgeError) -> Failure {
+    match e {
+        BridgeError::Usage(m) => Failure::Usage(m),
+        BridgeError::Layout(m) => Failure::Usage(m.to_string()),
+        BridgeError::Unreachable(m) => Failure::Failed(m),
+        e => Failure::Runtime(e.into()),
+    }
+}
+
+/// A client of the bridge of rig `rig_id` at `endpoint`.
+pub fn connect(
+    remote: &RemoteArgs,
+    endpoint: &str,
+    rig_id: &str,
+    patience: Duration,
+) -> Result<Remote, Failure> {
+    Remote::connect(endpoint, rig_id, remote.tls(), patience).map_err(remote_failure)
+}
+
 /// Sends one request to the controller's tuning server and waits for its reply.
 fn ask(live: &LiveArgs, op: u32, text: &str) -> Result<TuneReply, Failure> {
+    if let Some(endpoint) = &live.remote.remote {
+        let remote = connect(&live.remote, endpoint, &live.rig_id, PATIENCE)?;
+        return remote
+            .ask("tune", &TuneRequest::new(op, text), PATIENCE)
+            .map_err(remote_failure);
+    }
     let bus = open(live, "tune")?;
     let client = bus.tune_client().map_err(|_| {
         Failure::Failed(format!(
@@ -86,43 +117,111 @@ struct Snapshot {
     stages: BTreeMap<(u32, String), StageSample>,
     first: Option<(Instant, StatusSample)>,
     last: Option<(Instant, StatusSample)>,
+    /// The bridge's newest report, if the rig has a bridge.
+    bridge: Option<BridgeSample>,
     cpu: BTreeMap<u32, (f64, f64)>,
     window: Duration,
 }
 
-fn snapshot(bus: &Bus, window: Duration) -> Result<Snapshot, Failure> {
-    let status = bus
-        .subscriber::<StatusSample>()
+/// Where a status tool's samples come from: this machine's bus, or a bridge.
+enum Watch {
+    Local {
+        status: eha_bus::Subscriber<StatusSample>,
+        stages: eha_bus::Subscriber<StageSample>,
+        bridge: eha_bus::Subscriber<BridgeSample>,
+    },
+    Remote(Feed),
+}
+
+fn best_effort<M: Payload>(bus: &Bus) -> Result<eha_bus::Subscriber<M>, Failure> {
+    bus.subscriber()
         .buffer(256)
         .reader(Reader::BestEffort)
         .create()
-        .map_err(runtime)?;
-    let stages = bus
-        .subscriber::<StageSample>()
-        .buffer(64)
-        .reader(Reader::BestEffort)
-        .create()
-        .map_err(runtime)?;
+        .map_err(runtime)
+}
+
+/// One sample a status tool reads.
+enum Seen {
+    Status(StatusSample),
+    Stage(StageSample),
+    Bridge(BridgeSample),
+}
+
+impl Watch {
+    fn local(bus: &Bus) -> Result<Self, Failure> {
+        Ok(Watch::Local {
+            status: best_effort(bus)?,
+            stages: best_effort(bus)?,
+            bridge: best_effort(bus)?,
+        })
+    }
+
+    /// What has come since the last call.
+    fn take(&self, seen: &mut Vec<Seen>) -> Result<(), Failure> {
+        match self {
+            Watch::Local {
+                status,
+                stages,
+                bridge,
+            } => {
+                while let Some(s) = status.try_recv().map_err(runtime)? {
+                    seen.push(Seen::Status(s));
+                }
+                while let Some(s) = stages.try_recv().map_err(runtime)? {
+                    seen.push(Seen::Stage(s));
+                }
+                while let Some(s) = bridge.try_recv().map_err(runtime)? {
+                    seen.push(Seen::Bridge(s));
+                }
+            }
+            Watch::Remote(feed) => {
+                let fail = |e| remote_failure(BridgeError::Layout(e));
+                while let Some(i) = feed.try_recv().map_err(remote_failure)? {
+                    match i.topic.as_str() {
+                        StatusSample::TOPIC => seen.push(Seen::Status(i.decode().map_err(fail)?)),
+                        StageSample::TOPIC => seen.push(Seen::Stage(i.decode().map_err(fail)?)),
+                        BridgeSample::TOPIC => seen.push(Seen::Bridge(i.decode().map_err(fail)?)),
+                        _ => {}
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn snapshot(watch: &Watch, window: Duration) -> Result<Snapshot, Failure> {
     let mut snap = Snapshot {
         stages: BTreeMap::new(),
         first: None,
         last: None,
+        bridge: None,
         cpu: BTreeMap::new(),
         window,
     };
+    // The stages' processes are this machine's only when the bus is.
+    let local = matches!(watch, Watch::Local { .. });
     let t0 = Instant::now();
     let mut cpu0: BTreeMap<u32, f64> = BTreeMap::new();
+    let mut seen = Vec::new();
     while t0.elapsed() < window {
-        while let Some(s) = status.try_recv().map_err(runtime)? {
-            let now = Instant::now();
-            snap.first.get_or_insert((now, s));
-            snap.last = Some((now, s));
-        }
-        while let Some(s) = stages.try_recv().map_err(runtime)? {
-            if let Some(p) = eha_runtime::child::proc_stat(s.pid) {
-                cpu0.entry(s.pid).or_insert(p.cpu_s);
+        watch.take(&mut seen)?;
+        for s in seen.drain(..) {
+            match s {
+                Seen::Status(s) => {
+                    let now = Instant::now();
+                    snap.first.get_or_insert((now, s));
+                    snap.last = Some((now, s));
+                }
+                Seen::Stage(s) => {
+                    if let Some(p) = eha_runtime::child::proc_stat(s.pid).filter(|_| local) {
+                        cpu0.entry(s.pid).or_insert(p.cpu_s);
+                    }
+                    snap.stages.insert((s.stage, s.name()), s);
+                }
+                Seen::Bridge(b) => snap.bridge = Some(b),
             }
-            snap.stages.insert((s.stage, s.name()), s);
         }
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -203,22 +302,36 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
             )
         }
     }
+    if let Some(b) = &snap.bridge {
+        out += &format!(
+            "  bridge: sent {}, dropped {} (the network did not take them in time), remote requests {} ({} refused)\n",
+            b.sent, b.dropped, b.requests, b.refused
+        );
+    }
     out
 }
 
 pub fn status(args: &StatusArgs) -> Result<(), Failure> {
-    let bus = open(&args.live, "status")?;
+    let live = &args.live;
+    let (watch, _remote, at) = match &live.remote.remote {
+        Some(endpoint) => {
+            let remote = connect(&live.remote, endpoint, &live.rig_id, PATIENCE)?;
+            let feed = remote.subscribe(1024).map_err(remote_failure)?;
+            (Watch::Remote(feed), Some(remote), format!(" at {endpoint}"))
+        }
+        None => (Watch::local(&open(live, "status")?)?, None, String::new()),
+    };
     let shutdown =
         eha_bus::shutdown::Shutdown::install().map_err(|e| Failure::Runtime(e.into()))?;
     loop {
         let snap = snapshot(
-            &bus,
+            &watch,
             Duration::from_millis(if args.watch { 1000 } else { 600 }),
         )?;
         if snap.stages.is_empty() && snap.last.is_none() {
             return Err(Failure::Failed(format!(
-                "no rig runs with id {} (no stage report, no station status)",
-                args.live.rig_id
+                "no rig runs with id {}{at} (no stage report, no station status)",
+                live.rig_id
             )));
         }
         let text = render(&args.live.rig_id, &snap);
@@ -235,10 +348,12 @@ pub fn status(args: &StatusArgs) -> Result<(), Failure> {
 }
 
 /// `eha reset`: clears a latched trip of the running station.
-pub fn reset(args: &RigArgs) -> Result<(), Failure> {
+pub fn reset(args: &ResetArgs) -> Result<(), Failure> {
     use eha_msg::{ControlSample, control_ops};
-    use std::time::{Duration, Instant};
-    let rig = load_rig(args)?;
+    let rig = load_rig(&args.rig)?;
+    if let Some(endpoint) = &args.remote.remote {
+        return remote_reset(&args.remote, endpoint, &rig.rig.id);
+    }
     let runtime = |e: eha_bus::BusError| Failure::Runtime(e.into());
     let bus = Bus::open(&rig.rig.id, &format!("reset-{}", std::process::id())).map_err(runtime)?;
     let status = bus
@@ -317,4 +432,42 @@ fn stage_name(s: &StageSample) -> String {
         n if !n.is_empty() => n,
         _ => Stage::from_code(s.stage).map_or("?", Stage::name).into(),
     }
+}
+
+/// `eha reset --remote`: the bridge clears the trip as `eha reset` does; its status says when
+/// the station runs again.
+fn remote_reset(remote: &RemoteArgs, endpoint: &str, rig_id: &str) -> Result<(), Failure> {
+    let remote = connect(remote, endpoint, rig_id, PATIENCE)?;
+    let feed = remote.subscribe(1024).map_err(remote_failure)?;
+    let reply = remote
+        .ask("reset", &TuneRequest::new(0, ""), PATIENCE)
+        .map_err(remote_failure)?;
+    if reply.ok == 0 {
+        return Err(Failure::Usage(format!("refused: {}", reply.text())));
+    }
+    if reply.text() == "not tripped" {
+        println!("the station of rig {rig_id} is not tripped");
+        return Ok(());
+    }
+    let t0 = Instant::now();
+    while t0.elapsed() < PATIENCE {
+        if let Some(i) = feed
+            .recv_timeout(Duration::from_millis(50))
+            .map_err(remote_failure)?
+            .filter(|i| i.topic == StatusSample::TOPIC)
+        {
+            let s: StatusSample = i
+                .decode()
+                .map_err(|e| remote_failure(BridgeError::Layout(e)))?;
+            if s.seq > reply.tick && StationState::from_u32(s.state) == Some(StationState::Running)
+            {
+                println!("station of rig {rig_id} running again at tick {}", s.seq);
+                return Ok(());
+            }
+        }
+    }
+    Err(Failure::Failed(format!(
+        "the station of rig {rig_id} did not resume within {} s (is the fault still there?)",
+        PATIENCE.as_secs()
+    )))
 }

@@ -78,6 +78,7 @@ fn main() {
         Cmd::Status(args) => live::status(args),
         Cmd::Controller(args) => stages::controller(args),
         Cmd::Recorder(args) => stages::recorder(args),
+        Cmd::Bridge(args) => stages::bridge(args),
     };
     if let Err(f) = result {
         std::process::exit(f.report());
@@ -88,6 +89,7 @@ fn check(args: &cli::RigArgs) -> Result<(), Failure> {
     let rig = stages::load_rig(args)?;
     up::external_controller(&rig)?;
     up::observers(&rig)?;
+    up::check_bridge(&rig)?;
     println!(
         "{}: ok (rig {}, Ts {} s, {} s, station {:?}, law {:?}, reference {})",
         args.rig.display(),

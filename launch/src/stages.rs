@@ -15,7 +15,7 @@ use eha_plant::Emulator;
 use eha_runtime::stage::{Failure, announce_ready, load_rig_file, positive};
 use eha_runtime::station::{self, StationOptions};
 
-use crate::cli::{RigArgs, StageArgs, ViewerArgs};
+use crate::cli::{RecorderArgs, RigArgs, StageArgs, ViewerArgs};
 
 /// The rig file of a stage: `RIG` with `--set` overrides and `--rig-id`.
 pub fn load_rig(args: &RigArgs) -> Result<RigFile, Failure> {
@@ -171,15 +171,47 @@ pub fn controller(args: &StageArgs) -> Result<(), Failure> {
     })
 }
 
-/// `eha recorder`: Parquet logs of everything on the bus.
-pub fn recorder(args: &StageArgs) -> Result<(), Failure> {
-    let (rig, shutdown) = start(&args.rig, Stage::Recorder)?;
-    let bus = open_bus(&rig, Stage::Recorder)?;
-    let opts = eha_recorder::RecorderOptions::new(&rig, out_dir(args));
+/// `eha recorder`: Parquet logs of everything on the bus, or with `--remote` of a rig on
+/// another machine through its bridge.
+pub fn recorder(args: &RecorderArgs) -> Result<(), Failure> {
+    let stage = &args.stage;
+    let (rig, shutdown) = start(&stage.rig, Stage::Recorder)?;
+    let opts = eha_recorder::RecorderOptions::new(&rig, out_dir(stage));
     let ready = || announce_ready(Stage::Recorder);
-    let report = eha_recorder::run(&bus, &opts, &shutdown, ready).map_err(runtime)?;
+    let report = match &args.remote.remote {
+        Some(endpoint) => {
+            let remote =
+                crate::live::connect(&args.remote, endpoint, &rig.rig.id, REMOTE_PATIENCE)?;
+            let mut source = eha_recorder::RemoteSource::subscribe(&remote).map_err(runtime)?;
+            eha_recorder::record(&mut source, &opts, &shutdown, ready)
+        }
+        None => eha_recorder::run(&open_bus(&rig, Stage::Recorder)?, &opts, &shutdown, ready),
+    }
+    .map_err(|e| match e {
+        eha_recorder::RecorderError::Remote(e) => crate::live::remote_failure(e),
+        e => runtime(e),
+    })?;
     write_json(&opts.out, "recorder.json", &report)?;
     tracing::info!(rows = report.rows, gaps = report.seq_gaps, "recorder done");
+    Ok(())
+}
+
+/// How long a remote recorder tries to reach the bridge: the rig may start after it.
+const REMOTE_PATIENCE: std::time::Duration = std::time::Duration::from_secs(20);
+
+/// `eha bridge`: the rig's topics, status and tuning over Zenoh.
+pub fn bridge(args: &StageArgs) -> Result<(), Failure> {
+    let (rig, shutdown) = start(&args.rig, Stage::Bridge)?;
+    let bus = open_bus(&rig, Stage::Bridge)?;
+    let opts = eha_bridge::stage::Options {
+        config: rig.bridge.clone(),
+        lockstep: args.lockstep,
+    };
+    let ready = || announce_ready(Stage::Bridge);
+    let report = eha_bridge::stage::run(&bus, &opts, &shutdown, ready)
+        .map_err(crate::live::remote_failure)?;
+    write_json(&out_dir(args), "bridge.json", &report)?;
+    tracing::info!(sent = report.sent, dropped = report.dropped, "bridge done");
     Ok(())
 }
 

@@ -106,7 +106,9 @@ impl Launcher {
         if stage.is_station() {
             args.extend(["--duration".to_string(), self.duration.to_string()]);
         }
-        if self.lockstep && (stage.is_station() || matches!(stage, Stage::Daq | Stage::Controller))
+        if self.lockstep
+            && (stage.is_station()
+                || matches!(stage, Stage::Daq | Stage::Controller | Stage::Bridge))
         {
             args.push("--lockstep".into());
         }
@@ -255,6 +257,25 @@ pub fn external_controller(rig: &RigFile) -> Result<Option<(PathBuf, Vec<String>
         return Ok(None);
     }
     resolve("controller.command", &rig.controller.command).map(Some)
+}
+
+/// The bridge's endpoints, checked before anything starts.
+pub fn check_bridge(rig: &RigFile) -> Result<(), Failure> {
+    let b = &rig.bridge;
+    if !b.enabled {
+        return Ok(());
+    }
+    if b.listen.is_empty() && b.connect.is_empty() {
+        return Err(Failure::Usage(
+            "bridge: neither listen nor connect names an endpoint".into(),
+        ));
+    }
+    for (key, list) in [("bridge.listen", &b.listen), ("bridge.connect", &b.connect)] {
+        for e in list {
+            eha_bridge::check_endpoint(e).map_err(|e| Failure::Usage(format!("{key}: {e}")))?;
+        }
+    }
+    Ok(())
 }
 
 /// The observers' programs, resolved like the external controller's, by name.
@@ -418,6 +439,7 @@ pub fn up(args: &UpArgs) -> Result<(), Failure> {
     let duration = run_duration(args.duration, &rig)?;
     let external = external_controller(&rig)?;
     let observers = observers(&rig)?;
+    check_bridge(&rig)?;
     let _id = claim_rig(&rig.rig.id)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&rig));
     prepare_out(&out)?;
@@ -496,6 +518,9 @@ fn start_order(rig: &RigFile) -> Vec<Part> {
     }
     if rig.viewer.mode != ViewerMode::Off {
         order.push(Stage::Viewer);
+    }
+    if rig.bridge.enabled {
+        order.push(Stage::Bridge);
     }
     order.push(Stage::Controller);
     order.push(station_stage(rig));
@@ -642,8 +667,8 @@ fn on_exit(
         });
         return None;
     }
-    if matches!(kind, Stage::Viewer | Stage::Observer) {
-        // Nothing depends on the viewer or an observer: the rig runs on without it.
+    if matches!(kind, Stage::Viewer | Stage::Observer | Stage::Bridge) {
+        // Nothing depends on the viewer, an observer or the bridge: the rig runs on without it.
         tracing::warn!("stage {name} died ({}); the rig runs on", describe(status));
         failures.push(format!("stage {name} died ({})", describe(status)));
         stage.gone = true;
@@ -767,6 +792,7 @@ fn stop_all(stages: &mut [Running], failures: &mut Vec<String>) {
         (Stage::Controller, Duration::from_secs(5)),
         (Stage::Observer, Duration::from_secs(5)),
         (Stage::Viewer, Duration::from_secs(10)),
+        (Stage::Bridge, Duration::from_secs(10)),
         (Stage::Recorder, Duration::from_secs(60)),
     ] {
         for s in stages.iter_mut().filter(|s| s.stage == name) {

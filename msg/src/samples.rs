@@ -172,6 +172,27 @@ message! {
 }
 
 message! {
+    /// What the bridge (`eha bridge`) passed to other machines, published about every
+    /// 200 ms (`eha status`).
+    BridgeSample, topic "bridge", type_name "eha::BridgeSample/1" {
+        /// The report number.
+        seq: u64,
+        /// Messages handed to Zenoh.
+        sent: u64,
+        /// Messages dropped because the network did not take them in time (real time only:
+        /// in lockstep the bridge waits).
+        dropped: u64,
+        /// Remote subscribers of the sensor blocks: 1 if there is any, else 0.
+        subscribers: u32,
+        /// Remote requests (`eha set`, `get`, `reset`) served, and those refused.
+        requests: u32,
+        refused: u32,
+        /// 1 in the bridge's last report: the rig stopped, nothing more comes.
+        stopped: u32,
+    }
+}
+
+message! {
     /// A request to the station (`eha reset`).
     ControlSample, topic "control", type_name "eha::ControlSample/1" {
         /// The request's number, unique per sender.
@@ -333,6 +354,36 @@ pub struct TuneReply {
     /// The first tick computed with the settings.
     pub tick: u64,
     pub text: [u8; TUNE_TEXT],
+}
+
+impl Payload for TuneRequest {
+    const TOPIC: &'static str = "tune";
+    const TYPE_NAME: &'static str = "eha::TuneRequest/1";
+    const QUEUE: usize = 1;
+
+    fn fingerprint() -> u64 {
+        crate::layout::fingerprint_of(
+            Self::TYPE_NAME,
+            std::mem::size_of::<Self>(),
+            std::mem::align_of::<Self>(),
+            "op:u32 len:u32 text:[u8;1024]",
+        )
+    }
+}
+
+impl Payload for TuneReply {
+    const TOPIC: &'static str = "tune";
+    const TYPE_NAME: &'static str = "eha::TuneReply/1";
+    const QUEUE: usize = 1;
+
+    fn fingerprint() -> u64 {
+        crate::layout::fingerprint_of(
+            Self::TYPE_NAME,
+            std::mem::size_of::<Self>(),
+            std::mem::align_of::<Self>(),
+            "ok:u32 len:u32 tick:u64 text:[u8;1024]",
+        )
+    }
 }
 
 pub mod tune_ops {

@@ -16,11 +16,13 @@ pub enum Stage {
     /// A program of the user's that watches the rig (`[stage.<name>]` of the rig file): an
     /// estimator, a logger, a safety monitor.
     Observer,
+    /// The rig's topics, status and tuning over Zenoh for other machines (`eha bridge`).
+    Bridge,
 }
 
 impl Stage {
     /// Every stage, in the order of their codes.
-    pub const ALL: [Stage; 7] = [
+    pub const ALL: [Stage; 8] = [
         Stage::Plant,
         Stage::Io,
         Stage::Daq,
@@ -28,6 +30,7 @@ impl Stage {
         Stage::Recorder,
         Stage::Viewer,
         Stage::Observer,
+        Stage::Bridge,
     ];
 
     pub fn name(self) -> &'static str {
@@ -39,6 +42,7 @@ impl Stage {
             Stage::Recorder => "recorder",
             Stage::Viewer => "viewer",
             Stage::Observer => "observer",
+            Stage::Bridge => "bridge",
         }
     }
 
@@ -65,8 +69,9 @@ impl Stage {
 
     /// `plant, io, daq, …`: the built-in stages' names, for messages that list them.
     pub fn names() -> String {
-        Stage::ALL[..6]
+        Stage::ALL
             .iter()
+            .filter(|s| **s != Stage::Observer)
             .map(|s| s.name())
             .collect::<Vec<_>>()
             .join(", ")
@@ -88,12 +93,13 @@ mod tests {
         for s in Stage::ALL {
             assert_eq!(Stage::from_code(s.code()), Some(s));
         }
-        for s in &Stage::ALL[..6] {
+        for s in Stage::ALL.iter().filter(|s| **s != Stage::Observer) {
             assert_eq!(Stage::from_name(s.name()), Some(*s));
         }
         assert_eq!(Stage::from_name("observer"), None);
         assert!(!Stage::names().contains("observer"));
-        assert_eq!(Stage::from_name("bridge"), None);
-        assert_eq!(Stage::from_code(7), None);
+        assert!(Stage::names().contains("bridge"));
+        assert_eq!(Stage::from_name("estimator"), None);
+        assert_eq!(Stage::from_code(8), None);
     }
 }

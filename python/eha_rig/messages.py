@@ -302,6 +302,45 @@ class StatusBlock(Payload):
 
 
 
+class BridgeSample(Payload):
+    """What the bridge (`eha bridge`) passed to other machines, published about every 200 ms (`eha status`)."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("sent", ctypes.c_uint64),
+        ("dropped", ctypes.c_uint64),
+        ("subscribers", ctypes.c_uint32),
+        ("requests", ctypes.c_uint32),
+        ("refused", ctypes.c_uint32),
+        ("stopped", ctypes.c_uint32),
+    ]
+    TOPIC = "bridge"
+    TYPE_NAME = "eha::BridgeSample/1"
+    QUEUE = 16384
+    SIZE = 40
+    ALIGN = 8
+    FINGERPRINT = 0x9421ebca6c94db54
+    LAYOUT = "eha::BridgeSample/1 size=40 align=8 fp=9421ebca6c94db54"
+    KINDS = {"seq": "u64", "sent": "u64", "dropped": "u64", "subscribers": "u32", "requests": "u32", "refused": "u32", "stopped": "u32"}
+    OFFSETS = {"seq": 0, "sent": 8, "dropped": 16, "subscribers": 24, "requests": 28, "refused": 32, "stopped": 36}
+    UNITS = {}
+
+
+class BridgeBlock(Payload):
+    """Up to BLOCK consecutive BridgeSamples, the first `len` in use."""
+
+    _fields_ = [("len", ctypes.c_uint64), ("rows", BridgeSample * BLOCK)]
+    TOPIC = "bridge/block"
+    TYPE_NAME = "eha::Block<eha::BridgeSample/1>/1"
+    QUEUE = 256
+    SIZE = 2568
+    ALIGN = 8
+    FINGERPRINT = 0xdb0c4d32bea06190
+    LAYOUT = "eha::Block<eha::BridgeSample/1>/1 size=2568 align=8 fp=db0c4d32bea06190"
+    ROW = BridgeSample
+
+
+
 class ControlSample(Payload):
     """A request to the station (`eha reset`)."""
 
@@ -436,8 +475,8 @@ class TuneReply(Payload):
 
 
 MESSAGES = [SensorSample, CommandSample, TelemetrySample, ChannelSample, TruthSample,
-            StatusSample, ControlSample, TuningSample]
+            StatusSample, BridgeSample, ControlSample, TuningSample]
 BLOCKS = [SensorBlock, CommandBlock, TelemetryBlock, ChannelBlock, TruthBlock, StatusBlock,
-          ControlBlock, TuningBlock]
+          BridgeBlock, ControlBlock, TuningBlock]
 # Declared by hand, with their fields described in FIELDS_TEXT.
 BY_HAND = [StageSample, ChannelNames]

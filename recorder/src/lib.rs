@@ -13,12 +13,13 @@ use eha_config::RigFile;
 use std::time::Duration;
 
 use eha_bus::shutdown::Shutdown;
-use eha_bus::{Bus, BusError, NewestReader, Subscriber};
-use eha_msg::{Block, ChannelNames, ChannelSample, Payload, sensor_flags};
-use eha_msg::{
-    CommandSample, SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
-};
+use eha_bus::{Bus, BusError};
+use eha_msg::{ChannelNames, ChannelSample, sensor_flags};
+use eha_msg::{CommandSample, SensorSample, TelemetrySample, TruthSample};
+
+mod source;
 use serde::{Deserialize, Serialize};
+pub use source::{BusSource, RemoteSource, Sample, Source};
 
 use eha_log::table::{self, Lanes, Logged, RowView};
 use eha_log::{LogError, files as log};
@@ -36,6 +37,8 @@ pub enum RecorderError {
     Bus(#[from] BusError),
     #[error(transparent)]
     Log(#[from] LogError),
+    #[error(transparent)]
+    Remote(#[from] eha_bridge::BridgeError),
 }
 
 /// What a recording holds; the stage writes it as `recorder.json`.
@@ -76,16 +79,6 @@ pub struct RecorderReport {
     /// removed to free space for the run's reports.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub partial_file: Option<String>,
-}
-
-struct Ports {
-    sensor: Subscriber<Block<SensorSample>>,
-    command: Subscriber<Block<CommandSample>>,
-    telemetry: Subscriber<Block<TelemetrySample>>,
-    channels: Subscriber<Block<ChannelSample>>,
-    truth: Subscriber<Block<TruthSample>>,
-    status: Subscriber<StatusSample>,
-    tuning: Subscriber<TuningSample>,
 }
 
 /// Joins samples of one tick in the slots of [`Lanes`]; hands rows on in `seq` order, and the
@@ -185,6 +178,19 @@ impl Joiner {
         self.put(s, out);
     }
 
+    /// A sample of any topic into its slot.
+    fn take(&mut self, s: Sample, out: &mut dyn Out) {
+        match s {
+            Sample::Sensor(s) => self.take_row(s, out),
+            Sample::Command(s) => self.take_row(s, out),
+            Sample::Telemetry(s) => self.take_row(s, out),
+            Sample::Channels(s) => self.take_row(s, out),
+            Sample::Truth(s) => self.take_row(s, out),
+            Sample::Status(s) => self.put(s, out),
+            Sample::Tuning(s) => self.put(s, out),
+        }
+    }
+
     fn emit_next(&mut self, out: &mut dyn Out) {
         let Some(next) = self.next else { return };
         let i = Self::slot_of(next);
@@ -265,9 +271,10 @@ impl Joiner {
 /// Where rows go: the files, and the running statistics.
 struct Sink {
     writer: log::RotatingWriter,
-    /// The controller's channel declaration, read at the first batch (the controller declares
-    /// before its first command, and a batch holds rows that have commands or waited long).
-    names: Option<NewestReader<ChannelNames>>,
+    /// The controller's newest channel declaration, which the first batch takes (the
+    /// controller declares before its first command, and a batch holds rows that have
+    /// commands or waited long).
+    names: Option<ChannelNames>,
     /// The declaration the log's columns are of, once the first batch is written.
     declared: Option<ChannelNames>,
     columns: table::ColumnBuffers,
@@ -340,8 +347,7 @@ impl Sink {
     /// The channels the log has columns for: at the first batch, those declared then (and the
     /// files' schema with them); a later declaration that differs is warned of, not logged.
     fn channels(&mut self) -> usize {
-        let Some(names) = &self.names else { return 0 };
-        let now = names.latest();
+        let Some(now) = self.names else { return 0 };
         match &self.declared {
             None => {
                 let channels = now.channels().unwrap_or_else(|e| {
@@ -400,42 +406,25 @@ impl RecorderOptions {
     }
 }
 
-/// Records until `shutdown`, then drains the queues and closes the files cleanly.
+/// Records the rig on `bus` until `shutdown`, then drains the queues and closes the files
+/// cleanly.
 pub fn run(
     bus: &Bus,
     opts: &RecorderOptions,
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<RecorderReport, RecorderError> {
-    // `sensor` last, and the station sends a block of samples before the truth and the
-    // commands of its ticks: a recorder that joins a running loop (restarted) then has those
-    // of every sample it gets. The controller's telemetry blocks have boundaries of their own,
-    // and the controller may have skipped the first ticks it gets, so the log starts at the
-    // first tick it has whole ([`Joiner::starts_log`]).
-    let tuning = bus.subscriber().buffer(64).create()?;
-    let status = bus.subscriber().buffer(StatusSample::QUEUE).create()?;
-    let truth = bus.block_reader().create()?;
-    let channels = bus.block_reader().create()?;
-    let telemetry = bus.block_reader().create()?;
-    let command = bus.block_reader().create()?;
-    let sensor = bus.block_reader().create()?;
-    let ports = Ports {
-        sensor,
-        command,
-        telemetry,
-        channels,
-        truth,
-        status,
-        tuning,
-    };
-    eha_log::sidecar::write(
-        &opts.out,
-        &opts.rig_toml,
-        // Of a service this recorder has opened: it starts before the station creates the
-        // per-tick services.
-        &bus.iceoryx2_version(Block::<SensorSample>::TOPIC)
-            .unwrap_or_default(),
-    )?;
+    record(&mut BusSource::open(bus)?, opts, shutdown, on_ready)
+}
+
+/// Records what `source` hands on until `shutdown`.
+pub fn record(
+    source: &mut dyn Source,
+    opts: &RecorderOptions,
+    shutdown: &Shutdown,
+    on_ready: impl FnOnce(),
+) -> Result<RecorderReport, RecorderError> {
+    eha_log::sidecar::write(&opts.out, &opts.rig_toml, &source.iceoryx2_version())?;
     let mut sink = Sink {
         writer: log::RotatingWriter::new(
             &opts.out,
@@ -443,7 +432,7 @@ pub fn run(
             opts.max_file_bytes,
             opts.max_file_rows,
         )?,
-        names: Some(bus.newest_reader().create()?),
+        names: Some(ChannelNames::default()),
         declared: None,
         columns: Default::default(),
         report: RecorderReport::default(),
@@ -455,14 +444,9 @@ pub fn run(
 
     loop {
         // After a shutdown request, one more pass takes what is still queued.
-        let finishing = shutdown.requested();
-        let mut got = drain_blocks(&ports.sensor, &mut joiner, &mut sink)?;
-        got += drain_blocks(&ports.command, &mut joiner, &mut sink)?;
-        got += drain_blocks(&ports.telemetry, &mut joiner, &mut sink)?;
-        got += drain_blocks(&ports.channels, &mut joiner, &mut sink)?;
-        got += drain_blocks(&ports.truth, &mut joiner, &mut sink)?;
-        got += drain_topic(&ports.status, &mut joiner, &mut sink)?;
-        got += drain_topic(&ports.tuning, &mut joiner, &mut sink)?;
+        let finishing = shutdown.requested() || source.ended();
+        let got = source.drain(finishing, &mut |s| joiner.take(s, &mut sink))?;
+        sink.names = Some(source.channel_names());
         joiner.drain(&mut sink, finishing);
         if finishing {
             break;
@@ -507,32 +491,10 @@ pub fn run(
     Ok(report)
 }
 
-/// Moves every queued sample of one topic into its slot; returns how many there were.
-fn drain_topic<M: Logged>(
-    sub: &Subscriber<M>,
-    joiner: &mut Joiner,
-    out: &mut dyn Out,
-) -> Result<usize, BusError> {
-    let mut n = 0;
-    while let Some(s) = sub.try_recv()? {
-        n += 1;
-        joiner.put(s, out);
-    }
-    Ok(n)
-}
-
-/// [`drain_topic`] for a topic that comes in blocks; returns how many rows there were.
-fn drain_blocks<M: Logged>(
-    sub: &Subscriber<Block<M>>,
-    joiner: &mut Joiner,
-    out: &mut dyn Out,
-) -> Result<usize, BusError> {
-    sub.drain_rows(|s| joiner.take_row(*s, out))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use eha_msg::StatusSample;
 
     /// The rows a joiner hands on (seq and topics), and the batches' row counts.
     #[derive(Default)]

@@ -1,0 +1,229 @@
+//! Where the recorder's samples come from: the rig's bus on this machine, or its bridge on
+//! another ([`eha_bridge::remote`]).
+
+use std::collections::VecDeque;
+
+use eha_bridge::remote::{Feed, Incoming, Remote};
+use eha_bus::{Bus, NewestReader, Subscriber};
+use eha_msg::{
+    Block, BridgeSample, ChannelNames, ChannelSample, CommandSample, Message, Payload,
+    SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
+};
+
+use crate::RecorderError;
+
+/// A sample of one of the log's topics.
+#[derive(Debug, Clone, Copy)]
+pub enum Sample {
+    Sensor(SensorSample),
+    Command(CommandSample),
+    Telemetry(TelemetrySample),
+    Channels(ChannelSample),
+    Truth(TruthSample),
+    Status(StatusSample),
+    Tuning(TuningSample),
+}
+
+/// What the recorder reads.
+pub trait Source {
+    /// Hands every sample that has come to `take`, in an order the join can use: a sensor
+    /// sample is handed on only with everything its station had sent before it. With `all`,
+    /// everything there is. Returns how many samples there were.
+    fn drain(&mut self, all: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, RecorderError>;
+    /// The controller's newest channel declaration (the default: none).
+    fn channel_names(&mut self) -> ChannelNames;
+    /// The iceoryx2 version the run's sidecar names.
+    fn iceoryx2_version(&self) -> String;
+    /// Whether nothing more comes (the rig's bridge said it stopped).
+    fn ended(&self) -> bool {
+        false
+    }
+}
+
+/// The rig's topics on this machine's bus.
+pub struct BusSource {
+    sensor: Subscriber<Block<SensorSample>>,
+    command: Subscriber<Block<CommandSample>>,
+    telemetry: Subscriber<Block<TelemetrySample>>,
+    channels: Subscriber<Block<ChannelSample>>,
+    truth: Subscriber<Block<TruthSample>>,
+    status: Subscriber<StatusSample>,
+    tuning: Subscriber<TuningSample>,
+    names: NewestReader<ChannelNames>,
+    version: String,
+}
+
+impl BusSource {
+    pub fn open(bus: &Bus) -> Result<Self, RecorderError> {
+        // `sensor` last, and the station sends a block of samples before the truth and the
+        // commands of its ticks: a recorder that joins a running loop (restarted) then has
+        // those of every sample it gets. The controller's telemetry blocks have boundaries of
+        // their own, and the controller may have skipped the first ticks it gets, so the log
+        // starts at the first tick it has whole (`Joiner::starts_log`).
+        let tuning = bus.subscriber().buffer(64).create()?;
+        let status = bus.subscriber().buffer(StatusSample::QUEUE).create()?;
+        let truth = bus.block_reader().create()?;
+        let channels = bus.block_reader().create()?;
+        let telemetry = bus.block_reader().create()?;
+        let command = bus.block_reader().create()?;
+        let sensor = bus.block_reader().create()?;
+        Ok(Self {
+            sensor,
+            command,
+            telemetry,
+            channels,
+            truth,
+            status,
+            tuning,
+            names: bus.newest_reader().create()?,
+            // Of a service this recorder has opened: it starts before the station creates
+            // the per-tick services.
+            version: bus
+                .iceoryx2_version(Block::<SensorSample>::TOPIC)
+                .unwrap_or_default(),
+        })
+    }
+}
+
+fn rows<M: Message>(
+    sub: &Subscriber<Block<M>>,
+    take: &mut dyn FnMut(Sample),
+    wrap: fn(M) -> Sample,
+) -> Result<usize, RecorderError> {
+    Ok(sub.drain_rows(|s| take(wrap(*s)))?)
+}
+
+fn each<M: Payload>(
+    sub: &Subscriber<M>,
+    take: &mut dyn FnMut(Sample),
+    wrap: fn(M) -> Sample,
+) -> Result<usize, RecorderError> {
+    let mut n = 0;
+    while let Some(s) = sub.try_recv()? {
+        take(wrap(s));
+        n += 1;
+    }
+    Ok(n)
+}
+
+impl Source for BusSource {
+    /// The topics in turn, `sensor` first: a station sends status n before the block that
+    /// holds sensor n + 1, so a status is never drained after a later sensor sample.
+    fn drain(&mut self, _: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, RecorderError> {
+        let mut got = rows(&self.sensor, take, Sample::Sensor)?;
+        got += rows(&self.command, take, Sample::Command)?;
+        got += rows(&self.telemetry, take, Sample::Telemetry)?;
+        got += rows(&self.channels, take, Sample::Channels)?;
+        got += rows(&self.truth, take, Sample::Truth)?;
+        got += each(&self.status, take, Sample::Status)?;
+        got += each(&self.tuning, take, Sample::Tuning)?;
+        Ok(got)
+    }
+
+    fn channel_names(&mut self) -> ChannelNames {
+        self.names.latest()
+    }
+
+    fn iceoryx2_version(&self) -> String {
+        self.version.clone()
+    }
+}
+
+/// Room in the remote recorder's queue, samples (blocks of 64 rows or single ones).
+pub const REMOTE_QUEUE: usize = 4096;
+
+/// The rig's topics from its bridge on another machine.
+pub struct RemoteSource {
+    feed: Feed,
+    /// What came in the bridge's newest pass: handed on once the next pass begins, when the
+    /// whole of this one is here ([`eha_bridge::wire`]).
+    held: VecDeque<Incoming>,
+    names: ChannelNames,
+    ended: bool,
+}
+
+impl RemoteSource {
+    pub fn subscribe(remote: &Remote) -> Result<Self, RecorderError> {
+        Ok(Self {
+            feed: remote.subscribe(REMOTE_QUEUE)?,
+            held: VecDeque::new(),
+            names: ChannelNames::default(),
+            ended: false,
+        })
+    }
+
+    /// One sample as the log's, or none for a topic the log does not have.
+    fn hand_on(
+        &mut self,
+        i: &Incoming,
+        take: &mut dyn FnMut(Sample),
+    ) -> Result<usize, RecorderError> {
+        fn block<M: Message>(
+            i: &Incoming,
+            take: &mut dyn FnMut(Sample),
+            wrap: fn(M) -> Sample,
+        ) -> Result<usize, RecorderError> {
+            let b: Block<M> = i.decode().map_err(eha_bridge::BridgeError::from)?;
+            b.rows().iter().for_each(|r| take(wrap(*r)));
+            Ok(b.rows().len())
+        }
+        fn one<M: Payload>(
+            i: &Incoming,
+            take: &mut dyn FnMut(Sample),
+            wrap: fn(M) -> Sample,
+        ) -> Result<usize, RecorderError> {
+            take(wrap(i.decode().map_err(eha_bridge::BridgeError::from)?));
+            Ok(1)
+        }
+        match i.topic.as_str() {
+            SensorSample::BLOCK_TOPIC => block(i, take, Sample::Sensor),
+            CommandSample::BLOCK_TOPIC => block(i, take, Sample::Command),
+            TelemetrySample::BLOCK_TOPIC => block(i, take, Sample::Telemetry),
+            ChannelSample::BLOCK_TOPIC => block(i, take, Sample::Channels),
+            TruthSample::BLOCK_TOPIC => block(i, take, Sample::Truth),
+            StatusSample::TOPIC => one(i, take, Sample::Status),
+            TuningSample::TOPIC => one(i, take, Sample::Tuning),
+            ChannelNames::TOPIC => {
+                self.names = i.decode().map_err(eha_bridge::BridgeError::from)?;
+                Ok(0)
+            }
+            _ => Ok(0),
+        }
+    }
+}
+
+impl Source for RemoteSource {
+    fn drain(&mut self, all: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, RecorderError> {
+        while let Some(i) = self.feed.try_recv()? {
+            if i.topic == BridgeSample::TOPIC {
+                // The bridge's last report comes after everything it sent.
+                let b: BridgeSample = i.decode().map_err(eha_bridge::BridgeError::from)?;
+                self.ended |= b.stopped != 0;
+            }
+            self.held.push_back(i);
+        }
+        let newest = self.held.back().map_or(0, |i| i.pass);
+        let mut got = 0;
+        while let Some(i) = self.held.front() {
+            if i.pass >= newest && !all {
+                break;
+            }
+            let i = self.held.pop_front().expect("a held sample");
+            got += self.hand_on(&i, take)?;
+        }
+        Ok(got)
+    }
+
+    fn channel_names(&mut self) -> ChannelNames {
+        self.names
+    }
+
+    fn iceoryx2_version(&self) -> String {
+        // Of the rig's machine; this side has no service of it.
+        String::new()
+    }
+
+    fn ended(&self) -> bool {
+        self.ended
+    }
+}

@@ -1,0 +1,256 @@
+//! The rig from another machine, through its bridge over Zenoh on loopback: a remote
+//! recorder, remote status, tuning and its refusal, and the remote tools' bad input.
+
+mod common;
+
+use std::process::{Child, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+use eha_log::{column_f64, column_u64, read_log};
+
+/// A loopback endpoint on a port nothing listens on now.
+fn free_endpoint() -> String {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    format!("tcp/127.0.0.1:{}", l.local_addr().unwrap().port())
+}
+
+/// `--set` flags of a rig whose bridge listens on `endpoint`, and more.
+fn bridged(endpoint: &str, more: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = [
+        "--set",
+        "viewer.mode=off",
+        "--set",
+        "bridge.enabled=true",
+        "--set",
+    ]
+    .map(String::from)
+    .to_vec();
+    v.push(format!("bridge.listen=[\"{endpoint}\"]"));
+    for m in more {
+        v.push("--set".into());
+        v.push(m.to_string());
+    }
+    v
+}
+
+fn refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// `eha recorder --remote` of the world's rig into `dir`, in the background.
+fn remote_recorder(w: &World, endpoint: &str, dir: &std::path::Path) -> Child {
+    w.command()
+        .args(["recorder", "launch/emulator.toml", "--rig-id", &w.rig_id()])
+        .args(["--remote", endpoint, "--out"])
+        .arg(dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("eha recorder starts")
+}
+
+/// Waits for `child` for up to `limit`, then kills it; its output.
+fn wait_or_kill(mut child: Child, limit: Duration) -> Output {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let o = child.wait_with_output().unwrap();
+    panic!("did not end within {limit:?}: {}", stderr(&o));
+}
+
+/// Every column of the log in `dir`, its batches joined into one.
+fn log_table(dir: &std::path::Path) -> arrow::record_batch::RecordBatch {
+    let batches = read_log(dir).unwrap();
+    arrow::compute::concat_batches(&batches[0].schema(), &batches).unwrap()
+}
+
+/// Lockstep with a bridge that waits for a remote subscriber: the recorder on the "other
+/// machine" writes the log the local recorder writes, row for row and column for column, and
+/// stops by itself when the rig does.
+#[test]
+fn a_remote_recorder_logs_what_the_local_one_logs() {
+    let _one = exclusive();
+    let w = World::new("bridgelog");
+    let endpoint = free_endpoint();
+    let remote_dir = w.out("remote");
+    let flags = bridged(&endpoint, &["bridge.wait_for_subscriber=20"]);
+    let mut args = vec!["--lockstep", "--duration", "2"];
+    args.extend(refs(&flags));
+    let up = w.spawn_up("run", &args);
+    let recorder = remote_recorder(&w, &endpoint, &remote_dir);
+    let o = up.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = wait_or_kill(recorder, Duration::from_secs(30));
+    assert!(r.status.success(), "{}", stderr(&r));
+
+    let local = log_table(&w.out("run"));
+    let remote = log_table(&remote_dir);
+    assert_eq!(local.num_rows(), 10_000);
+    assert_eq!(remote.schema(), local.schema());
+    for (k, field) in local.schema().fields().iter().enumerate() {
+        assert_eq!(
+            remote.column(k).to_data(),
+            local.column(k).to_data(),
+            "column {}",
+            field.name()
+        );
+    }
+    let remote_report = report(&remote_dir, "recorder.json");
+    assert_eq!(remote_report["seq_gaps"], 0);
+    let bridge = report(&w.out("run"), "bridge.json");
+    assert_eq!(bridge["dropped"], 0, "{bridge}");
+    assert_eq!(bridge["subscriber_at_start"], true, "{bridge}");
+}
+
+/// `eha status`, `get` and `set` with `--remote`: a rig that allows remote tuning takes the
+/// change and logs it at the tick it took effect; one that does not refuses it (exit 2) and
+/// changes nothing; the status shows the stages, the loop and the bridge.
+#[test]
+fn remote_tuning_takes_effect_only_where_the_bridge_allows_it() {
+    let _one = exclusive();
+    let w = World::new("bridgetune");
+    for allowed in [true, false] {
+        let endpoint = free_endpoint();
+        let flags = bridged(&endpoint, &[&format!("bridge.remote_tuning={allowed}")]);
+        let run = format!("run-{allowed}");
+        let mut args = vec!["--duration", "6"];
+        args.extend(refs(&flags));
+        let up = w.spawn_up(&run, &args);
+        w.wait_running(&w.rig_id());
+        let remote = |args: &[&str]| {
+            w.command()
+                .args(args)
+                .args(["--rig-id", &w.rig_id(), "--remote", &endpoint])
+                .output()
+                .unwrap()
+        };
+        let status = remote(&["status"]);
+        let text = String::from_utf8_lossy(&status.stdout);
+        assert!(status.status.success(), "{}", stderr(&status));
+        for needle in [
+            "controller",
+            "recorder",
+            "bridge",
+            "station running",
+            "bridge: sent",
+        ] {
+            assert!(text.contains(needle), "{needle}: {text}");
+        }
+        let got = remote(&["get"]);
+        assert!(got.status.success(), "{}", stderr(&got));
+        assert!(String::from_utf8_lossy(&got.stdout).contains("controller.estimate.gamma = 500.0"));
+        let set = remote(&["set", "controller.estimate.gamma=50"]);
+        let tick = if allowed {
+            let out = String::from_utf8_lossy(&set.stdout).into_owned();
+            assert!(set.status.success(), "{}", stderr(&set));
+            let tick: u64 = out
+                .split("applied from tick ")
+                .nth(1)
+                .and_then(|t| t.split_whitespace().next())
+                .and_then(|t| t.parse().ok())
+                .unwrap_or_else(|| panic!("no tick in {out}"));
+            Some(tick)
+        } else {
+            assert_eq!(set.status.code(), Some(2), "{}", stderr(&set));
+            assert!(
+                stderr(&set).contains("bridge.remote_tuning = false"),
+                "{}",
+                stderr(&set)
+            );
+            assert!(stderr(&set).contains("nothing changed"), "{}", stderr(&set));
+            None
+        };
+        let o = up.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        if !allowed {
+            assert!(
+                stderr(&o).contains("tuning refused: remote tuning is off"),
+                "{}",
+                stderr(&o)
+            );
+        }
+        let log = read_log(&w.out(&run)).unwrap();
+        let seq = column_u64(&log, "tuning.seq", "log").unwrap();
+        let gamma = column_f64(&log, "tuning.gamma", "log").unwrap();
+        let changes: Vec<(u64, f64)> = seq
+            .iter()
+            .zip(&gamma)
+            .filter_map(|(s, g)| Some(((*s)?, *g)))
+            .collect();
+        let mut expected = vec![(0, 500.0)];
+        expected.extend(tick.map(|t| (t, 50.0)));
+        assert_eq!(changes, expected, "remote tuning allowed: {allowed}");
+    }
+}
+
+/// A remote tool with an endpoint of the wrong form (exit 2), one nothing listens on (exit 1,
+/// within its patience), and a "bridge" that sends another layout of the status (exit 2,
+/// both layouts named): one line each, never a hang.
+#[test]
+fn remote_tools_refuse_bad_endpoints_and_foreign_layouts() {
+    let w = World::new("bridgebad");
+    let run = |args: &[&str]| {
+        let t0 = Instant::now();
+        let o = w.command().args(args).output().unwrap();
+        (o, t0.elapsed())
+    };
+    for bad in ["127.0.0.1:7447", "udp/127.0.0.1:7447", "tcp/127.0.0.1"] {
+        let (o, _) = run(&["status", "--remote", bad]);
+        assert_eq!(o.status.code(), Some(2), "{bad}: {}", stderr(&o));
+        assert!(stderr(&o).contains(bad), "{}", stderr(&o));
+        assert_eq!(stderr(&o).trim().lines().count(), 1, "{}", stderr(&o));
+    }
+    let nobody = free_endpoint();
+    for args in [
+        vec!["status"],
+        vec!["get"],
+        vec!["set", "controller.p_gain=3"],
+    ] {
+        let mut a = args.clone();
+        a.extend(["--remote", &nobody]);
+        let (o, took) = run(&a);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(&nobody), "{}", stderr(&o));
+        assert!(took < Duration::from_secs(30), "{args:?} took {took:?}");
+    }
+
+    // A peer that sends `status` in a layout of its own on the rig's key.
+    let endpoint = free_endpoint();
+    let link = eha_bridge::Link {
+        mode: Some(eha_config::BridgeMode::Peer),
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    };
+    let session = link.open().unwrap();
+    let key = eha_bridge::wire::key("foreign", "status");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sender = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            use zenoh::Wait;
+            let mut attachment = 1u64.to_le_bytes().to_vec();
+            attachment
+                .extend_from_slice(b"eha::StatusSample/9 (96 bytes, fingerprint 0123456789abcdef)");
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = session
+                    .put(&key, vec![0u8; 96])
+                    .attachment(attachment.clone())
+                    .wait();
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    let (o, _) = run(&["status", "--rig-id", "foreign", "--remote", &endpoint]);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    sender.join().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("eha::StatusSample/9 (96 bytes"), "{err}");
+    assert!(err.contains("eha::StatusSample/2 ("), "{err}");
+}
