@@ -86,7 +86,13 @@ fn each_layer_builds_without_the_layers_above_it() {
         (
             "eha-bridge",
             &["zenoh", "eha-bus", "eha-msg"],
-            &["eha-controller", "eha-plant", "eha-log", "eha-recorder", "rerun"],
+            &[
+                "eha-controller",
+                "eha-plant",
+                "eha-log",
+                "eha-recorder",
+                "rerun",
+            ],
         ),
         // Only the tools that reach other machines bring the network in.
         ("eha-runtime", &[], &["zenoh"]),

@@ -8,6 +8,7 @@
 //! - `udp`: the hardware path through the emulated DAQ board;
 //! - `soak`: a long real-time run.
 
+mod bridge;
 mod controller;
 
 use std::os::unix::net::UnixDatagram;
@@ -40,6 +41,9 @@ pub enum BenchCmd {
     /// The built-in law against a controller of your own (`law = "external"`), interleaved:
     /// round trip in real time and the lockstep factor of each.
     Controller(controller::ControllerArgs),
+    /// The loop's round trip with and without the bridge (a remote recorder attached and
+    /// stopped for 1 s), interleaved; the bridge's CPU per tick and the bus → remote latency.
+    Bridge(bridge::BridgeArgs),
     /// The Unix-socket peer of `bench loop` (started by it).
     #[command(hide = true)]
     UdsPeer {
@@ -115,6 +119,7 @@ pub fn run(cmd: &BenchCmd) -> Result<(), Failure> {
         BenchCmd::Udp(args) => bench_udp(args),
         BenchCmd::Soak(args) => bench_soak(args),
         BenchCmd::Controller(args) => controller::bench_controller(args),
+        BenchCmd::Bridge(args) => bridge::bench_bridge(args),
         BenchCmd::UdsPeer { ours, theirs, rig } => uds_peer(ours, theirs, rig),
     }
 }

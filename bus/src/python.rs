@@ -308,6 +308,6 @@ mod tests {
             "{text}{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert_eq!(text.trim(), "ok 18");
+        assert_eq!(text.trim(), "ok 20");
     }
 }
