@@ -100,6 +100,11 @@ impl Link {
     fn config(&self) -> Result<zenoh::Config, BridgeError> {
         for e in self.listen.iter().chain(&self.connect) {
             check_endpoint(e)?;
+            if e.starts_with("tls/") && self.tls.is_none() {
+                return Err(BridgeError::Usage(format!(
+                    "endpoint {e}: TLS needs the certificate authority ([bridge.tls], or --tls-ca FILE)"
+                )));
+            }
         }
         let mut c = zenoh::Config::default();
         let mut set = |key: &str, value: String| {
@@ -131,11 +136,19 @@ impl Link {
         use zenoh::Wait;
         let config = self.config()?;
         zenoh::open(config).wait().map_err(|e| match self.patience {
-            Some(p) => BridgeError::Unreachable(format!(
-                "no bridge answered at {} within {:.0} s ({e})",
-                self.connect.join(", "),
-                p.as_secs_f64()
-            )),
+            Some(p) => {
+                tracing::debug!("zenoh: {e}");
+                let tls = if self.connect.iter().any(|c| c.starts_with("tls/")) {
+                    " (over TLS: does --tls-ca name the authority of the bridge's certificate?)"
+                } else {
+                    ""
+                };
+                BridgeError::Unreachable(format!(
+                    "no bridge answered at {} within {:.0} s{tls}",
+                    self.connect.join(", "),
+                    p.as_secs_f64()
+                ))
+            }
             None => zenoh_error("opening the session", e),
         })
     }

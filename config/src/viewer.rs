@@ -15,6 +15,8 @@ pub enum ViewerMode {
     Save,
     /// Stream to `url` over gRPC (a viewer on another machine).
     Connect,
+    /// Serve rerun's web viewer on `bind`:`web_port`, for a browser.
+    Web,
 }
 
 /// The rig file's `[viewer]`.
@@ -26,6 +28,12 @@ pub struct ViewerConfig {
     pub rate: f64,
     /// gRPC address of a running viewer, for `connect`.
     pub url: String,
+    /// `web`: the address the web viewer and its data are served on (127.0.0.1: this
+    /// machine only; 0.0.0.0: every interface).
+    pub bind: String,
+    /// `web`: the port of the page, and of the gRPC server the page reads the data from.
+    pub web_port: u16,
+    pub grpc_port: u16,
 }
 
 impl Default for ViewerConfig {
@@ -34,6 +42,9 @@ impl Default for ViewerConfig {
             mode: ViewerMode::Off,
             rate: 500.0,
             url: "rerun+http://127.0.0.1:9876/proxy".into(),
+            bind: "127.0.0.1".into(),
+            web_port: 9090,
+            grpc_port: 9877,
         }
     }
 }

@@ -233,8 +233,18 @@ pub struct ViewerArgs {
     #[command(flatten)]
     pub rig: RigArgs,
     /// Start a local rerun viewer (needs `rerun` 0.36 on PATH).
-    #[arg(long, conflicts_with_all = ["connect", "save"])]
+    #[arg(long, conflicts_with_all = ["connect", "save", "web"])]
     pub spawn: bool,
+    /// Serve rerun's web viewer for a browser: the page on --port (default viewer.web_port)
+    /// of --bind (default viewer.bind, 127.0.0.1).
+    #[arg(long, conflicts_with_all = ["connect", "save"])]
+    pub web: bool,
+    /// With --web: the address to serve on (0.0.0.0 for every interface).
+    #[arg(long, value_name = "ADDR", requires = "web")]
+    pub bind: Option<String>,
+    /// With --web: the page's port.
+    #[arg(long, value_name = "N", requires = "web")]
+    pub port: Option<u16>,
     /// Stream to a rerun viewer over gRPC, e.g. rerun+http://HOST:9876/proxy.
     #[arg(long, value_name = "URL", conflicts_with = "save")]
     pub connect: Option<String>,

@@ -44,7 +44,10 @@ fn main() {
                 // The viewer saves .rrd files without rerun's footer on purpose (see
                 // eha_viewer::live), and rerun warns about it on every run.
                 .unwrap_or_else(|_| {
-                    tracing_subscriber::EnvFilter::new("warn,re_log_encoding::rrd::file_sink=error")
+                    tracing_subscriber::EnvFilter::new(
+                        // Zenoh warns of each endpoint it cannot reach; the tools say it once.
+                        "warn,re_log_encoding::rrd::file_sink=error,zenoh=error",
+                    )
                 }),
         )
         .with_writer(std::io::stderr)

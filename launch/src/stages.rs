@@ -239,8 +239,15 @@ pub fn viewer(args: &ViewerArgs) -> Result<(), Failure> {
 fn viewer_sink(args: &ViewerArgs, rig: &RigFile, dir: &Path) -> eha_viewer::live::Sink {
     use eha_config::ViewerMode;
     use eha_viewer::live::Sink;
+    let web = || Sink::Web {
+        bind: args.bind.clone().unwrap_or_else(|| rig.viewer.bind.clone()),
+        web_port: args.port.unwrap_or(rig.viewer.web_port),
+        grpc_port: rig.viewer.grpc_port,
+    };
     if args.spawn {
         Sink::Spawn
+    } else if args.web {
+        web()
     } else if let Some(url) = &args.connect {
         Sink::Connect(url.clone())
     } else if let Some(file) = &args.save {
@@ -249,6 +256,7 @@ fn viewer_sink(args: &ViewerArgs, rig: &RigFile, dir: &Path) -> eha_viewer::live
         match rig.viewer.mode {
             ViewerMode::Spawn => Sink::Spawn,
             ViewerMode::Connect => Sink::Connect(rig.viewer.url.clone()),
+            ViewerMode::Web => web(),
             ViewerMode::Auto if eha_viewer::matching_viewer().is_some() => Sink::Spawn,
             _ => Sink::Save(dir.join("run.rrd")),
         }

@@ -366,6 +366,8 @@ fn viewer_sink(rig: &RigFile, out: &Path) -> (Vec<String>, Option<String>) {
         ViewerMode::Off => (Vec::new(), None),
         ViewerMode::Spawn => (vec!["--spawn".into()], None),
         ViewerMode::Connect => (vec!["--connect".into(), rig.viewer.url.clone()], None),
+        // The viewer prints the page's address as it starts.
+        ViewerMode::Web => (vec!["--web".into()], None),
         ViewerMode::Save => save(""),
         ViewerMode::Auto => match eha_viewer::matching_viewer() {
             Some(_) => (vec!["--spawn".into()], None),

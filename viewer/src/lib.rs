@@ -4,6 +4,7 @@
 
 pub mod blueprint;
 pub mod live;
+pub mod web;
 
 pub use rerun;
 

@@ -12,7 +12,7 @@ use eha_msg::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
 use serde::{Deserialize, Serialize};
 
-use crate::{TIMELINE, ViewerError, blueprint, name_series, rr, send_series};
+use crate::{TIMELINE, ViewerError, blueprint, name_series, rr, send_series, web};
 
 /// Where the recording goes.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,6 +23,12 @@ pub enum Sink {
     Connect(String),
     /// Write an `.rrd` file.
     Save(PathBuf),
+    /// Serve rerun's web viewer (its page on `web_port`, the data on `grpc_port`).
+    Web {
+        bind: String,
+        web_port: u16,
+        grpc_port: u16,
+    },
 }
 
 pub struct Options {
@@ -413,16 +419,27 @@ impl Gaps {
 const SHOW_EVERY: Duration = Duration::from_millis(250);
 const SAVE_EVERY: Duration = Duration::from_secs(10);
 
-fn open(sink: &Sink) -> Result<RecordingStream, ViewerError> {
+/// The recording, and the web viewer's page server while it is served.
+fn open(sink: &Sink) -> Result<(RecordingStream, Option<web::Page>), ViewerError> {
     let builder = rerun::RecordingStreamBuilder::new("eha-rig").with_blueprint(blueprint::live());
-    match sink {
+    if let Sink::Web {
+        bind,
+        web_port,
+        grpc_port,
+    } = sink
+    {
+        return web::serve(builder, bind, *web_port, *grpc_port).map(|(r, p)| (r, Some(p)));
+    }
+    let rec = match sink {
         // With its footer, the index of every chunk that `rerun rrd verify` and a fast open
         // need. The index grows with the chunks the file holds (about 320 B each), which is
         // why a saved series goes out in chunks of `SAVE_EVERY`.
         Sink::Save(path) => builder.save(path).map_err(rr),
         Sink::Spawn => builder.spawn().map_err(rr),
         Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(rr),
-    }
+        Sink::Web { .. } => unreachable!("served above"),
+    }?;
+    Ok((rec, None))
 }
 
 /// Runs until `shutdown`, then sends what it holds and closes the recording.
@@ -470,7 +487,7 @@ pub fn run(
             .create()
             .map_err(bus_err)?,
     };
-    let rec = open(&opts.sink)?;
+    let (rec, _page) = open(&opts.sink)?;
     let ticks = ((1.0 / (opts.rate_hz * opts.ts)).round() as u64).max(1);
     let mut series: Vec<Series> = SERIES
         .iter()
@@ -489,7 +506,7 @@ pub fn run(
     let mut last_flush = Instant::now();
     let flush_every = match opts.sink {
         Sink::Save(_) => SAVE_EVERY,
-        Sink::Spawn | Sink::Connect(_) => SHOW_EVERY,
+        Sink::Spawn | Sink::Connect(_) | Sink::Web { .. } => SHOW_EVERY,
     };
     let ts = opts.ts;
     on_ready();
