@@ -9,12 +9,6 @@ use std::time::{Duration, Instant};
 use common::*;
 use eha_log::{column_f64, column_u64, read_log};
 
-/// A loopback endpoint on a port nothing listens on now.
-fn free_endpoint() -> String {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    format!("tcp/127.0.0.1:{}", l.local_addr().unwrap().port())
-}
-
 /// `--set` flags of a rig whose bridge listens on `endpoint`, and more.
 fn bridged(endpoint: &str, more: &[&str]) -> Vec<String> {
     let mut v: Vec<String> = [

@@ -122,3 +122,55 @@ fn a_controllers_own_channels_are_series() {
         assert_eq!(peak(points), peak(&logged), "{name}");
     }
 }
+
+/// The view of a rig on another machine (`eha viewer --remote`, through the bridge, in
+/// lockstep with the bridge waiting for it) has every series of the local view, point for
+/// point, and stops by itself with the rig.
+#[test]
+fn a_remote_view_has_the_series_of_the_local_one() {
+    let _one = exclusive();
+    let w = World::new("viewremote");
+    let endpoint = free_endpoint();
+    let listen = format!("bridge.listen=[\"{endpoint}\"]");
+    let up = w.spawn_up(
+        "run",
+        &[
+            "--lockstep",
+            "--duration",
+            "2",
+            "--set",
+            "viewer.mode=save",
+            "--set",
+            "bridge.enabled=true",
+            "--set",
+            &listen,
+            "--set",
+            "bridge.wait_for_subscriber=20",
+        ],
+    );
+    let remote_dir = w.out("remote");
+    let rrd = remote_dir.join("remote.rrd");
+    let viewer = w
+        .command()
+        .args(["viewer", "launch/emulator.toml", "--rig-id", &w.rig_id()])
+        .args(["--remote", &endpoint, "--save"])
+        .arg(&rrd)
+        .arg("--out")
+        .arg(&remote_dir)
+        .output()
+        .unwrap();
+    let o = up.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(viewer.status.success(), "{}", stderr(&viewer));
+    let (local, _) = scalars(&w.out("run").join("run.rrd"));
+    let (remote, _) = scalars(&rrd);
+    assert_eq!(
+        local.keys().collect::<Vec<_>>(),
+        remote.keys().collect::<Vec<_>>()
+    );
+    for (entity, values) in &local {
+        let bits = |v: &Vec<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&remote[entity]), bits(values), "{entity}");
+    }
+    assert_eq!(report(&remote_dir, "viewer.json")["dropped"], 0);
+}

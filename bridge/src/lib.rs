@@ -5,13 +5,15 @@
 //! iceoryx2 and puts them on Zenoh key expressions `eha/<rig-id>/<topic>` (the iceoryx2
 //! service names), each payload in its fixed layout with the layout in the attachment
 //! ([`wire`]); it serves `eha set`/`get`/`reset` as queryables. [`remote`] is the other side:
-//! what `eha status`, `set`, `get`, `reset` and `recorder` use with `--remote`.
+//! what `eha status`, `set`, `get`, `reset`, `recorder` and `viewer` use with `--remote`.
+//! [`source`] is where a reader of the log's topics takes its samples from, either way.
 //!
 //! In real time the bridge never makes the loop wait: its readers are best effort, and what
 //! the network does not take in time is dropped and counted ([`eha_msg::BridgeSample`]). In
 //! lockstep it waits, so a remote subscriber loses nothing.
 
 pub mod remote;
+pub mod source;
 pub mod stage;
 pub mod wire;
 

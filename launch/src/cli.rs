@@ -257,6 +257,8 @@ pub struct ViewerArgs {
     /// Folder for viewer.json (and run.rrd when saving without --save).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
 }
 
 #[derive(Subcommand, Debug)]

@@ -188,7 +188,7 @@ pub fn recorder(args: &RecorderArgs) -> Result<(), Failure> {
         None => eha_recorder::run(&open_bus(&rig, Stage::Recorder)?, &opts, &shutdown, ready),
     }
     .map_err(|e| match e {
-        eha_recorder::RecorderError::Remote(e) => crate::live::remote_failure(e),
+        eha_recorder::RecorderError::Source(e) => crate::live::remote_failure(e),
         e => runtime(e),
     })?;
     write_json(&opts.out, "recorder.json", &report)?;
@@ -224,10 +224,25 @@ pub fn viewer(args: &ViewerArgs) -> Result<(), Failure> {
         rate_hz: positive("--rate", args.rate.unwrap_or(rig.viewer.rate), " Hz")?,
         ts: rig.rig.ts,
     };
+    if let eha_viewer::live::Sink::Save(file) = &opts.sink
+        && let Some(parent) = file.parent().filter(|p| !p.as_os_str().is_empty())
+    {
+        std::fs::create_dir_all(parent)
+            .map_err(|e| Failure::Usage(format!("--save {}: {e}", file.display())))?;
+    }
     let shutdown = Shutdown::install().map_err(runtime)?;
-    let bus = open_bus(&rig, Stage::Viewer)?;
     let ready = || announce_ready(Stage::Viewer);
-    let report = eha_viewer::live::run(&bus, &opts, &shutdown, ready).map_err(runtime)?;
+    let report = match &args.remote.remote {
+        Some(endpoint) => {
+            let remote =
+                crate::live::connect(&args.remote, endpoint, &rig.rig.id, REMOTE_PATIENCE)?;
+            let mut source = eha_recorder::RemoteSource::subscribe(&remote)
+                .map_err(crate::live::remote_failure)?;
+            eha_viewer::live::view(&mut source, &opts, &shutdown, ready)
+        }
+        None => eha_viewer::live::run(&open_bus(&rig, Stage::Viewer)?, &opts, &shutdown, ready),
+    }
+    .map_err(runtime)?;
     if args.out.is_some() {
         write_json(&dir, "viewer.json", &report)?;
     }

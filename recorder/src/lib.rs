@@ -17,9 +17,8 @@ use eha_bus::{Bus, BusError};
 use eha_msg::{ChannelNames, ChannelSample, sensor_flags};
 use eha_msg::{CommandSample, SensorSample, TelemetrySample, TruthSample};
 
-mod source;
+pub use eha_bridge::source::{BusSource, RemoteSource, Sample, Source};
 use serde::{Deserialize, Serialize};
-pub use source::{BusSource, RemoteSource, Sample, Source};
 
 use eha_log::table::{self, Lanes, Logged, RowView};
 use eha_log::{LogError, files as log};
@@ -38,7 +37,7 @@ pub enum RecorderError {
     #[error(transparent)]
     Log(#[from] LogError),
     #[error(transparent)]
-    Remote(#[from] eha_bridge::BridgeError),
+    Source(#[from] eha_bridge::BridgeError),
 }
 
 /// What a recording holds; the stage writes it as `recorder.json`.
@@ -414,7 +413,8 @@ pub fn run(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<RecorderReport, RecorderError> {
-    record(&mut BusSource::open(bus)?, opts, shutdown, on_ready)
+    let mut source = BusSource::open(bus)?;
+    record(&mut source, opts, shutdown, on_ready)
 }
 
 /// Records what `source` hands on until `shutdown`.

@@ -408,3 +408,9 @@ pub fn untripped<T>(what: &str, mut run: impl FnMut(u32) -> (T, PathBuf)) -> (T,
     }
     panic!("{what}: tripped in all three attempts");
 }
+
+/// A Zenoh endpoint on loopback, on a port nothing listens on now.
+pub fn free_endpoint() -> String {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    format!("tcp/127.0.0.1:{}", l.local_addr().unwrap().port())
+}

@@ -1,13 +1,14 @@
 //! The viewer stage: subscribes to every topic as a best-effort reader (it can fall behind or
-//! die without touching the loop), decimates each series to a display rate, and sends it to
+//! die without touching the loop), on this machine's bus or from a bridge, decimates each series to a display rate, and sends it to
 //! rerun in batches on the sample-time timeline.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use eha_bridge::source::{self as input, BusSource, Sample};
+use eha_bus::Bus;
 use eha_bus::shutdown::Shutdown;
-use eha_bus::{Bus, BusError, NewestReader, Reader, Subscriber};
-use eha_msg::{Block, ChannelNames, ChannelSample, Message, Payload, StationState, fault};
+use eha_msg::{ChannelNames, ChannelSample, Payload, StationState, fault};
 use eha_msg::{SensorSample, StatusSample, TelemetrySample, TruthSample};
 use rerun::RecordingStream;
 use serde::{Deserialize, Serialize};
@@ -307,48 +308,25 @@ impl<M> Fields<M> {
     }
 }
 
-/// Takes every row of a topic's queued blocks into its series; returns how many there were.
-fn take_rows<M: Message>(
-    sub: &Subscriber<Block<M>>,
-    fields: &Fields<M>,
-    gaps: &mut Gaps,
-    series: &mut [Series],
-    ts: f64,
-) -> Result<u64, BusError> {
-    let n = sub.drain_rows(|m| {
-        gaps.see(m.seq());
-        fields.push(series, m.seq(), m, ts);
-    })?;
-    Ok(n as u64)
-}
-
 /// The controller's own channels, as series `telemetry/<name>` made when their first values
 /// come (the controller declares them before its first command).
 struct ChannelSeries {
-    values: Subscriber<Block<ChannelSample>>,
-    names: NewestReader<ChannelNames>,
     series: Option<Vec<Series>>,
     gaps: Gaps,
     ticks: u64,
 }
 
 impl ChannelSeries {
-    fn open(bus: &Bus, ticks: u64) -> Result<Self, BusError> {
-        Ok(Self {
-            values: bus.block_reader().reader(Reader::BestEffort).create()?,
-            names: bus.newest_reader().create()?,
-            series: None,
-            gaps: Gaps::default(),
-            ticks,
-        })
-    }
-
-    /// Takes the queued values into their series; returns how many rows there were. The
-    /// series are made once a controller publishes values: it declared their names before.
-    fn take(&mut self, rec: &RecordingStream, ts: f64) -> Result<u64, ViewerError> {
-        let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
-        if self.series.is_none() && self.values.publishers() > 0 {
-            let declared = self.names.latest().channels().unwrap_or_else(|e| {
+    /// Takes one row of values into its series, made from `declared` at the first.
+    fn push(
+        &mut self,
+        rec: &RecordingStream,
+        c: &ChannelSample,
+        declared: &ChannelNames,
+        ts: f64,
+    ) -> Result<(), ViewerError> {
+        if self.series.is_none() {
+            let declared = declared.channels().unwrap_or_else(|e| {
                 tracing::warn!("viewer: {e}; the controller's own channels are not shown");
                 Vec::new()
             });
@@ -360,20 +338,11 @@ impl ChannelSeries {
             }
             self.series = Some(series);
         }
-        let Some(series) = &mut self.series else {
-            return Ok(0);
-        };
-        let gaps = &mut self.gaps;
-        let n = self
-            .values
-            .drain_rows(|c| {
-                gaps.see(c.seq);
-                for (s, v) in series.iter_mut().zip(c.values()) {
-                    s.push(c.seq, *v, ts);
-                }
-            })
-            .map_err(bus_err)?;
-        Ok(n as u64)
+        self.gaps.see(c.seq);
+        for (s, v) in self.all().iter_mut().zip(c.values()) {
+            s.push(c.seq, *v, ts);
+        }
+        Ok(())
     }
 
     fn all(&mut self) -> &mut [Series] {
@@ -384,14 +353,6 @@ impl ChannelSeries {
 /// The entity paths this stage logs (for tests and tools).
 pub fn entity_paths() -> Vec<&'static str> {
     SERIES.iter().map(|s| s.0).chain(["station/log"]).collect()
-}
-
-/// The log's blocks of the per-tick topics; no `command`: telemetry carries the current.
-struct Ports {
-    sensor: Subscriber<Block<SensorSample>>,
-    telemetry: Subscriber<Block<TelemetrySample>>,
-    truth: Subscriber<Block<TruthSample>>,
-    status: Subscriber<StatusSample>,
 }
 
 /// Counts the samples a topic lost between two reads.
@@ -442,9 +403,89 @@ fn open(sink: &Sink) -> Result<(RecordingStream, Option<web::Page>), ViewerError
     Ok((rec, None))
 }
 
-/// Runs until `shutdown`, then sends what it holds and closes the recording.
+/// The series of the log's topics, and what the view has seen of them.
+struct View {
+    rec: RecordingStream,
+    series: Vec<Series>,
+    channels: ChannelSeries,
+    /// Of sensor, telemetry and truth.
+    gaps: [Gaps; 3],
+    last_state: Option<(u32, u32)>,
+    fields: ViewFields,
+    dropped_series: Option<usize>,
+    ts: f64,
+}
+
+struct ViewFields {
+    sensor: Fields<SensorSample>,
+    telemetry: Fields<TelemetrySample>,
+    truth: Fields<TruthSample>,
+    status: Fields<StatusSample>,
+}
+
+impl View {
+    /// One sample into its series.
+    fn take(&mut self, s: Sample, declared: &ChannelNames) -> Result<(), ViewerError> {
+        let (f, ts) = (&self.fields, self.ts);
+        match s {
+            Sample::Sensor(m) => {
+                self.gaps[0].see(m.seq);
+                f.sensor.push(&mut self.series, m.seq, &m, ts);
+            }
+            Sample::Telemetry(m) => {
+                self.gaps[1].see(m.seq);
+                f.telemetry.push(&mut self.series, m.seq, &m, ts);
+            }
+            Sample::Truth(m) => {
+                self.gaps[2].see(m.seq);
+                f.truth.push(&mut self.series, m.seq, &m, ts);
+            }
+            Sample::Channels(c) => self.channels.push(&self.rec, &c, declared, ts)?,
+            Sample::Status(s) => {
+                f.status.push(&mut self.series, s.seq, &s, ts);
+                if let Some(i) = self.dropped_series {
+                    let dropped: u64 = self.gaps.iter().map(|g| g.missed).sum();
+                    self.series[i].push(s.seq, dropped as f64, ts);
+                }
+                if self.last_state != Some((s.state, s.fault)) {
+                    self.last_state = Some((s.state, s.fault));
+                    log_state(&self.rec, &s, ts)?;
+                }
+            }
+            Sample::Command(_) | Sample::Tuning(_) => {}
+        }
+        Ok(())
+    }
+
+    /// Sends what the series hold; at the end, their last bins too.
+    fn flush(&mut self, finishing: bool) -> Result<u64, ViewerError> {
+        let mut points = 0;
+        for s in self.series.iter_mut().chain(self.channels.all()) {
+            if finishing {
+                s.close_bin(self.ts);
+            }
+            points += s.flush(&self.rec)?;
+        }
+        Ok(points)
+    }
+}
+
+/// Runs on the bus's topics until `shutdown`, then sends what it holds and closes the
+/// recording.
 pub fn run(
     bus: &Bus,
+    opts: &Options,
+    shutdown: &Shutdown,
+    on_ready: impl FnOnce(),
+) -> Result<ViewerReport, ViewerError> {
+    let bus_err = |e: eha_bridge::BridgeError| ViewerError::Rerun(e.to_string());
+    let mut source = BusSource::for_view(bus).map_err(bus_err)?;
+    view(&mut source, opts, shutdown, on_ready)
+}
+
+/// Runs on what `source` hands on until `shutdown` (or the source's end).
+pub fn view(
+    source: &mut dyn input::Source,
     opts: &Options,
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
@@ -463,99 +504,72 @@ pub fn run(
     if !eha_runtime::clock::idle_priority() {
         tracing::warn!("viewer: SCHED_IDLE refused; it runs at normal priority");
     }
-    let bus_err = |e: BusError| ViewerError::Rerun(e.to_string());
-    let ports = Ports {
-        sensor: bus
-            .block_reader()
-            .reader(Reader::BestEffort)
-            .create()
-            .map_err(bus_err)?,
-        telemetry: bus
-            .block_reader()
-            .reader(Reader::BestEffort)
-            .create()
-            .map_err(bus_err)?,
-        truth: bus
-            .block_reader()
-            .reader(Reader::BestEffort)
-            .create()
-            .map_err(bus_err)?,
-        status: bus
-            .subscriber()
-            .buffer(StatusSample::QUEUE)
-            .reader(Reader::BestEffort)
-            .create()
-            .map_err(bus_err)?,
-    };
     let (rec, _page) = open(&opts.sink)?;
     let ticks = ((1.0 / (opts.rate_hz * opts.ts)).round() as u64).max(1);
-    let mut series: Vec<Series> = SERIES
-        .iter()
-        .map(|(entity, _, reduce, _)| Series::new(entity, *reduce, ticks))
-        .collect();
-    let mut channels = ChannelSeries::open(bus, ticks).map_err(bus_err)?;
     for (entity, legend, _, _) in SERIES {
         name_series(&rec, entity, legend)?;
     }
+    let mut view = View {
+        rec,
+        series: SERIES
+            .iter()
+            .map(|(entity, _, reduce, _)| Series::new(entity, *reduce, ticks))
+            .collect(),
+        channels: ChannelSeries {
+            series: None,
+            gaps: Gaps::default(),
+            ticks,
+        },
+        gaps: Default::default(),
+        last_state: None,
+        fields: ViewFields {
+            sensor: Fields::of(|s| match s {
+                Source::Sensor(f) => Some(f),
+                _ => None,
+            }),
+            telemetry: Fields::of(|s| match s {
+                Source::Telemetry(f) => Some(f),
+                _ => None,
+            }),
+            truth: Fields::of(|s| match s {
+                Source::Truth(f) => Some(f),
+                _ => None,
+            }),
+            status: Fields::of(|s| match s {
+                Source::Status(f) => Some(f),
+                _ => None,
+            }),
+        },
+        dropped_series: SERIES.iter().position(|s| matches!(s.3, Source::Dropped)),
+        ts: opts.ts,
+    };
     let mut report = ViewerReport {
         sink: format!("{:?}", opts.sink),
         ..Default::default()
     };
-    let mut gaps: [Gaps; 3] = Default::default();
-    let mut last_state: Option<(u32, u32)> = None;
     let mut last_flush = Instant::now();
     let flush_every = match opts.sink {
         Sink::Save(_) => SAVE_EVERY,
         Sink::Spawn | Sink::Connect(_) | Sink::Web { .. } => SHOW_EVERY,
     };
-    let ts = opts.ts;
     on_ready();
-    let sensor = Fields::of(|s| match s {
-        Source::Sensor(f) => Some(f),
-        _ => None,
-    });
-    let telemetry = Fields::of(|s| match s {
-        Source::Telemetry(f) => Some(f),
-        _ => None,
-    });
-    let truth = Fields::of(|s| match s {
-        Source::Truth(f) => Some(f),
-        _ => None,
-    });
-    let status = Fields::of(|s| match s {
-        Source::Status(f) => Some(f),
-        _ => None,
-    });
-    let dropped_series = SERIES.iter().position(|s| matches!(s.3, Source::Dropped));
     loop {
-        let finishing = shutdown.requested();
-        let mut got = 0u64;
-        let [g_sensor, g_telemetry, g_truth] = &mut gaps;
-        got += take_rows(&ports.sensor, &sensor, g_sensor, &mut series, ts).map_err(bus_err)?;
-        got += take_rows(&ports.telemetry, &telemetry, g_telemetry, &mut series, ts)
-            .map_err(bus_err)?;
-        got += take_rows(&ports.truth, &truth, g_truth, &mut series, ts).map_err(bus_err)?;
-        got += channels.take(&rec, ts)?;
-        while let Some(s) = ports.status.try_recv().map_err(bus_err)? {
-            got += 1;
-            status.push(&mut series, s.seq, &s, ts);
-            if let Some(i) = dropped_series {
-                let dropped: u64 = gaps.iter().map(|g| g.missed).sum();
-                series[i].push(s.seq, dropped as f64, ts);
-            }
-            if last_state != Some((s.state, s.fault)) {
-                last_state = Some((s.state, s.fault));
-                log_state(&rec, &s, ts)?;
-            }
-        }
-        report.samples += got;
-        if finishing || last_flush.elapsed() > flush_every {
-            for s in series.iter_mut().chain(channels.all()) {
-                if finishing {
-                    s.close_bin(ts);
+        let finishing = shutdown.requested() || source.ended();
+        let declared = source.channel_names();
+        let mut failed = None;
+        let got = source
+            .drain(finishing, &mut |s| {
+                if let Err(e) = view.take(s, &declared) {
+                    failed.get_or_insert(e);
                 }
-                report.points += s.flush(&rec)?;
-            }
+            })
+            .map_err(|e| ViewerError::Rerun(e.to_string()))?;
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        report.samples += got as u64;
+        if finishing || last_flush.elapsed() > flush_every {
+            report.points += view.flush(finishing)?;
             last_flush = Instant::now();
         }
         if finishing {
@@ -565,8 +579,8 @@ pub fn run(
             std::thread::sleep(Duration::from_millis(50));
         }
     }
-    report.dropped = gaps.iter().map(|g| g.missed).sum::<u64>() + channels.gaps.missed;
-    rec.flush_blocking().map_err(rr)?;
+    report.dropped = view.gaps.iter().map(|g| g.missed).sum::<u64>() + view.channels.gaps.missed;
+    view.rec.flush_blocking().map_err(rr)?;
     report.cpu_s = eha_runtime::clock::cpu_time_s();
     Ok(report)
 }

@@ -1,16 +1,15 @@
-//! Where the recorder's samples come from: the rig's bus on this machine, or its bridge on
-//! another ([`eha_bridge::remote`]).
+//! Where a reader of the log's topics (the recorder, the viewer) takes its samples from: the
+//! rig's bus on this machine, or its bridge on another ([`crate::remote`]).
 
 use std::collections::VecDeque;
 
-use eha_bridge::remote::{Feed, Incoming, Remote};
-use eha_bus::{Bus, NewestReader, Subscriber};
+use crate::BridgeError;
+use crate::remote::{Feed, Incoming, Remote};
+use eha_bus::{Bus, NewestReader, Reader, Subscriber};
 use eha_msg::{
     Block, BridgeSample, ChannelNames, ChannelSample, CommandSample, Message, Payload,
     SensorSample, StatusSample, TelemetrySample, TruthSample, TuningSample,
 };
-
-use crate::RecorderError;
 
 /// A sample of one of the log's topics.
 #[derive(Debug, Clone, Copy)]
@@ -29,7 +28,7 @@ pub trait Source {
     /// Hands every sample that has come to `take`, in an order the join can use: a sensor
     /// sample is handed on only with everything its station had sent before it. With `all`,
     /// everything there is. Returns how many samples there were.
-    fn drain(&mut self, all: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, RecorderError>;
+    fn drain(&mut self, all: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, BridgeError>;
     /// The controller's newest channel declaration (the default: none).
     fn channel_names(&mut self) -> ChannelNames;
     /// The iceoryx2 version the run's sidecar names.
@@ -43,30 +42,51 @@ pub trait Source {
 /// The rig's topics on this machine's bus.
 pub struct BusSource {
     sensor: Subscriber<Block<SensorSample>>,
-    command: Subscriber<Block<CommandSample>>,
+    command: Option<Subscriber<Block<CommandSample>>>,
     telemetry: Subscriber<Block<TelemetrySample>>,
     channels: Subscriber<Block<ChannelSample>>,
     truth: Subscriber<Block<TruthSample>>,
     status: Subscriber<StatusSample>,
-    tuning: Subscriber<TuningSample>,
+    tuning: Option<Subscriber<TuningSample>>,
     names: NewestReader<ChannelNames>,
     version: String,
 }
 
 impl BusSource {
-    pub fn open(bus: &Bus) -> Result<Self, RecorderError> {
+    /// Every topic of the log, as a reader that gets every sample (the recorder).
+    pub fn open(bus: &Bus) -> Result<Self, BridgeError> {
+        Self::open_as(bus, Reader::Every, true)
+    }
+
+    /// The topics a view needs (no command, no tuning: the telemetry has the current), as a
+    /// best-effort reader (the viewer).
+    pub fn for_view(bus: &Bus) -> Result<Self, BridgeError> {
+        Self::open_as(bus, Reader::BestEffort, false)
+    }
+
+    fn open_as(bus: &Bus, reader: Reader, all: bool) -> Result<Self, BridgeError> {
         // `sensor` last, and the station sends a block of samples before the truth and the
         // commands of its ticks: a recorder that joins a running loop (restarted) then has
         // those of every sample it gets. The controller's telemetry blocks have boundaries of
         // their own, and the controller may have skipped the first ticks it gets, so the log
-        // starts at the first tick it has whole (`Joiner::starts_log`).
-        let tuning = bus.subscriber().buffer(64).create()?;
-        let status = bus.subscriber().buffer(StatusSample::QUEUE).create()?;
-        let truth = bus.block_reader().create()?;
-        let channels = bus.block_reader().create()?;
-        let telemetry = bus.block_reader().create()?;
-        let command = bus.block_reader().create()?;
-        let sensor = bus.block_reader().create()?;
+        // starts at the first tick it has whole (the recorder's join).
+        let tuning = match all {
+            true => Some(bus.subscriber().buffer(64).reader(reader).create()?),
+            false => None,
+        };
+        let status = bus
+            .subscriber()
+            .buffer(StatusSample::QUEUE)
+            .reader(reader)
+            .create()?;
+        let truth = bus.block_reader().reader(reader).create()?;
+        let channels = bus.block_reader().reader(reader).create()?;
+        let telemetry = bus.block_reader().reader(reader).create()?;
+        let command = match all {
+            true => Some(bus.block_reader().reader(reader).create()?),
+            false => None,
+        };
+        let sensor = bus.block_reader().reader(reader).create()?;
         Ok(Self {
             sensor,
             command,
@@ -89,7 +109,7 @@ fn rows<M: Message>(
     sub: &Subscriber<Block<M>>,
     take: &mut dyn FnMut(Sample),
     wrap: fn(M) -> Sample,
-) -> Result<usize, RecorderError> {
+) -> Result<usize, BridgeError> {
     Ok(sub.drain_rows(|s| take(wrap(*s)))?)
 }
 
@@ -97,7 +117,7 @@ fn each<M: Payload>(
     sub: &Subscriber<M>,
     take: &mut dyn FnMut(Sample),
     wrap: fn(M) -> Sample,
-) -> Result<usize, RecorderError> {
+) -> Result<usize, BridgeError> {
     let mut n = 0;
     while let Some(s) = sub.try_recv()? {
         take(wrap(s));
@@ -109,14 +129,18 @@ fn each<M: Payload>(
 impl Source for BusSource {
     /// The topics in turn, `sensor` first: a station sends status n before the block that
     /// holds sensor n + 1, so a status is never drained after a later sensor sample.
-    fn drain(&mut self, _: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, RecorderError> {
+    fn drain(&mut self, _: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, BridgeError> {
         let mut got = rows(&self.sensor, take, Sample::Sensor)?;
-        got += rows(&self.command, take, Sample::Command)?;
+        if let Some(command) = &self.command {
+            got += rows(command, take, Sample::Command)?;
+        }
         got += rows(&self.telemetry, take, Sample::Telemetry)?;
         got += rows(&self.channels, take, Sample::Channels)?;
         got += rows(&self.truth, take, Sample::Truth)?;
         got += each(&self.status, take, Sample::Status)?;
-        got += each(&self.tuning, take, Sample::Tuning)?;
+        if let Some(tuning) = &self.tuning {
+            got += each(tuning, take, Sample::Tuning)?;
+        }
         Ok(got)
     }
 
@@ -129,21 +153,21 @@ impl Source for BusSource {
     }
 }
 
-/// Room in the remote recorder's queue, samples (blocks of 64 rows or single ones).
+/// Room in a remote reader's queue, samples (blocks of 64 rows or single ones).
 pub const REMOTE_QUEUE: usize = 4096;
 
 /// The rig's topics from its bridge on another machine.
 pub struct RemoteSource {
     feed: Feed,
     /// What came in the bridge's newest pass: handed on once the next pass begins, when the
-    /// whole of this one is here ([`eha_bridge::wire`]).
+    /// whole of this one is here ([`crate::wire`]).
     held: VecDeque<Incoming>,
     names: ChannelNames,
     ended: bool,
 }
 
 impl RemoteSource {
-    pub fn subscribe(remote: &Remote) -> Result<Self, RecorderError> {
+    pub fn subscribe(remote: &Remote) -> Result<Self, BridgeError> {
         Ok(Self {
             feed: remote.subscribe(REMOTE_QUEUE)?,
             held: VecDeque::new(),
@@ -157,13 +181,13 @@ impl RemoteSource {
         &mut self,
         i: &Incoming,
         take: &mut dyn FnMut(Sample),
-    ) -> Result<usize, RecorderError> {
+    ) -> Result<usize, BridgeError> {
         fn block<M: Message>(
             i: &Incoming,
             take: &mut dyn FnMut(Sample),
             wrap: fn(M) -> Sample,
-        ) -> Result<usize, RecorderError> {
-            let b: Block<M> = i.decode().map_err(eha_bridge::BridgeError::from)?;
+        ) -> Result<usize, BridgeError> {
+            let b: Block<M> = i.decode().map_err(BridgeError::from)?;
             b.rows().iter().for_each(|r| take(wrap(*r)));
             Ok(b.rows().len())
         }
@@ -171,8 +195,8 @@ impl RemoteSource {
             i: &Incoming,
             take: &mut dyn FnMut(Sample),
             wrap: fn(M) -> Sample,
-        ) -> Result<usize, RecorderError> {
-            take(wrap(i.decode().map_err(eha_bridge::BridgeError::from)?));
+        ) -> Result<usize, BridgeError> {
+            take(wrap(i.decode().map_err(BridgeError::from)?));
             Ok(1)
         }
         match i.topic.as_str() {
@@ -184,7 +208,7 @@ impl RemoteSource {
             StatusSample::TOPIC => one(i, take, Sample::Status),
             TuningSample::TOPIC => one(i, take, Sample::Tuning),
             ChannelNames::TOPIC => {
-                self.names = i.decode().map_err(eha_bridge::BridgeError::from)?;
+                self.names = i.decode().map_err(BridgeError::from)?;
                 Ok(0)
             }
             _ => Ok(0),
@@ -193,11 +217,11 @@ impl RemoteSource {
 }
 
 impl Source for RemoteSource {
-    fn drain(&mut self, all: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, RecorderError> {
+    fn drain(&mut self, all: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, BridgeError> {
         while let Some(i) = self.feed.try_recv()? {
             if i.topic == BridgeSample::TOPIC {
                 // The bridge's last report comes after everything it sent.
-                let b: BridgeSample = i.decode().map_err(eha_bridge::BridgeError::from)?;
+                let b: BridgeSample = i.decode().map_err(BridgeError::from)?;
                 self.ended |= b.stopped != 0;
             }
             self.held.push_back(i);
