@@ -326,8 +326,9 @@ fn authority(dir: &std::path::Path, name: &str) {
     );
 }
 
-/// A bridge on a `tls/` endpoint, as README "Several machines" sets it up: a tool that trusts
-/// the lab's authority gets the rig; one that trusts another authority, or none, does not.
+/// A bridge on a `tls/` endpoint with mutual TLS, as README "Several machines" sets it up: a
+/// tool that trusts the lab's authority and shows a certificate of it gets the rig; one that
+/// trusts another authority, shows no certificate, or names no authority does not.
 #[test]
 fn a_tls_bridge_answers_only_who_trusts_its_certificate() {
     let _one = exclusive();
@@ -340,7 +341,7 @@ fn a_tls_bridge_answers_only_who_trusts_its_certificate() {
     let port = free_endpoint().rsplit(':').next().unwrap().to_string();
     let endpoint = format!("tls/localhost:{port}");
     let tls = format!(
-        "bridge.tls={{root_ca_certificate=\"{}\", certificate=\"{}\", private_key=\"{}\"}}",
+        "bridge.tls={{root_ca_certificate=\"{}\", certificate=\"{}\", private_key=\"{}\", mtls=true}}",
         file("lab.pem"),
         file("lab-rig.pem"),
         file("lab-rig.key")
@@ -350,25 +351,37 @@ fn a_tls_bridge_answers_only_who_trusts_its_certificate() {
     args.extend(refs(&flags));
     let up = w.spawn_up("run", &args);
     w.wait_running(&w.rig_id());
-    let get = |ca: Option<&str>| {
+    // The laptop's certificate, of the lab's authority (authority() made "lab-rig" for
+    // localhost; the client's name does not matter to the bridge).
+    let get = |ca: Option<&str>, cert: bool| {
         let mut c = w.command();
         c.args(["get", "--rig-id", &w.rig_id(), "--remote", &endpoint]);
         if let Some(ca) = ca {
             c.args(["--tls-ca", &file(ca)]);
         }
+        if cert {
+            c.args([
+                "--tls-cert",
+                &file("lab-rig.pem"),
+                "--tls-key",
+                &file("lab-rig.key"),
+            ]);
+        }
         c.output().unwrap()
     };
-    let trusted = get(Some("lab.pem"));
+    let trusted = get(Some("lab.pem"), true);
     assert!(trusted.status.success(), "{}", stderr(&trusted));
     assert!(String::from_utf8_lossy(&trusted.stdout).contains("controller.estimate.gamma"));
-    let foreign = get(Some("other.pem"));
+    let foreign = get(Some("other.pem"), true);
     assert_eq!(foreign.status.code(), Some(1), "{}", stderr(&foreign));
     assert!(
         stderr(&foreign).contains("--tls-ca"),
         "{}",
         stderr(&foreign)
     );
-    let none = get(None);
+    let anonymous = get(Some("lab.pem"), false);
+    assert_eq!(anonymous.status.code(), Some(1), "{}", stderr(&anonymous));
+    let none = get(None, false);
     assert_eq!(none.status.code(), Some(2), "{}", stderr(&none));
     assert!(stderr(&none).contains("--tls-ca FILE"), "{}", stderr(&none));
     up.wait_with_output().unwrap();

@@ -141,7 +141,7 @@ impl Link {
             Some(p) => {
                 tracing::debug!("zenoh: {e}");
                 let tls = if self.connect.iter().any(|c| c.starts_with("tls/")) {
-                    " (over TLS: does --tls-ca name the authority of the bridge's certificate?)"
+                    " (over TLS: does --tls-ca name the authority of the bridge's certificate, and, for a bridge with mtls, --tls-cert and --tls-key one of yours?)"
                 } else {
                     ""
                 };
