@@ -434,19 +434,20 @@ fn a_stalled_remote_recorder_never_reaches_the_loop() {
         span
     );
     // Each remote row is the local row of its tick, column for column.
-    let x = |t: &arrow::record_batch::RecordBatch, name: &str| -> Vec<f64> {
+    // A value's bits, or none where the row lacks it (a tick the controller skipped).
+    let x = |t: &arrow::record_batch::RecordBatch, name: &str| -> Vec<Option<u64>> {
         let c = t.column_by_name(name).unwrap();
-        c.as_any()
+        let a = c
+            .as_any()
             .downcast_ref::<arrow::array::Float64Array>()
-            .unwrap()
-            .values()
-            .to_vec()
+            .unwrap();
+        a.iter().map(|v| v.map(f64::to_bits)).collect()
     };
     for name in ["sensor.x", "command.i_v", "telemetry.e", "truth.f_friction"] {
         let (lx, rx) = (x(&local, name), x(&remote, name));
         for (k, s) in rs.iter().enumerate() {
             let i = ls.binary_search(s).unwrap();
-            assert_eq!(rx[k].to_bits(), lx[i].to_bits(), "{name} at tick {s}");
+            assert_eq!(rx[k], lx[i], "{name} at tick {s}");
         }
     }
     let bridge = common::report(&dir, "bridge.json");

@@ -91,9 +91,10 @@ fn a_browser_shows_the_live_view_of_a_running_rig() {
     up.stop();
     assert!(o.status.success(), "screenshot.py: {}", stderr(&o));
     let (share, colours) = drawn(&shot, &empty);
-    // The empty page is one colour; the viewer's panels, plots and text cover most of it.
+    // The empty page is one colour; the viewer's panels, plots and text change a fifth of
+    // it in thousands of colours (on its light background: 24-26 %, 6 000-13 000 colours).
     assert!(
-        share > 0.5 && colours > 50,
+        share > 0.1 && colours > 500,
         "{share} of the pixels drawn, {colours} colours"
     );
 }
