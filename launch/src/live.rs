@@ -125,12 +125,14 @@ struct Snapshot {
 
 /// Where a status tool's samples come from: this machine's bus, or a bridge.
 enum Watch {
-    Local {
-        status: eha_bus::Subscriber<StatusSample>,
-        stages: eha_bus::Subscriber<StageSample>,
-        bridge: eha_bus::Subscriber<BridgeSample>,
-    },
+    Local(Box<LocalWatch>),
     Remote(Feed),
+}
+
+struct LocalWatch {
+    status: eha_bus::Subscriber<StatusSample>,
+    stages: eha_bus::Subscriber<StageSample>,
+    bridge: eha_bus::Subscriber<BridgeSample>,
 }
 
 fn best_effort<M: Payload>(bus: &Bus) -> Result<eha_bus::Subscriber<M>, Failure> {
@@ -150,28 +152,24 @@ enum Seen {
 
 impl Watch {
     fn local(bus: &Bus) -> Result<Self, Failure> {
-        Ok(Watch::Local {
+        Ok(Watch::Local(Box::new(LocalWatch {
             status: best_effort(bus)?,
             stages: best_effort(bus)?,
             bridge: best_effort(bus)?,
-        })
+        })))
     }
 
     /// What has come since the last call.
     fn take(&self, seen: &mut Vec<Seen>) -> Result<(), Failure> {
         match self {
-            Watch::Local {
-                status,
-                stages,
-                bridge,
-            } => {
-                while let Some(s) = status.try_recv().map_err(runtime)? {
+            Watch::Local(w) => {
+                while let Some(s) = w.status.try_recv().map_err(runtime)? {
                     seen.push(Seen::Status(s));
                 }
-                while let Some(s) = stages.try_recv().map_err(runtime)? {
+                while let Some(s) = w.stages.try_recv().map_err(runtime)? {
                     seen.push(Seen::Stage(s));
                 }
-                while let Some(s) = bridge.try_recv().map_err(runtime)? {
+                while let Some(s) = w.bridge.try_recv().map_err(runtime)? {
                     seen.push(Seen::Bridge(s));
                 }
             }
@@ -201,7 +199,7 @@ fn snapshot(watch: &Watch, window: Duration) -> Result<Snapshot, Failure> {
         window,
     };
     // The stages' processes are this machine's only when the bus is.
-    let local = matches!(watch, Watch::Local { .. });
+    let local = matches!(watch, Watch::Local(_));
     let t0 = Instant::now();
     let mut cpu0: BTreeMap<u32, f64> = BTreeMap::new();
     let mut seen = Vec::new();
