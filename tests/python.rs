@@ -159,7 +159,11 @@ fn a_python_controller_that_exits_early_trips_the_station() {
     )
     .unwrap();
     let mut a = World::external(&[&python.display().to_string(), &script.display().to_string()]);
+    // The interpreter's teardown after sys.exit takes tens of milliseconds on a loaded
+    // machine, during which the process still lives and answers nothing: a watchdog of 0.2 s
+    // leaves the trip to the exit, which is what this test is about.
     a.extend(["--duration".into(), "3".into()]);
+    a.extend(["--set".into(), "station.watchdog_misses=1000".into()]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
     let o = w.up("run", &a);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
