@@ -77,7 +77,8 @@ fn a_browser_shows_the_live_view_of_a_running_rig() {
     // Whether the loop trips on a loaded machine does not matter here: the view shows either.
     w.wait_status(&w.rig_id(), "loop: station", Duration::from_secs(60));
     let (shot, empty) = (w.out("web.png"), w.out("empty.png"));
-    let url = format!("http://localhost:{web}/?url=rerun%2Bhttp://localhost:{grpc}/proxy");
+    // The plain address, as a colleague types it: it leads on to the rig's view.
+    let url = format!("http://localhost:{web}/");
     let o = Command::new(&python)
         .arg(repo().join("tests/web/screenshot.py"))
         .args([
@@ -90,6 +91,13 @@ fn a_browser_shows_the_live_view_of_a_running_rig() {
         .expect("python runs");
     up.stop();
     assert!(o.status.success(), "screenshot.py: {}", stderr(&o));
+    // The plain address led on to the view of this rig's data, not rerun's welcome screen:
+    // the viewer rewrites the address of the data source it opened into its own encoding.
+    let landed = String::from_utf8_lossy(&o.stdout).trim().to_string();
+    assert_eq!(
+        landed,
+        format!("http://localhost:{web}/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A{grpc}%2Fproxy")
+    );
     let (share, colours) = drawn(&shot, &empty);
     // The empty page is one colour; the viewer's panels, plots and text change a fifth of
     // it in thousands of colours (on its light background: 24-26 %, 6 000-13 000 colours).

@@ -1,6 +1,6 @@
 """Opens a page in headless Chromium (the system's, driven by Playwright), waits for rerun's
 web viewer to start (it is Wasm that needs seconds), and writes a screenshot; also one of an
-empty page to compare against.
+empty page to compare against. Prints the address the page ended up at.
 
 usage: screenshot.py URL OUT.png EMPTY.png [SECONDS]
 """
@@ -40,6 +40,8 @@ def main():
         page.wait_for_selector("canvas", timeout=60_000)
         time.sleep(seconds)
         page.screenshot(path=out)
+        # Where the page ended up (after any redirect).
+        print(page.url)
         browser.close()
 
 

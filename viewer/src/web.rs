@@ -1,9 +1,12 @@
-//! The live view in a browser: rerun's own web viewer (HTML, JS and Wasm built into the
-//! binary by the SDK's `web_viewer` feature; nothing is downloaded at run time) served beside
-//! a gRPC server that holds the recording, so a page opened late still gets the run.
+//! The live view in a browser: rerun's own web viewer (its HTML, JS and Wasm, which the
+//! `re_web_viewer_server` crate carries and embeds in the binary; nothing is downloaded at
+//! run time) served beside
+//! a gRPC server that holds the recording, so a page opened late still gets the run. The page
+//! server is this module's own (tiny_http, as rerun's is) so that the plain address opens
+//! the rig's view rather than rerun's welcome screen.
 
 use rerun::RecordingStream;
-use rerun::web_viewer::WebViewerConfig;
+use std::str::FromStr;
 
 use crate::{ViewerError, rr};
 
@@ -12,9 +15,18 @@ const HISTORY: &str = "512MiB";
 
 /// The served page; the page server stops when this is dropped.
 pub struct Page {
-    /// rerun's page server (its type is not exported), kept for the life of the view.
-    _server: Box<dyn std::any::Any>,
+    server: std::sync::Arc<tiny_http::Server>,
+    thread: Option<std::thread::JoinHandle<()>>,
     pub url: String,
+}
+
+impl Drop for Page {
+    fn drop(&mut self) {
+        self.server.unblock();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// The address a browser uses for `bind`: this machine's name for every interface.
@@ -28,10 +40,14 @@ fn host_for(bind: &str) -> String {
     }
 }
 
-/// The URL of the page that shows the recording of the gRPC server on `grpc_port`.
-pub fn page_url(bind: &str, web_port: u16, grpc_port: u16) -> String {
-    let host = host_for(bind);
-    format!("http://{host}:{web_port}/?url=rerun%2Bhttp://{host}:{grpc_port}/proxy")
+/// The page's address as `eha` prints it: the plain address redirects to the view.
+pub fn page_url(bind: &str, web_port: u16) -> String {
+    format!("http://{}:{web_port}/", host_for(bind))
+}
+
+/// rerun's viewer page connected to the gRPC server on `grpc_port` of `host`.
+fn view_path(host: &str, grpc_port: u16) -> String {
+    format!("/?url=rerun%2Bhttp://{host}:{grpc_port}/proxy")
 }
 
 /// Starts the gRPC server and the page server; the recording goes to the former.
@@ -55,21 +71,79 @@ pub fn serve(
     let rec = builder
         .serve_grpc_opts(bind, grpc_port, options)
         .map_err(|e| ViewerError::Rerun(format!("gRPC server on {bind}:{grpc_port}: {e}")))?;
-    let url = page_url(bind, web_port, grpc_port);
-    let server = rerun::serve_web_viewer(WebViewerConfig {
-        bind_ip: bind.to_string(),
-        web_port: web_port.into(),
-        connect_to: vec![format!("rerun+http://{}:{grpc_port}/proxy", host_for(bind))],
-        open_browser: false,
-        ..Default::default()
+    let page = serve_page(bind, web_port, grpc_port)?;
+    println!("viewer: the live view is at {}", page.url);
+    Ok((rec, page))
+}
+
+/// rerun's page (its assets as the SDK embeds them), with `/` sent on to the view of this
+/// rig's gRPC server at the host name the browser used: a colleague opens
+/// `http://HOST:PORT` and sees the run.
+fn serve_page(bind: &str, web_port: u16, grpc_port: u16) -> Result<Page, ViewerError> {
+    let assets = re_web_viewer_server::WebViewerData::load(None).map_err(rr)?;
+    let server = tiny_http::Server::http(format!("{bind}:{web_port}"))
+        .map_err(|e| ViewerError::Rerun(format!("web viewer on {bind}:{web_port}: {e}")))?;
+    let server = std::sync::Arc::new(server);
+    let thread = {
+        let server = server.clone();
+        std::thread::Builder::new()
+            .name("web-viewer-page".into())
+            .spawn(move || {
+                for request in server.incoming_requests() {
+                    if let Err(e) = respond(&assets, request, grpc_port) {
+                        tracing::debug!("web viewer page: {e}");
+                    }
+                }
+            })
+            .map_err(rr)?
+    };
+    Ok(Page {
+        server,
+        thread: Some(thread),
+        url: page_url(bind, web_port),
     })
-    .map_err(|e| ViewerError::Rerun(format!("web viewer on {bind}:{web_port}: {e}")))?;
-    println!("viewer: the live view is at {url}");
-    Ok((
-        rec,
-        Page {
-            _server: Box::new(server),
-            url,
-        },
-    ))
+}
+
+fn respond(
+    assets: &re_web_viewer_server::WebViewerData,
+    request: tiny_http::Request,
+    grpc_port: u16,
+) -> std::io::Result<()> {
+    let url = request.url().to_string();
+    let (path, query) = url.split_once('?').unwrap_or((&url, ""));
+    let header = |h: &str| tiny_http::Header::from_str(h).expect("a header of this file");
+    if path == "/" && !query.contains("url=") {
+        // The gRPC server is on the machine the browser reached, under the name it used.
+        let host = request
+            .headers()
+            .iter()
+            .find(|h| h.field.equiv("Host"))
+            .map(|h| {
+                h.value
+                    .as_str()
+                    .rsplit_once(':')
+                    .map_or(h.value.as_str(), |(n, _)| n)
+            })
+            .unwrap_or("localhost")
+            .to_string();
+        let location = format!("Location: {}", view_path(&host, grpc_port));
+        let response = tiny_http::Response::empty(302).with_header(header(&location));
+        return request.respond(response);
+    }
+    let (mime, bytes): (&str, &[u8]) = match path {
+        "/" | "/index.html" => ("text/html", assets.index_html()),
+        "/favicon.ico" => ("image/x-icon", assets.favicon()),
+        "/apple-touch-icon.png" => ("image/png", assets.apple_touch_icon()),
+        "/sw.js" => ("text/javascript", assets.sw_js()),
+        "/re_viewer.js" => ("text/javascript", assets.viewer_js()),
+        "/re_viewer_bg.wasm" => ("application/wasm", assets.viewer_wasm()),
+        "/signed-in" => ("text/html", assets.signed_in_html()),
+        "/signed-out" => ("text/html", assets.signed_out_html()),
+        _ => return request.respond(tiny_http::Response::empty(404)),
+    };
+    // The page's loader shows its progress from this header (the Wasm goes out chunked).
+    let response = tiny_http::Response::from_data(bytes)
+        .with_header(header(&format!("Content-Type: {mime}")))
+        .with_header(header(&format!("rerun-final-length: {}", bytes.len())));
+    request.respond(response)
 }
