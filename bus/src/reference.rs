@@ -104,6 +104,17 @@ readers can block has an event service `eha/<rig-id>/<topic>/event`, notified on
 **Blocks.** The log's readers take up to {block} consecutive samples at a time on
 `eha/<rig-id>/<topic>/block`: `len: u64` (rows in use) at offset 0, then `rows`, an array of
 {block} samples of the topic from offset 8.
+
+**Over Zenoh.** The bridge (`eha bridge`, `[bridge]` of the rig file) puts the blocks of
+`sensor`, `command`, `telemetry`, `channels` and `truth`, and the samples of `status`,
+`tuning`, `stages`, `channels/names` and `bridge`, on Zenoh key expressions named as the
+services above (`eha/<rig-id>/sensor/block`, ...). A payload is the sample's bytes in the
+layout below; its attachment is the bridge's pass number (`u64`, little-endian) followed by
+the layout as UTF-8, `<type name> (<size> bytes, fingerprint <16 hex digits>)`, which a reader
+compares with its own before it reads the bytes. The bridge reads the bus in passes, each
+topic in turn: a reader that has seen pass k + 1 begin has had all of pass k. The queryables
+`eha/<rig-id>/tune` and `eha/<rig-id>/reset` take a `TuneRequest` (attachment: pass 0 and its
+layout) and answer a `TuneReply` the same way, or an error text.
 ",
         block = eha_msg::BLOCK,
     );
