@@ -133,6 +133,8 @@ fn remote_tuning_takes_effect_only_where_the_bridge_allows_it() {
             "bridge",
             "station running",
             "bridge: sent",
+            // The status tool is itself a remote subscriber of every topic.
+            "remote subscribers yes",
         ] {
             assert!(text.contains(needle), "{needle}: {text}");
         }
@@ -456,4 +458,38 @@ fn a_stalled_remote_recorder_never_reaches_the_loop() {
     if bridge["dropped"].as_u64().unwrap() == 0 {
         assert_eq!(report["seq_gaps"], 0, "{report} {bridge}");
     }
+}
+
+/// A bridge killed mid-run (kill -9: no last report) is a remote recorder's dead peer: it
+/// ends within the silence it allows with one line that names the bridge and exit 1, its
+/// log closed and readable with what came; the rig runs on without the bridge.
+#[test]
+fn a_remote_recorder_whose_bridge_dies_ends_with_what_came() {
+    let _one = exclusive();
+    let w = World::new("bridgedead");
+    let endpoint = free_endpoint();
+    let remote_dir = w.out("remote");
+    let flags = bridged(&endpoint, &[]);
+    let mut args = vec!["--duration", "15"];
+    args.extend(refs(&flags));
+    let up = w.spawn_up("run", &args);
+    let recorder = remote_recorder(&w, &endpoint, &remote_dir);
+    let bridge = stage_pid(&w.out("run"), "bridge");
+    w.wait_status(&w.rig_id(), "loop: station", Duration::from_secs(60));
+    std::thread::sleep(Duration::from_secs(2));
+    kill(bridge, libc::SIGKILL);
+    let r = wait_or_kill(recorder, Duration::from_secs(30));
+    let err = stderr(&r);
+    assert_eq!(r.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&endpoint) && err.contains("sent nothing for 5 s"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    let report = report(&remote_dir, "recorder.json");
+    let rows = report["rows"].as_u64().unwrap();
+    assert!(rows > 0, "{report}");
+    assert_eq!(log_table(&remote_dir).num_rows() as u64, rows);
+    let o = up.wait_with_output().unwrap();
+    assert!(stderr(&o).contains("stage bridge died"), "{}", stderr(&o));
 }

@@ -2,6 +2,7 @@
 //! rig's bus on this machine, or its bridge on another ([`crate::remote`]).
 
 use std::collections::VecDeque;
+use std::time::{Duration, Instant};
 
 use crate::BridgeError;
 use crate::remote::{Feed, Incoming, Remote};
@@ -33,9 +34,13 @@ pub trait Source {
     fn channel_names(&mut self) -> ChannelNames;
     /// The iceoryx2 version the run's sidecar names.
     fn iceoryx2_version(&self) -> String;
-    /// Whether nothing more comes (the rig's bridge said it stopped).
+    /// Whether nothing more comes (the rig's bridge said it stopped, or went silent).
     fn ended(&self) -> bool {
         false
+    }
+    /// Why the source ended without the rig's last word, if it did.
+    fn fault(&self) -> Option<String> {
+        None
     }
 }
 
@@ -164,7 +169,15 @@ pub struct RemoteSource {
     held: VecDeque<Incoming>,
     names: ChannelNames,
     ended: bool,
+    endpoint: String,
+    /// When the bridge was last heard from (it reports every 200 ms, running or held).
+    heard: Option<Instant>,
+    fault: Option<String>,
 }
+
+/// A bridge that was heard from and then sends nothing for this long is gone (killed, its
+/// machine off, the network down): the reader ends with what came.
+pub const SILENCE: Duration = Duration::from_secs(5);
 
 impl RemoteSource {
     pub fn subscribe(remote: &Remote) -> Result<Self, BridgeError> {
@@ -173,6 +186,9 @@ impl RemoteSource {
             held: VecDeque::new(),
             names: ChannelNames::default(),
             ended: false,
+            endpoint: remote.endpoint().to_string(),
+            heard: None,
+            fault: None,
         })
     }
 
@@ -219,12 +235,21 @@ impl RemoteSource {
 impl Source for RemoteSource {
     fn drain(&mut self, all: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, BridgeError> {
         while let Some(i) = self.feed.try_recv()? {
+            self.heard = Some(Instant::now());
             if i.topic == BridgeSample::TOPIC {
                 // The bridge's last report comes after everything it sent.
                 let b: BridgeSample = i.decode().map_err(BridgeError::from)?;
                 self.ended |= b.stopped != 0;
             }
             self.held.push_back(i);
+        }
+        if !self.ended && self.heard.is_some_and(|t| t.elapsed() > SILENCE) && self.fault.is_none()
+        {
+            self.fault = Some(format!(
+                "the bridge at {} sent nothing for {} s (stopped without its last report, or the network is down); the log holds what came until then",
+                self.endpoint,
+                SILENCE.as_secs()
+            ));
         }
         let newest = self.held.back().map_or(0, |i| i.pass);
         let mut got = 0;
@@ -248,6 +273,10 @@ impl Source for RemoteSource {
     }
 
     fn ended(&self) -> bool {
-        self.ended
+        self.ended || self.fault.is_some()
+    }
+
+    fn fault(&self) -> Option<String> {
+        self.fault.clone()
     }
 }

@@ -218,6 +218,7 @@ struct Bridge<'a> {
     control: Option<Publisher<ControlSample>>,
     report: BridgeReport,
     sent: Arc<AtomicU64>,
+    probe: Probe,
 }
 
 /// Runs the bridge until `shutdown`; `on_ready` once its ports are open (and, in lockstep
@@ -256,6 +257,7 @@ pub fn run(
         control: None,
         report: BridgeReport::default(),
         sent: sent.clone(),
+        probe: Probe::declare(&session, &rig_id)?,
     };
     let thread = {
         let (session, rig_id, sent) = (session.clone(), rig_id.clone(), sent.clone());
@@ -264,7 +266,7 @@ pub fn run(
             .spawn(move || sender(session, rig_id, rx, sent))
             .map_err(|e| zenoh_error("starting the sender", e))?
     };
-    bridge.report.subscriber_at_start = wait_for_subscriber(&session, &rig_id, opts, shutdown)?;
+    bridge.report.subscriber_at_start = bridge.probe.wait(opts, shutdown);
     on_ready();
     let result = bridge.run(shutdown);
     let Bridge {
@@ -285,35 +287,43 @@ pub fn run(
     Ok(report)
 }
 
-/// In lockstep with `wait_for_subscriber`: waits until a remote subscriber of the sensor
-/// blocks is there (or the wait is over); whether one is.
-fn wait_for_subscriber(
-    session: &zenoh::Session,
-    rig_id: &str,
-    opts: &Options,
-    shutdown: &Shutdown,
-) -> Result<bool, BridgeError> {
-    let probe = session
-        .declare_publisher(wire::key(rig_id, SensorSample::BLOCK_TOPIC))
-        .wait()
-        .map_err(|e| zenoh_error("declaring a publisher", e))?;
-    let matching = || probe.matching_status().wait().is_ok_and(|m| m.matching());
-    if !opts.lockstep || opts.config.wait_for_subscriber <= 0.0 {
-        return Ok(matching());
+/// Whether a remote subscriber of the sensor blocks is there (Zenoh's matching status of a
+/// publisher on their key): what `eha status` shows and what a lockstep run waits for.
+struct Probe(zenoh::pubsub::Publisher<'static>);
+
+impl Probe {
+    fn declare(session: &zenoh::Session, rig_id: &str) -> Result<Self, BridgeError> {
+        session
+            .declare_publisher(wire::key(rig_id, SensorSample::BLOCK_TOPIC))
+            .wait()
+            .map(Probe)
+            .map_err(|e| zenoh_error("declaring a publisher", e))
     }
-    let t0 = Instant::now();
-    let wait = Duration::from_secs_f64(opts.config.wait_for_subscriber);
-    while t0.elapsed() < wait && !shutdown.requested() {
-        if matching() {
-            return Ok(true);
+
+    fn matching(&self) -> bool {
+        self.0.matching_status().wait().is_ok_and(|m| m.matching())
+    }
+
+    /// In lockstep with `wait_for_subscriber`: waits until a remote subscriber is there (or
+    /// the wait is over); whether one is.
+    fn wait(&self, opts: &Options, shutdown: &Shutdown) -> bool {
+        if !opts.lockstep || opts.config.wait_for_subscriber <= 0.0 {
+            return self.matching();
         }
-        std::thread::sleep(Duration::from_millis(10));
+        let t0 = Instant::now();
+        let wait = Duration::from_secs_f64(opts.config.wait_for_subscriber);
+        while t0.elapsed() < wait && !shutdown.requested() {
+            if self.matching() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        tracing::warn!(
+            "bridge: no remote subscriber within bridge.wait_for_subscriber = {} s; the run starts without one",
+            opts.config.wait_for_subscriber
+        );
+        false
     }
-    tracing::warn!(
-        "bridge: no remote subscriber within bridge.wait_for_subscriber = {} s; the run starts without one",
-        opts.config.wait_for_subscriber
-    );
-    Ok(false)
 }
 
 impl Bridge<'_> {
@@ -368,7 +378,7 @@ impl Bridge<'_> {
             seq: self.out.pass,
             sent: self.sent.load(Ordering::Relaxed),
             dropped: r.dropped,
-            subscribers: 0,
+            subscribers: self.probe.matching() as u32,
             requests: r.requests,
             refused: r.refused,
             stopped: stopped as u32,

@@ -302,8 +302,12 @@ fn render(rig_id: &str, snap: &Snapshot) -> String {
     }
     if let Some(b) = &snap.bridge {
         out += &format!(
-            "  bridge: sent {}, dropped {} (the network did not take them in time), remote requests {} ({} refused)\n",
-            b.sent, b.dropped, b.requests, b.refused
+            "  bridge: sent {}, dropped {} (the network did not take them in time), remote subscribers {}, remote requests {} ({} refused)\n",
+            b.sent,
+            b.dropped,
+            if b.subscribers > 0 { "yes" } else { "none" },
+            b.requests,
+            b.refused
         );
     }
     out

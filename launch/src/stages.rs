@@ -184,16 +184,18 @@ pub fn recorder(args: &RecorderArgs) -> Result<(), Failure> {
                 crate::live::connect(&args.remote, endpoint, &rig.rig.id, REMOTE_PATIENCE)?;
             let mut source = eha_recorder::RemoteSource::subscribe(&remote).map_err(runtime)?;
             eha_recorder::record(&mut source, &opts, &shutdown, ready)
+                .map(|r| (r, eha_recorder::Source::fault(&source)))
         }
-        None => eha_recorder::run(&open_bus(&rig, Stage::Recorder)?, &opts, &shutdown, ready),
-    }
-    .map_err(|e| match e {
+        None => eha_recorder::run(&open_bus(&rig, Stage::Recorder)?, &opts, &shutdown, ready)
+            .map(|r| (r, None)),
+    };
+    let (report, fault) = report.map_err(|e| match e {
         eha_recorder::RecorderError::Source(e) => crate::live::remote_failure(e),
         e => runtime(e),
     })?;
     write_json(&opts.out, "recorder.json", &report)?;
     tracing::info!(rows = report.rows, gaps = report.seq_gaps, "recorder done");
-    Ok(())
+    fault.map_or(Ok(()), |f| Err(Failure::Failed(f)))
 }
 
 /// How long a remote recorder tries to reach the bridge: the rig may start after it.
@@ -239,14 +241,16 @@ pub fn viewer(args: &ViewerArgs) -> Result<(), Failure> {
             let mut source = eha_recorder::RemoteSource::subscribe(&remote)
                 .map_err(crate::live::remote_failure)?;
             eha_viewer::live::view(&mut source, &opts, &shutdown, ready)
+                .map(|r| (r, eha_recorder::Source::fault(&source)))
         }
-        None => eha_viewer::live::run(&open_bus(&rig, Stage::Viewer)?, &opts, &shutdown, ready),
-    }
-    .map_err(runtime)?;
+        None => eha_viewer::live::run(&open_bus(&rig, Stage::Viewer)?, &opts, &shutdown, ready)
+            .map(|r| (r, None)),
+    };
+    let (report, fault) = report.map_err(runtime)?;
     if args.out.is_some() {
         write_json(&dir, "viewer.json", &report)?;
     }
-    Ok(())
+    fault.map_or(Ok(()), |f| Err(Failure::Failed(f)))
 }
 
 /// Where the view goes: a flag, else the rig file's `[viewer] mode` (`auto`: a viewer of the
