@@ -215,7 +215,9 @@ fn a_python_controller_with_another_layout_is_refused_naming_both() {
 /// `eha_rig.live` beside a running rig (the Rust PID example as its controller, for its own
 /// channels): the blocks it reads as numpy arrays hold what the log holds, value for value,
 /// the controller's channels under their declared names; and examples/python/live_reader.py
-/// runs against the same rig.
+/// runs against the same rig. The rig runs until the reader has what it checks: a SCHED_IDLE
+/// reader on a loaded 2-core machine gets a core only now and then, so a reader on a clock
+/// would test the machine's load.
 #[test]
 fn the_live_reader_reads_what_the_log_holds() {
     let python = venv_python();
@@ -223,14 +225,15 @@ fn the_live_reader_reads_what_the_log_holds() {
     let w = World::new("pylive");
     let pid = eha().with_file_name("pid-controller").display().to_string();
     let mut a = World::external(&[&pid]);
-    a.extend(["--duration".into(), "4".into()]);
+    a.extend(["--duration".into(), "120".into()]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
-    let child = w.spawn_up("run", &a);
+    let mut up = Launched(w.spawn_up("run", &a));
     w.wait_running(&w.rig_id());
     let script = "import json, sys, time\nfrom eha_rig.live import Live\n\
-        got, end = {}, time.monotonic() + 2.5\n\
+        got, end = {}, time.monotonic() + 60\n\
+        enough = lambda: all(len(got.get(t, [])) >= 2000 for t in ('sensor', 'telemetry', 'channels'))\n\
         with Live(rig_id=sys.argv[1], topics=('sensor', 'telemetry', 'channels')) as live:\n    \
-            for topic, rows in live.blocks(stop=lambda: len(got.get('channels', [])) >= 2000 or time.monotonic() > end):\n        \
+            for topic, rows in live.blocks(stop=lambda: enough() or time.monotonic() > end):\n        \
                 field = {'sensor': 'x', 'telemetry': 'e', 'channels': 'pid_p'}[topic]\n        \
                 got.setdefault(topic, []).extend(zip(rows['seq'].tolist(), rows[field].view('<u8').tolist()))\n    \
             got['missed'] = live.missed\n\
@@ -242,7 +245,7 @@ fn the_live_reader_reads_what_the_log_holds() {
             "--rig-id",
             &w.rig_id(),
             "--seconds",
-            "1.5",
+            "2",
         ])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -256,8 +259,8 @@ fn the_live_reader_reads_what_the_log_holds() {
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let example = example.wait_with_output().unwrap();
-    let ended = child.wait_with_output().unwrap();
-    assert!(ended.status.success(), "{}", stderr(&ended));
+    let (status, err) = up.stop();
+    assert!(status.success(), "{err}");
     let printed = String::from_utf8_lossy(&example.stdout);
     assert!(
         example.status.success() && printed.contains("telemetry rows"),

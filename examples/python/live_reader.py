@@ -24,8 +24,9 @@ def main():
     p.add_argument("--rig-id", default="default")
     p.add_argument("--seconds", type=float, default=10.0)
     args = p.parse_args()
-    end = time.monotonic() + args.seconds
     with Live(rig_id=args.rig_id, topics=("sensor", "telemetry")) as live:
+        # From the moment it reads: at idle priority on a busy machine, opening can take a while.
+        end = time.monotonic() + args.seconds
         while time.monotonic() < end:
             time.sleep(min(1.0, max(0.0, end - time.monotonic())))
             got = {"sensor": [], "telemetry": []}
