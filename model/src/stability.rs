@@ -128,8 +128,8 @@ fn spool(cfg: &PlantConfig) -> Option<Stiffest> {
     let v = &cfg.valve;
     let rate = match v.kind {
         SpoolModel::Ideal => return None,
-        SpoolModel::FirstOrder => 1.0 / v.tau,
-        SpoolModel::SecondOrder => v.omega * (2.0 * v.zeta).max(1.0),
+        SpoolModel::FirstOrder => v.omega(),
+        SpoolModel::SecondOrder => v.omega() * (2.0 * v.zeta).max(1.0),
     };
     Some(Stiffest {
         what: "the spool".into(),

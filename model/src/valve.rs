@@ -12,9 +12,9 @@ use crate::params::{Check, ParamError};
 pub enum SpoolModel {
     /// The spool follows the command instantly (the paper's controller assumption).
     Ideal,
-    /// τ di_s/dt = i − i_s.
+    /// τ di_s/dt = i − i_s, with τ = 1/(2π f_v).
     FirstOrder,
-    /// d²i_s/dt² + 2ζω di_s/dt + ω² i_s = ω² i.
+    /// d²i_s/dt² + 2ζω di_s/dt + ω² i_s = ω² i, with ω = 2π f_v.
     SecondOrder,
 }
 
@@ -22,10 +22,10 @@ pub enum SpoolModel {
 #[serde(deny_unknown_fields, default)]
 pub struct ValveDynamics {
     pub kind: SpoolModel,
-    /// First-order time constant τ_v, s.
-    pub tau: f64,
-    /// Second-order natural frequency ω_v, rad/s.
-    pub omega: f64,
+    /// Bandwidth f_v, Hz, as a valve's data sheet gives it: the −3 dB frequency of the
+    /// first-order spool, the −90° frequency (the natural frequency, whatever ζ) of the
+    /// second-order one.
+    pub bandwidth: f64,
     /// Second-order damping ratio ζ_v.
     pub zeta: f64,
     /// Transition pressure drop p_tr of each land's orifice, Pa: below it the flow is laminar
@@ -38,8 +38,7 @@ impl Default for ValveDynamics {
     fn default() -> Self {
         Self {
             kind: SpoolModel::Ideal,
-            tau: 1e-3,
-            omega: 2.0 * std::f64::consts::PI * 150.0,
+            bandwidth: 150.0,
             zeta: 0.7,
             p_laminar: 1e5,
         }
@@ -52,23 +51,29 @@ impl ValveDynamics {
         c.positive("p_laminar", self.p_laminar, "Pa")?;
         match self.kind {
             SpoolModel::Ideal => Ok(()),
-            SpoolModel::FirstOrder => c.positive("tau", self.tau, "s"),
+            SpoolModel::FirstOrder => c.positive("bandwidth", self.bandwidth, "Hz"),
             SpoolModel::SecondOrder => {
-                c.positive("omega", self.omega, "rad/s")?;
+                c.positive("bandwidth", self.bandwidth, "Hz")?;
                 c.positive("zeta", self.zeta, "")
             }
         }
+    }
+
+    /// The bandwidth as an angular frequency, rad/s: 1/τ of the first-order spool, ω of the
+    /// second-order one.
+    pub fn omega(&self) -> f64 {
+        std::f64::consts::TAU * self.bandwidth
     }
 
     /// Spool rates (di_s/dt, d²i_s/dt²) for saturated command `u`.
     pub fn rates(&self, u: f64, i_s: f64, i_s_dot: f64) -> (f64, f64) {
         match self.kind {
             SpoolModel::Ideal => (0.0, 0.0),
-            SpoolModel::FirstOrder => ((u - i_s) / self.tau, 0.0),
-            SpoolModel::SecondOrder => (
-                i_s_dot,
-                self.omega * self.omega * (u - i_s) - 2.0 * self.zeta * self.omega * i_s_dot,
-            ),
+            SpoolModel::FirstOrder => ((u - i_s) * self.omega(), 0.0),
+            SpoolModel::SecondOrder => {
+                let w = self.omega();
+                (i_s_dot, w * w * (u - i_s) - 2.0 * self.zeta * w * i_s_dot)
+            }
         }
     }
 }
@@ -205,6 +210,68 @@ mod tests {
         // Monotonic through the transition: more drop, more flow.
         let ys: Vec<f64> = (0..400).map(|k| k as f64 * 500.0).collect();
         assert!(ys.windows(2).all(|w| o(w[1]) > o(w[0])));
+    }
+
+    /// Gain and phase of the spool at `f` Hz: RK4 at 1 µs over 20 periods, the last 10 fitted
+    /// against sin and cos.
+    fn response(v: &ValveDynamics, f: f64) -> (f64, f64) {
+        let (dt, w) = (1e-6, std::f64::consts::TAU * f);
+        let n = (20.0 / f / dt) as usize;
+        let (mut y, mut t, mut s, mut c) = ([0.0f64; 2], 0.0, 0.0, 0.0);
+        let d = |t: f64, y: [f64; 2]| {
+            let (a, b) = v.rates((w * t).sin(), y[0], y[1]);
+            match v.kind {
+                SpoolModel::FirstOrder => [a, 0.0],
+                _ => [a, b],
+            }
+        };
+        for k in 0..n {
+            let k1 = d(t, y);
+            let k2 = d(
+                t + dt / 2.0,
+                [y[0] + dt / 2.0 * k1[0], y[1] + dt / 2.0 * k1[1]],
+            );
+            let k3 = d(
+                t + dt / 2.0,
+                [y[0] + dt / 2.0 * k2[0], y[1] + dt / 2.0 * k2[1]],
+            );
+            let k4 = d(t + dt, [y[0] + dt * k3[0], y[1] + dt * k3[1]]);
+            for j in 0..2 {
+                y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+            }
+            t += dt;
+            if k >= n / 2 {
+                s += y[0] * (w * t).sin();
+                c += y[0] * (w * t).cos();
+            }
+        }
+        let m = (n - n / 2) as f64 / 2.0;
+        ((s * s + c * c).sqrt() / m, c.atan2(s).to_degrees())
+    }
+
+    /// `bandwidth` is what a valve's data sheet gives: −3 dB of the first-order spool, −90° of
+    /// the second-order one whatever its damping.
+    #[test]
+    fn the_bandwidth_is_the_data_sheets() {
+        let first = ValveDynamics {
+            kind: SpoolModel::FirstOrder,
+            bandwidth: 80.0,
+            ..Default::default()
+        };
+        let (gain, phase) = response(&first, 80.0);
+        assert!((gain - 0.5f64.sqrt()).abs() < 1e-3, "{gain}");
+        assert!((phase + 45.0).abs() < 0.1, "{phase}");
+        for zeta in [0.4, 0.7, 1.2] {
+            let second = ValveDynamics {
+                kind: SpoolModel::SecondOrder,
+                bandwidth: 120.0,
+                zeta,
+                ..Default::default()
+            };
+            let (gain, phase) = response(&second, 120.0);
+            assert!((phase + 90.0).abs() < 0.1, "ζ {zeta}: {phase}");
+            assert!((gain - 1.0 / (2.0 * zeta)).abs() < 1e-3, "ζ {zeta}: {gain}");
+        }
     }
 
     #[test]

@@ -4,7 +4,6 @@
 //! each rig given (the symmetric paper rig and a single-rod one); every case is measured like
 //! the paper's, against its rig's nominal case.
 
-use std::f64::consts::TAU;
 use std::fmt::Write as _;
 
 use eha_config::{Action, RigFile};
@@ -53,7 +52,7 @@ pub const FRICTION: &str = "friction-x2";
 /// one.
 fn spool(rig: &mut RigFile, hz: f64) {
     rig.plant.valve.kind = SpoolModel::SecondOrder;
-    rig.plant.valve.omega = TAU * hz;
+    rig.plant.valve.bandwidth = hz;
     rig.plant.valve.zeta = 0.7;
 }
 

@@ -290,11 +290,11 @@ fn spool_dynamics_follow_the_command() {
         plant.step(1.0);
         assert_eq!(plant.truth().i_applied, act.valve.i_r);
     }
-    // First order: 63 % after τ.
+    // First order: 63 % after τ = 1/(2π f_v), 1 ms.
     let cfg = PlantConfig {
         valve: ValveDynamics {
             kind: SpoolModel::FirstOrder,
-            tau: 1e-3,
+            bandwidth: 1e3 / std::f64::consts::TAU,
             ..Default::default()
         },
         ..Default::default()
