@@ -901,7 +901,7 @@ fn every_subcommand_refuses_bad_input_in_one_line() {
         ("clean", None, vec!["clean", &missing], "no-such.toml"),
         (
             "bench loop",
-            None,
+            Some(vec!["bench", "loop", "--controller", &missing]),
             vec!["bench", "loop", "--rate", "0"],
             "--rate 0",
         ),
@@ -922,19 +922,6 @@ fn every_subcommand_refuses_bad_input_in_one_line() {
             None,
             vec!["bench", "soak", "--minutes", "-1"],
             "--minutes -1",
-        ),
-        (
-            "bench controller",
-            Some(vec!["bench", "controller", "--command", &missing]),
-            vec![
-                "bench",
-                "controller",
-                "--command",
-                "Cargo.toml",
-                "--rounds",
-                "0",
-            ],
-            "--rounds 0",
         ),
     ];
     for (name, with_missing, out_of_range, names) in &subcommands {

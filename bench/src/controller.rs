@@ -1,36 +1,17 @@
-//! `eha bench controller --command PROGRAM [--command PROGRAM]...`: the built-in law against
+//! `eha bench loop --controller PROGRAM [--controller PROGRAM]...`: the built-in law against
 //! controllers of your own (`law = "external"`, a Rust one through the SDK, a Python one),
-//! interleaved in one invocation: the real-time round trip (station and controller alone,
-//! 5 kHz) and the lockstep factor (no recorder, no viewer) of each.
+//! interleaved in one invocation: the real-time round trip (station and controller alone, at
+//! `--rate`) and the lockstep factor (no recorder, no viewer) of each.
 
 use std::path::{Path, PathBuf};
 
-use clap::Args;
-use eha_runtime::stage::{Failure, load_rig_file, positive};
+use eha_runtime::stage::{Failure, load_rig_file};
 use serde::Serialize;
 
-use crate::{Scratch, bench_watchdog, machine, median, quantiles_of, run_rig, write_json};
-
-#[derive(Args, Debug, Clone)]
-pub struct ControllerArgs {
-    /// A controller to compare, as a command line split at spaces, e.g.
-    /// target/release/pid-controller or "target/eha-venv/bin/python
-    /// examples/python/p_controller.py" (repeatable).
-    #[arg(long, value_name = "COMMAND", required = true)]
-    pub command: Vec<String>,
-    /// Seconds of each real-time run.
-    #[arg(allow_negative_numbers = true, long, default_value_t = 5.0)]
-    pub seconds: f64,
-    /// Rounds of the controllers, interleaved.
-    #[arg(allow_negative_numbers = true, long, default_value_t = 3)]
-    pub rounds: u32,
-    /// Also write the results as JSON.
-    #[arg(long, value_name = "FILE")]
-    pub json: Option<PathBuf>,
-    /// Rig file.
-    #[arg(long, default_value = eha_config::DEFAULT_RIG)]
-    pub rig: PathBuf,
-}
+use crate::{
+    LOCKSTEP_ROUNDS, LoopArgs, Scratch, bench_watchdog, machine, median, quantiles_of, run_rig,
+    write_json,
+};
 
 /// One controller's runs.
 #[derive(Debug, Default, Serialize)]
@@ -57,14 +38,10 @@ struct Report {
     external: Vec<External>,
 }
 
-pub fn bench_controller(args: &ControllerArgs) -> Result<(), Failure> {
-    positive("--seconds", args.seconds, " s")?;
-    if args.rounds == 0 {
-        return Err(Failure::Usage("--rounds 0: must be >= 1".into()));
-    }
+pub fn bench_controllers(args: &LoopArgs) -> Result<(), Failure> {
     let rig = load_rig_file(&args.rig, &[])?;
     let externals = args
-        .command
+        .controller
         .iter()
         .map(|c| external_flags(c))
         .collect::<Result<Vec<_>, _>>()?;
@@ -72,7 +49,7 @@ pub fn bench_controller(args: &ControllerArgs) -> Result<(), Failure> {
         let tmp = Scratch::new("controller")?;
         let mut builtin = Runs::default();
         let mut runs: Vec<Runs> = externals.iter().map(|_| Runs::default()).collect();
-        for round in 0..args.rounds {
+        for round in 0..LOCKSTEP_ROUNDS {
             let legs = std::iter::once((&[][..], &mut builtin))
                 .chain(externals.iter().map(|e| &e[..]).zip(runs.iter_mut()));
             for (k, (extra, runs)) in legs.enumerate() {
@@ -83,7 +60,7 @@ pub fn bench_controller(args: &ControllerArgs) -> Result<(), Failure> {
         }
         let base = median(&builtin.p50_ns).max(1) as f64;
         let external = args
-            .command
+            .controller
             .iter()
             .zip(runs)
             .map(|(command, runs)| External {
@@ -111,7 +88,7 @@ fn external_flags(command: &str) -> Result<Vec<String>, Failure> {
     let program = std::path::absolute(&program)
         .ok()
         .filter(|p| p.is_file())
-        .ok_or_else(|| Failure::Usage(format!("--command {command}: program not found")))?;
+        .ok_or_else(|| Failure::Usage(format!("--controller {command}: program not found")))?;
     let rest = words[1..].iter().map(|w| format!(", \"{w}\""));
     let list = format!("[\"{}\"{}]", program.display(), rest.collect::<String>());
     Ok(vec![
@@ -126,7 +103,7 @@ fn external_flags(command: &str) -> Result<Vec<String>, Failure> {
 fn measure(
     rig: &Path,
     dir: &Path,
-    args: &ControllerArgs,
+    args: &LoopArgs,
     extra: &[String],
     ts: f64,
     runs: &mut Runs,
@@ -138,9 +115,9 @@ fn measure(
         "--set",
         "viewer.mode=off",
     ];
-    let mut rt: Vec<&str> = vec!["--duration", &secs, "--set"];
+    let rate = format!("rig.ts={}", 1.0 / args.rate);
     let watchdog = bench_watchdog();
-    rt.push(&watchdog);
+    let mut rt: Vec<&str> = vec!["--duration", &secs, "--set", &watchdog, "--set", &rate];
     rt.extend_from_slice(&alone);
     rt.extend(extra.iter().map(String::as_str));
     let q = quantiles_of(&run_rig(rig, &dir.join("realtime"), &rt)?);

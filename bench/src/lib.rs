@@ -27,7 +27,8 @@ use serde::Serialize;
 #[derive(Subcommand, Debug)]
 pub enum BenchCmd {
     /// Station-to-controller round trip over iceoryx2 and over Unix sockets, and the lockstep
-    /// real-time factor of the default rig.
+    /// real-time factor of the default rig; with `--controller`, the built-in law against
+    /// controllers of your own instead.
     Loop(LoopArgs),
     /// The loop's round-trip p99 with and without the viewer attached (the same rig, one run
     /// each), and the viewer's resident memory over the run.
@@ -38,9 +39,6 @@ pub enum BenchCmd {
     /// A long real-time run at 5 kHz: seq gaps, deadline misses, the round-trip histogram and
     /// each stage's resident memory from warm-up to the end.
     Soak(SoakArgs),
-    /// The built-in law against a controller of your own (`law = "external"`), interleaved:
-    /// round trip in real time and the lockstep factor of each.
-    Controller(controller::ControllerArgs),
     /// The loop's round trip with and without the bridge (a remote recorder attached and
     /// stopped for 1 s), interleaved; the bridge's CPU per tick and the bus → remote latency.
     Bridge(bridge::BridgeArgs),
@@ -109,6 +107,12 @@ pub struct LoopArgs {
     /// Rig file for the lockstep run.
     #[arg(long, default_value = DEFAULT_RIG)]
     pub rig: PathBuf,
+    /// A controller of your own to put in the built-in law's place (`law = "external"`), as a
+    /// command line split at spaces, e.g. target/release/pid-controller or
+    /// "target/eha-venv/bin/python examples/python/p_controller.py" (repeatable): the bench
+    /// then compares the controllers, interleaved, instead of the transports.
+    #[arg(long, value_name = "COMMAND")]
+    pub controller: Vec<String>,
 }
 
 /// Runs benchmark `cmd`.
@@ -118,7 +122,6 @@ pub fn run(cmd: &BenchCmd) -> Result<(), Failure> {
         BenchCmd::Viewer(args) => bench_viewer(args),
         BenchCmd::Udp(args) => bench_udp(args),
         BenchCmd::Soak(args) => bench_soak(args),
-        BenchCmd::Controller(args) => controller::bench_controller(args),
         BenchCmd::Bridge(args) => bridge::bench_bridge(args),
         BenchCmd::UdsPeer { ours, theirs, rig } => uds_peer(ours, theirs, rig),
     }
@@ -204,7 +207,7 @@ struct Report {
 
 /// Lockstep runs of each kind, interleaved: a run of 20 s simulated is half a second of wall
 /// time, which a VM that holds a process up for milliseconds can cut by half.
-const LOCKSTEP_ROUNDS: usize = 3;
+pub(crate) const LOCKSTEP_ROUNDS: usize = 3;
 
 /// The lockstep factors of each run, by which readers ran.
 #[derive(Debug, Default, Serialize)]
@@ -424,6 +427,9 @@ pub fn bench_loop(args: &LoopArgs) -> Result<(), Failure> {
         )));
     }
     positive("--seconds", args.seconds, " s")?;
+    if !args.controller.is_empty() {
+        return controller::bench_controllers(args);
+    }
     let rig = load_rig_file(&args.rig, &[])?;
     let rig_name = if args.rig == Path::new(DEFAULT_RIG) {
         "the default rig".to_string()
