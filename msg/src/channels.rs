@@ -46,20 +46,8 @@ impl Default for ChannelNames {
     }
 }
 
-impl Payload for ChannelNames {
-    const TOPIC: &'static str = "channels/names";
-    const TYPE_NAME: &'static str = "eha::ChannelNames/1";
-    const QUEUE: usize = 1;
-
-    fn fingerprint() -> u64 {
-        crate::layout::fingerprint_of(
-            Self::TYPE_NAME,
-            std::mem::size_of::<Self>(),
-            std::mem::align_of::<Self>(),
-            CHANNEL_FIELDS,
-        )
-    }
-}
+payload!(ChannelNames, topic "channels/names", type_name "eha::ChannelNames/1", queue 1,
+    fields CHANNEL_FIELDS);
 
 impl Newest for ChannelNames {
     fn generation(&self) -> u64 {

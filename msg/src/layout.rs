@@ -267,6 +267,27 @@ macro_rules! value_of {
     };
 }
 
+/// [`Payload`] of a type declared by hand (a text buffer, not a row of scalars): its topic,
+/// iceoryx2 type name, queue and the description of its fields its fingerprint folds in.
+macro_rules! payload {
+    ($name:ident, topic $topic:literal, type_name $tn:literal, queue $queue:expr, fields $fields:expr) => {
+        impl Payload for $name {
+            const TOPIC: &'static str = $topic;
+            const TYPE_NAME: &'static str = $tn;
+            const QUEUE: usize = $queue;
+
+            fn fingerprint() -> u64 {
+                crate::layout::fingerprint_of(
+                    Self::TYPE_NAME,
+                    std::mem::size_of::<Self>(),
+                    std::mem::align_of::<Self>(),
+                    $fields,
+                )
+            }
+        }
+    };
+}
+
 macro_rules! message {
     (
         $(#[$meta:meta])*

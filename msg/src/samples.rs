@@ -288,20 +288,8 @@ impl StageSample {
     }
 }
 
-impl Payload for StageSample {
-    const TOPIC: &'static str = "stages";
-    const TYPE_NAME: &'static str = "eha::StageSample/2";
-    const QUEUE: usize = crate::QUEUE_TICKS;
-
-    fn fingerprint() -> u64 {
-        crate::layout::fingerprint_of(
-            Self::TYPE_NAME,
-            std::mem::size_of::<Self>(),
-            std::mem::align_of::<Self>(),
-            STAGE_FIELDS,
-        )
-    }
-}
+payload!(StageSample, topic "stages", type_name "eha::StageSample/2",
+    queue crate::QUEUE_TICKS, fields STAGE_FIELDS);
 
 /// Codes of [`StageSample::state`].
 pub mod stage_states {
@@ -356,35 +344,10 @@ pub struct TuneReply {
     pub text: [u8; TUNE_TEXT],
 }
 
-impl Payload for TuneRequest {
-    const TOPIC: &'static str = "tune";
-    const TYPE_NAME: &'static str = "eha::TuneRequest/1";
-    const QUEUE: usize = 1;
-
-    fn fingerprint() -> u64 {
-        crate::layout::fingerprint_of(
-            Self::TYPE_NAME,
-            std::mem::size_of::<Self>(),
-            std::mem::align_of::<Self>(),
-            "op:u32 len:u32 text:[u8;1024]",
-        )
-    }
-}
-
-impl Payload for TuneReply {
-    const TOPIC: &'static str = "tune";
-    const TYPE_NAME: &'static str = "eha::TuneReply/1";
-    const QUEUE: usize = 1;
-
-    fn fingerprint() -> u64 {
-        crate::layout::fingerprint_of(
-            Self::TYPE_NAME,
-            std::mem::size_of::<Self>(),
-            std::mem::align_of::<Self>(),
-            "ok:u32 len:u32 tick:u64 text:[u8;1024]",
-        )
-    }
-}
+payload!(TuneRequest, topic "tune", type_name "eha::TuneRequest/1", queue 1,
+    fields "op:u32 len:u32 text:[u8;1024]");
+payload!(TuneReply, topic "tune", type_name "eha::TuneReply/1", queue 1,
+    fields "ok:u32 len:u32 tick:u64 text:[u8;1024]");
 
 pub mod tune_ops {
     pub const GET: u32 = 0;
