@@ -44,34 +44,25 @@ pub trait Source {
     }
 }
 
-/// The rig's topics on this machine's bus.
-pub struct BusSource {
-    sensor: Subscriber<Block<SensorSample>>,
-    command: Option<Subscriber<Block<CommandSample>>>,
-    telemetry: Subscriber<Block<TelemetrySample>>,
-    channels: Subscriber<Block<ChannelSample>>,
-    truth: Subscriber<Block<TruthSample>>,
-    status: Subscriber<StatusSample>,
-    tuning: Option<Subscriber<TuningSample>>,
-    names: NewestReader<ChannelNames>,
-    version: String,
+/// The log's topics on the bus: what the recorder, the viewer and the bridge read.
+pub(crate) struct LogPorts {
+    pub sensor: Subscriber<Block<SensorSample>>,
+    /// None for a view (the telemetry has the current).
+    pub command: Option<Subscriber<Block<CommandSample>>>,
+    pub telemetry: Subscriber<Block<TelemetrySample>>,
+    pub channels: Subscriber<Block<ChannelSample>>,
+    pub truth: Subscriber<Block<TruthSample>>,
+    pub status: Subscriber<StatusSample>,
+    /// None for a view.
+    pub tuning: Option<Subscriber<TuningSample>>,
+    pub names: NewestReader<ChannelNames>,
 }
 
-impl BusSource {
-    /// Every topic of the log, as a reader that gets every sample (the recorder).
-    pub fn open(bus: &Bus) -> Result<Self, BridgeError> {
-        Self::open_as(bus, Reader::Every, true)
-    }
-
-    /// The topics a view needs (no command, no tuning: the telemetry has the current), as a
-    /// best-effort reader (the viewer).
-    pub fn for_view(bus: &Bus) -> Result<Self, BridgeError> {
-        Self::open_as(bus, Reader::BestEffort, false)
-    }
-
-    fn open_as(bus: &Bus, reader: Reader, all: bool) -> Result<Self, BridgeError> {
+impl LogPorts {
+    /// Every topic (`all`), or those a view needs, as `reader`.
+    pub(crate) fn open(bus: &Bus, reader: Reader, all: bool) -> Result<Self, BridgeError> {
         // `sensor` last, and the station sends a block of samples before the truth and the
-        // commands of its ticks: a recorder that joins a running loop (restarted) then has
+        // commands of its ticks: a reader that joins a running loop (restarted) then has
         // those of every sample it gets. The controller's telemetry blocks have boundaries of
         // their own, and the controller may have skipped the first ticks it gets, so the log
         // starts at the first tick it has whole (the recorder's join).
@@ -101,6 +92,31 @@ impl BusSource {
             status,
             tuning,
             names: bus.newest_reader().create()?,
+        })
+    }
+}
+
+/// The rig's topics on this machine's bus.
+pub struct BusSource {
+    ports: LogPorts,
+    version: String,
+}
+
+impl BusSource {
+    /// Every topic of the log, as a reader that gets every sample (the recorder).
+    pub fn open(bus: &Bus) -> Result<Self, BridgeError> {
+        Self::open_as(bus, Reader::Every, true)
+    }
+
+    /// The topics a view needs (no command, no tuning: the telemetry has the current), as a
+    /// best-effort reader (the viewer).
+    pub fn for_view(bus: &Bus) -> Result<Self, BridgeError> {
+        Self::open_as(bus, Reader::BestEffort, false)
+    }
+
+    fn open_as(bus: &Bus, reader: Reader, all: bool) -> Result<Self, BridgeError> {
+        Ok(Self {
+            ports: LogPorts::open(bus, reader, all)?,
             // Of a service this recorder has opened: it starts before the station creates
             // the per-tick services.
             version: bus
@@ -135,22 +151,23 @@ impl Source for BusSource {
     /// The topics in turn, `sensor` first: a station sends status n before the block that
     /// holds sensor n + 1, so a status is never drained after a later sensor sample.
     fn drain(&mut self, _: bool, take: &mut dyn FnMut(Sample)) -> Result<usize, BridgeError> {
-        let mut got = rows(&self.sensor, take, Sample::Sensor)?;
-        if let Some(command) = &self.command {
+        let p = &self.ports;
+        let mut got = rows(&p.sensor, take, Sample::Sensor)?;
+        if let Some(command) = &p.command {
             got += rows(command, take, Sample::Command)?;
         }
-        got += rows(&self.telemetry, take, Sample::Telemetry)?;
-        got += rows(&self.channels, take, Sample::Channels)?;
-        got += rows(&self.truth, take, Sample::Truth)?;
-        got += each(&self.status, take, Sample::Status)?;
-        if let Some(tuning) = &self.tuning {
+        got += rows(&p.telemetry, take, Sample::Telemetry)?;
+        got += rows(&p.channels, take, Sample::Channels)?;
+        got += rows(&p.truth, take, Sample::Truth)?;
+        got += each(&p.status, take, Sample::Status)?;
+        if let Some(tuning) = &p.tuning {
             got += each(tuning, take, Sample::Tuning)?;
         }
         Ok(got)
     }
 
     fn channel_names(&mut self) -> ChannelNames {
-        self.names.latest()
+        self.ports.names.latest()
     }
 
     fn iceoryx2_version(&self) -> String {

@@ -12,17 +12,18 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::time::{Duration, Instant};
 
 use eha_bus::shutdown::Shutdown;
-use eha_bus::{Bus, NewestReader, Publisher, Reader, Subscriber};
+use eha_bus::{Bus, Publisher, Reader, Subscriber};
 use eha_msg::{
-    Block, BridgeSample, ChannelNames, ChannelSample, CommandSample, ControlSample, Message,
-    Payload, SensorSample, StageSample, StationState, StatusSample, TelemetrySample, TruthSample,
-    TuneReply, TuneRequest, TuningSample, control_ops, tune_ops,
+    BridgeSample, ChannelNames, ChannelSample, CommandSample, ControlSample, Message, Payload,
+    SensorSample, StageSample, StationState, StatusSample, TelemetrySample, TruthSample, TuneReply,
+    TuneRequest, TuningSample, control_ops, tune_ops,
 };
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 
+use crate::source::LogPorts;
 use crate::wire::{self, attachment, to_bytes};
 use crate::{BridgeError, Link, zenoh_error};
 
@@ -84,15 +85,9 @@ fn topic_index(topic: &str) -> usize {
 
 /// The bus side: the readers, and the ports the remote requests go to.
 struct Ports {
-    sensor: Subscriber<Block<SensorSample>>,
-    command: Subscriber<Block<CommandSample>>,
-    telemetry: Subscriber<Block<TelemetrySample>>,
-    channels: Subscriber<Block<ChannelSample>>,
-    truth: Subscriber<Block<TruthSample>>,
-    status: Subscriber<StatusSample>,
-    tuning: Subscriber<TuningSample>,
+    /// Every topic of the log, as the recorder reads them.
+    log: LogPorts,
     stages: Subscriber<StageSample>,
-    names: NewestReader<ChannelNames>,
     report: Publisher<BridgeSample>,
 }
 
@@ -103,30 +98,13 @@ impl Ports {
         } else {
             Reader::BestEffort
         };
-        // `sensor` last, as the recorder does: the rows of every sensor block it gets have
-        // their other topics' samples already queued.
-        let tuning = bus.subscriber().buffer(64).reader(reader).create()?;
-        let status = bus.subscriber().buffer(256).reader(reader).create()?;
-        let stages = bus
-            .subscriber()
-            .buffer(64)
-            .reader(Reader::BestEffort)
-            .create()?;
-        let truth = bus.block_reader().reader(reader).create()?;
-        let channels = bus.block_reader().reader(reader).create()?;
-        let telemetry = bus.block_reader().reader(reader).create()?;
-        let command = bus.block_reader().reader(reader).create()?;
-        let sensor = bus.block_reader().reader(reader).create()?;
         Ok(Self {
-            sensor,
-            command,
-            telemetry,
-            channels,
-            truth,
-            status,
-            tuning,
-            stages,
-            names: bus.newest_reader().create()?,
+            stages: bus
+                .subscriber()
+                .buffer(64)
+                .reader(Reader::BestEffort)
+                .create()?,
+            log: LogPorts::open(bus, reader, true)?,
             report: bus.publisher().create()?,
         })
     }
@@ -351,19 +329,24 @@ impl Bridge<'_> {
     fn pass(&mut self) -> Result<usize, BridgeError> {
         self.out.pass += 1;
         let (p, out) = (&mut self.ports, &mut self.out);
-        let mut got = out.forward(&p.sensor)?;
-        got += out.forward(&p.command)?;
-        got += out.forward(&p.telemetry)?;
-        got += out.forward(&p.channels)?;
-        got += out.forward(&p.truth)?;
-        while let Some(s) = p.status.try_recv()? {
+        let log = &p.log;
+        let mut got = out.forward(&log.sensor)?;
+        if let Some(command) = &log.command {
+            got += out.forward(command)?;
+        }
+        got += out.forward(&log.telemetry)?;
+        got += out.forward(&log.channels)?;
+        got += out.forward(&log.truth)?;
+        while let Some(s) = log.status.try_recv()? {
             self.last_status = Some(s);
             out.send(&s)?;
             got += 1;
         }
-        got += out.forward(&p.tuning)?;
+        if let Some(tuning) = &log.tuning {
+            got += out.forward(tuning)?;
+        }
         got += out.forward(&p.stages)?;
-        let names = p.names.latest();
+        let names = log.names.latest();
         if names.seq != self.names_seen {
             self.names_seen = names.seq;
             out.send(&names)?;
