@@ -108,7 +108,7 @@ fn a_killed_python_controller_trips_the_station() {
     let mut a = external(&python);
     a.extend(["--duration".into(), "4".into()]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
-    w.kill_external_controller(&a, "p_controller.py");
+    w.kill_external_controller(&a, "p_controller.py", libc::SIGKILL);
 }
 
 /// The example refuses what it cannot follow, and a rig file it cannot read, with one line

@@ -96,7 +96,21 @@ fn a_killed_external_controller_trips_the_station() {
     let w = World::new("sdkkill");
     let a = args(&["--duration", "4"]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
-    w.kill_external_controller(&a, &pid_controller().display().to_string());
+    w.kill_external_controller(&a, &pid_controller().display().to_string(), libc::SIGKILL);
+}
+
+/// An external controller that ends while the rig runs (here SIGTERM to it alone: the SDK's
+/// main stops in order and exits 0) trips the station with `controller-died`, as a killed one
+/// does: the rig is not left holding the last command.
+#[test]
+fn an_external_controller_that_exits_early_trips_the_station() {
+    let _one = exclusive();
+    let w = World::new("sdkquit");
+    let a = args(&["--duration", "4"]);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let err =
+        w.kill_external_controller(&a, &pid_controller().display().to_string(), libc::SIGTERM);
+    assert!(err.contains("exit code 0"), "{err}");
 }
 
 /// A command that cannot run is refused before anything starts: exit 2, one line naming it.

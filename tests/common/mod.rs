@@ -144,10 +144,10 @@ impl World {
     }
 
     /// `eha up` in real time with a controller of one's own (`law = "external"`, in `args`)
-    /// killed (-9) half a second into the loop: the process whose command line holds
+    /// sent `signal` half a second into the loop: the process whose command line holds
     /// `program` followed by the run's rig file. Asserts the trip it must cause,
-    /// `controller-died`, and exit code 1.
-    pub fn kill_external_controller(&self, args: &[&str], program: &str) {
+    /// `controller-died`, and exit code 1; returns the launcher's stderr.
+    pub fn kill_external_controller(&self, args: &[&str], program: &str, signal: i32) -> String {
         let child = self.spawn_up("run", args);
         let dir = self.out("run");
         let own = format!("{program} {}", dir.join("rig.toml").display());
@@ -161,11 +161,12 @@ impl World {
         };
         self.wait_running(&self.rig_id());
         std::thread::sleep(Duration::from_millis(500));
-        kill(victim, libc::SIGKILL);
+        kill(victim, signal);
         let o = child.wait_with_output().expect("eha ends");
         assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
         let station = report(&dir, "station.json");
         assert_eq!(station["fault"], "controller-died", "{station}");
+        stderr(&o)
     }
 
     /// Returns once the station of rig `rig_id` reports that it runs (its loop has started,
