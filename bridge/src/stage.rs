@@ -486,3 +486,67 @@ fn ask_controller(bus: &Bus, request: TuneRequest) -> Result<TuneReply, String> 
         TUNE_PATIENCE.as_secs()
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn out(lockstep: bool, room: usize) -> (Out, Receiver<Outgoing>) {
+        let (tx, rx) = sync_channel(room);
+        let out = Out {
+            tx,
+            lockstep,
+            pass: 7,
+            dropped: 0,
+        };
+        (out, rx)
+    }
+
+    /// In real time what the sender has no room for is dropped and counted, never waited
+    /// for; what was queued goes out in order, with its pass and layout attached.
+    #[test]
+    fn a_full_queue_drops_and_counts_in_real_time() {
+        let (mut out, rx) = out(false, 2);
+        for seq in 0..5 {
+            let s = StatusSample {
+                seq,
+                ..Default::default()
+            };
+            out.send(&s).unwrap();
+        }
+        assert_eq!(out.dropped, 3);
+        let got: Vec<Outgoing> = rx.try_iter().collect();
+        assert_eq!(got.len(), 2);
+        for (k, o) in got.iter().enumerate() {
+            assert_eq!(o.topic, topic_index(StatusSample::TOPIC));
+            assert_eq!(o.bytes[..8], (k as u64).to_le_bytes());
+            assert_eq!(o.attachment, attachment::<StatusSample>(7));
+        }
+    }
+
+    /// In lockstep the reader waits for room instead: nothing is dropped.
+    #[test]
+    fn a_full_queue_waits_in_lockstep() {
+        let (mut out, rx) = out(true, 1);
+        let reader = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(50));
+            rx.iter().count()
+        });
+        for _ in 0..20 {
+            out.send(&StatusSample::default()).unwrap();
+        }
+        drop(out);
+        assert_eq!(reader.join().unwrap(), 20);
+    }
+
+    /// A sender that stopped is an error, not a drop.
+    #[test]
+    fn a_stopped_sender_is_an_error() {
+        for lockstep in [false, true] {
+            let (mut out, rx) = out(lockstep, 4);
+            drop(rx);
+            assert!(out.send(&StatusSample::default()).is_err());
+            assert_eq!(out.dropped, 0);
+        }
+    }
+}
