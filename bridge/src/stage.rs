@@ -428,7 +428,9 @@ impl Bridge<'_> {
             );
             return Ok(TuneReply::new(false, 0, &why));
         }
-        ask_controller(self.bus, request)
+        self.bus
+            .ask_controller(request, TUNE_PATIENCE)
+            .map_err(|e| e.to_string())
     }
 
     /// A remote `eha reset`: a latched trip is cleared as `eha reset` does; the remote
@@ -460,31 +462,6 @@ impl Bridge<'_> {
             .map_err(|e| e.to_string())?;
         Ok(TuneReply::new(true, status.seq, "reset sent"))
     }
-}
-
-/// One request to the controller's tuning server, and its reply.
-fn ask_controller(bus: &Bus, request: TuneRequest) -> Result<TuneReply, String> {
-    let client = bus
-        .tune_client()
-        .map_err(|_| format!("no controller runs on rig {}", bus.rig_id()))?;
-    let pending = client
-        .send_copy(request)
-        .map_err(|e| format!("tune request: {e:?}"))?;
-    let t0 = Instant::now();
-    while t0.elapsed() < TUNE_PATIENCE {
-        if let Some(reply) = pending
-            .receive()
-            .map_err(|e| format!("tune reply: {e:?}"))?
-        {
-            return Ok(*reply);
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    Err(format!(
-        "the controller of rig {} did not answer within {} s",
-        bus.rig_id(),
-        TUNE_PATIENCE.as_secs()
-    ))
 }
 
 #[cfg(test)]

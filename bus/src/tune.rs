@@ -61,4 +61,47 @@ impl Bus {
             .create()
             .map_err(|e| iox("tune client", e))
     }
+
+    /// Sends `request` to the controller's tuning server and waits up to `patience` for its
+    /// reply: `eha set`/`get` on this machine, and the bridge for one on another.
+    pub fn ask_controller(
+        &self,
+        request: TuneRequest,
+        patience: Duration,
+    ) -> Result<TuneReply, TuneError> {
+        let client = self.tune_client().map_err(|_| TuneError::NoController {
+            rig_id: self.rig_id.clone(),
+            service: self.service_name("tune"),
+        })?;
+        let pending = client
+            .send_copy(request)
+            .map_err(|e| TuneError::Bus(iox("tune request", e)))?;
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < patience {
+            if let Some(reply) = pending
+                .receive()
+                .map_err(|e| TuneError::Bus(iox("tune reply", e)))?
+            {
+                return Ok(*reply);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        Err(TuneError::NoAnswer {
+            rig_id: self.rig_id.clone(),
+            seconds: patience.as_secs_f64(),
+        })
+    }
+}
+
+/// Why a tuning request got no reply.
+#[derive(Debug, thiserror::Error)]
+pub enum TuneError {
+    #[error("no controller runs on rig {rig_id} (service {service})")]
+    NoController { rig_id: String, service: String },
+    #[error(
+        "the controller of rig {rig_id} did not answer within {seconds:.0} s (is the station ticking?)"
+    )]
+    NoAnswer { rig_id: String, seconds: f64 },
+    #[error(transparent)]
+    Bus(BusError),
 }

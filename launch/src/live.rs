@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use eha_bus::{Bus, BusError, Reader};
+use eha_bus::{Bus, BusError, Reader, TuneError};
 use eha_msg::tune_ops;
 use eha_msg::{
     BridgeSample, Payload, Stage, StageSample, StationState, StatusSample, TuneReply, TuneRequest,
@@ -58,31 +58,11 @@ fn ask(live: &LiveArgs, op: u32, text: &str) -> Result<TuneReply, Failure> {
             .map_err(remote_failure);
     }
     let bus = open(live, "tune")?;
-    let client = bus.tune_client().map_err(|_| {
-        Failure::Failed(format!(
-            "no controller runs on rig {} (service {})",
-            live.rig_id,
-            bus.service_name("tune")
-        ))
-    })?;
-    let pending = client
-        .send_copy(TuneRequest::new(op, text))
-        .map_err(|e| Failure::Runtime(anyhow::anyhow!("tune request: {e:?}")))?;
-    let t0 = Instant::now();
-    while t0.elapsed() < PATIENCE {
-        if let Some(reply) = pending
-            .receive()
-            .map_err(|e| Failure::Runtime(anyhow::anyhow!("tune reply: {e:?}")))?
-        {
-            return Ok(*reply);
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    Err(Failure::Failed(format!(
-        "the controller of rig {} did not answer within {} s (is the station ticking?)",
-        live.rig_id,
-        PATIENCE.as_secs()
-    )))
+    bus.ask_controller(TuneRequest::new(op, text), PATIENCE)
+        .map_err(|e| match e {
+            TuneError::Bus(e) => runtime(e),
+            e => Failure::Failed(e.to_string()),
+        })
 }
 
 pub fn set(args: &SetArgs) -> Result<(), Failure> {
