@@ -243,13 +243,46 @@ fn remote_tools_refuse_bad_endpoints_and_foreign_layouts() {
             }
         })
     };
-    let (o, _) = run(&["status", "--rig-id", "foreign", "--remote", &endpoint]);
+    // The status tool, a remote recorder and a remote viewer: each refuses it in one line.
+    let (out, rrd) = (w.out("foreign"), w.out("foreign.rrd"));
+    let tools = [
+        vec!["status", "--rig-id", "foreign"],
+        vec![
+            "recorder",
+            "--rig-id",
+            "foreign",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "viewer",
+            "--rig-id",
+            "foreign",
+            "--save",
+            rrd.to_str().unwrap(),
+        ],
+    ];
+    let results: Vec<_> = tools
+        .iter()
+        .map(|tool| {
+            let mut a = tool.clone();
+            a.extend(["--remote", &endpoint]);
+            let (o, _) = run(&a);
+            (tool[0], o)
+        })
+        .collect();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     sender.join().unwrap();
-    let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("eha::StatusSample/9 (96 bytes"), "{err}");
-    assert!(err.contains("eha::StatusSample/2 ("), "{err}");
+    for (tool, o) in results {
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{tool}: {err}");
+        assert!(
+            err.contains("eha::StatusSample/9 (96 bytes"),
+            "{tool}: {err}"
+        );
+        assert!(err.contains("eha::StatusSample/2 ("), "{tool}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{tool}: {err}");
+    }
 }
 
 /// `openssl` with `args` in `dir`.

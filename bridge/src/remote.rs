@@ -39,6 +39,8 @@ impl Incoming {
 pub struct Feed {
     sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     prefix: usize,
+    /// The session stays open while the feed reads, whatever becomes of the [`Remote`].
+    _session: zenoh::Session,
 }
 
 impl Feed {
@@ -117,6 +119,7 @@ impl Remote {
         Ok(Feed {
             sub,
             prefix: prefix.len(),
+            _session: self.session.clone(),
         })
     }
 

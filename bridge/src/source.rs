@@ -181,15 +181,23 @@ pub const REMOTE_QUEUE: usize = 4096;
 /// The rig's topics from its bridge on another machine.
 pub struct RemoteSource {
     feed: Feed,
-    /// What came in the bridge's newest pass: handed on once the next pass begins, when the
-    /// whole of this one is here ([`crate::wire`]).
-    held: VecDeque<Incoming>,
+    /// What came, decoded, by the bridge's pass: the newest pass is handed on once the next
+    /// begins, when the whole of it is here ([`crate::wire`]).
+    held: VecDeque<(u64, Held)>,
     names: ChannelNames,
     ended: bool,
     endpoint: String,
     /// When the bridge was last heard from (it reports every 200 ms, running or held).
     heard: Option<Instant>,
     fault: Option<String>,
+}
+
+/// One sample from the bridge, as the log has it.
+enum Held {
+    /// A block's rows, or one sample.
+    Rows(Vec<Sample>),
+    /// A new declaration of the controller's channels, in effect from here on.
+    Names(Box<ChannelNames>),
 }
 
 /// A bridge that was heard from and then sends nothing for this long is gone (killed, its
@@ -208,45 +216,29 @@ impl RemoteSource {
             fault: None,
         })
     }
+}
 
-    /// One sample as the log's, or none for a topic the log does not have.
-    fn hand_on(
-        &mut self,
-        i: &Incoming,
-        take: &mut dyn FnMut(Sample),
-    ) -> Result<usize, BridgeError> {
-        fn block<M: Message>(
-            i: &Incoming,
-            take: &mut dyn FnMut(Sample),
-            wrap: fn(M) -> Sample,
-        ) -> Result<usize, BridgeError> {
-            let b: Block<M> = i.decode().map_err(BridgeError::from)?;
-            b.rows().iter().for_each(|r| take(wrap(*r)));
-            Ok(b.rows().len())
-        }
-        fn one<M: Payload>(
-            i: &Incoming,
-            take: &mut dyn FnMut(Sample),
-            wrap: fn(M) -> Sample,
-        ) -> Result<usize, BridgeError> {
-            take(wrap(i.decode().map_err(BridgeError::from)?));
-            Ok(1)
-        }
-        match i.topic.as_str() {
-            SensorSample::BLOCK_TOPIC => block(i, take, Sample::Sensor),
-            CommandSample::BLOCK_TOPIC => block(i, take, Sample::Command),
-            TelemetrySample::BLOCK_TOPIC => block(i, take, Sample::Telemetry),
-            ChannelSample::BLOCK_TOPIC => block(i, take, Sample::Channels),
-            TruthSample::BLOCK_TOPIC => block(i, take, Sample::Truth),
-            StatusSample::TOPIC => one(i, take, Sample::Status),
-            TuningSample::TOPIC => one(i, take, Sample::Tuning),
-            ChannelNames::TOPIC => {
-                self.names = i.decode().map_err(BridgeError::from)?;
-                Ok(0)
-            }
-            _ => Ok(0),
-        }
+/// A sample as the log's, or none for a topic the log does not have; a layout other than
+/// this build's is an error as soon as it comes.
+fn decode(i: &Incoming) -> Result<Option<Held>, BridgeError> {
+    fn block<M: Message>(i: &Incoming, wrap: fn(M) -> Sample) -> Result<Held, BridgeError> {
+        let b: Block<M> = i.decode()?;
+        Ok(Held::Rows(b.rows().iter().map(|r| wrap(*r)).collect()))
     }
+    fn one<M: Payload>(i: &Incoming, wrap: fn(M) -> Sample) -> Result<Held, BridgeError> {
+        Ok(Held::Rows(vec![wrap(i.decode()?)]))
+    }
+    Ok(Some(match i.topic.as_str() {
+        SensorSample::BLOCK_TOPIC => block(i, Sample::Sensor)?,
+        CommandSample::BLOCK_TOPIC => block(i, Sample::Command)?,
+        TelemetrySample::BLOCK_TOPIC => block(i, Sample::Telemetry)?,
+        ChannelSample::BLOCK_TOPIC => block(i, Sample::Channels)?,
+        TruthSample::BLOCK_TOPIC => block(i, Sample::Truth)?,
+        StatusSample::TOPIC => one(i, Sample::Status)?,
+        TuningSample::TOPIC => one(i, Sample::Tuning)?,
+        ChannelNames::TOPIC => Held::Names(Box::new(i.decode()?)),
+        _ => return Ok(None),
+    }))
 }
 
 impl Source for RemoteSource {
@@ -255,10 +247,12 @@ impl Source for RemoteSource {
             self.heard = Some(Instant::now());
             if i.topic == BridgeSample::TOPIC {
                 // The bridge's last report comes after everything it sent.
-                let b: BridgeSample = i.decode().map_err(BridgeError::from)?;
+                let b: BridgeSample = i.decode()?;
                 self.ended |= b.stopped != 0;
             }
-            self.held.push_back(i);
+            if let Some(held) = decode(&i)? {
+                self.held.push_back((i.pass, held));
+            }
         }
         if !self.ended && self.heard.is_some_and(|t| t.elapsed() > SILENCE) && self.fault.is_none()
         {
@@ -268,14 +262,19 @@ impl Source for RemoteSource {
                 SILENCE.as_secs()
             ));
         }
-        let newest = self.held.back().map_or(0, |i| i.pass);
+        let newest = self.held.back().map_or(0, |(pass, _)| *pass);
         let mut got = 0;
-        while let Some(i) = self.held.front() {
-            if i.pass >= newest && !all {
+        while let Some((pass, _)) = self.held.front() {
+            if *pass >= newest && !all {
                 break;
             }
-            let i = self.held.pop_front().expect("a held sample");
-            got += self.hand_on(&i, take)?;
+            match self.held.pop_front().expect("a held sample").1 {
+                Held::Rows(rows) => {
+                    got += rows.len();
+                    rows.into_iter().for_each(&mut *take);
+                }
+                Held::Names(names) => self.names = *names,
+            }
         }
         Ok(got)
     }

@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use eha_bridge::source::{RemoteSource, Source};
 use eha_bus::shutdown::Shutdown;
 use eha_bus::{Bus, Role, RoleLock, hold};
 use eha_config::{IoBackend, RigFile};
@@ -180,11 +181,8 @@ pub fn recorder(args: &RecorderArgs) -> Result<(), Failure> {
     let ready = || announce_ready(Stage::Recorder);
     let report = match &args.remote.remote {
         Some(endpoint) => {
-            let remote =
-                crate::live::connect(&args.remote, endpoint, &rig.rig.id, REMOTE_PATIENCE)?;
-            let mut source = eha_recorder::RemoteSource::subscribe(&remote).map_err(runtime)?;
-            eha_recorder::record(&mut source, &opts, &shutdown, ready)
-                .map(|r| (r, eha_recorder::Source::fault(&source)))
+            let mut source = remote_source(&args.remote, endpoint, &rig)?;
+            eha_recorder::record(&mut source, &opts, &shutdown, ready).map(|r| (r, source.fault()))
         }
         None => eha_recorder::run(&open_bus(&rig, Stage::Recorder)?, &opts, &shutdown, ready)
             .map(|r| (r, None)),
@@ -198,8 +196,19 @@ pub fn recorder(args: &RecorderArgs) -> Result<(), Failure> {
     fault.map_or(Ok(()), |f| Err(Failure::Failed(f)))
 }
 
-/// How long a remote recorder tries to reach the bridge: the rig may start after it.
+/// How long a remote recorder or viewer tries to reach the bridge: the rig may start after
+/// it.
 const REMOTE_PATIENCE: std::time::Duration = std::time::Duration::from_secs(20);
+
+/// The topics of `rig` from its bridge at `endpoint`.
+fn remote_source(
+    remote: &crate::cli::RemoteArgs,
+    endpoint: &str,
+    rig: &RigFile,
+) -> Result<RemoteSource, Failure> {
+    let remote = crate::live::connect(remote, endpoint, &rig.rig.id, REMOTE_PATIENCE)?;
+    RemoteSource::subscribe(&remote).map_err(crate::live::remote_failure)
+}
 
 /// `eha bridge`: the rig's topics, status and tuning over Zenoh.
 pub fn bridge(args: &StageArgs) -> Result<(), Failure> {
@@ -236,17 +245,17 @@ pub fn viewer(args: &ViewerArgs) -> Result<(), Failure> {
     let ready = || announce_ready(Stage::Viewer);
     let report = match &args.remote.remote {
         Some(endpoint) => {
-            let remote =
-                crate::live::connect(&args.remote, endpoint, &rig.rig.id, REMOTE_PATIENCE)?;
-            let mut source = eha_recorder::RemoteSource::subscribe(&remote)
-                .map_err(crate::live::remote_failure)?;
+            let mut source = remote_source(&args.remote, endpoint, &rig)?;
             eha_viewer::live::view(&mut source, &opts, &shutdown, ready)
-                .map(|r| (r, eha_recorder::Source::fault(&source)))
+                .map(|r| (r, source.fault()))
         }
         None => eha_viewer::live::run(&open_bus(&rig, Stage::Viewer)?, &opts, &shutdown, ready)
             .map(|r| (r, None)),
     };
-    let (report, fault) = report.map_err(runtime)?;
+    let (report, fault) = report.map_err(|e| match e {
+        eha_viewer::ViewerError::Source(e) => crate::live::remote_failure(e),
+        e => runtime(e),
+    })?;
     if args.out.is_some() {
         write_json(&dir, "viewer.json", &report)?;
     }

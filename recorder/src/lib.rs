@@ -17,7 +17,7 @@ use eha_bus::{Bus, BusError};
 use eha_msg::{ChannelNames, ChannelSample, sensor_flags};
 use eha_msg::{CommandSample, SensorSample, TelemetrySample, TruthSample};
 
-pub use eha_bridge::source::{BusSource, RemoteSource, Sample, Source};
+use eha_bridge::source::{BusSource, Sample, Source};
 use serde::{Deserialize, Serialize};
 
 use eha_log::table::{self, Lanes, Logged, RowView};

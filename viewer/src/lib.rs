@@ -17,6 +17,9 @@ pub const TIMELINE: &str = "sample_time";
 pub enum ViewerError {
     #[error("rerun: {0}")]
     Rerun(String),
+    /// Where the samples come from (the bus, a bridge) failed.
+    #[error(transparent)]
+    Source(#[from] eha_bridge::BridgeError),
     #[error("signal watcher: {0}")]
     Signals(std::io::Error),
 }

@@ -1,6 +1,6 @@
 //! The viewer stage: subscribes to every topic as a best-effort reader (it can fall behind or
-//! die without touching the loop), on this machine's bus or from a bridge, decimates each series to a display rate, and sends it to
-//! rerun in batches on the sample-time timeline.
+//! die without touching the loop), on this machine's bus or from a bridge, decimates each
+//! series to a display rate, and sends it to rerun in batches on the sample-time timeline.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -383,14 +383,6 @@ const SAVE_EVERY: Duration = Duration::from_secs(10);
 /// The recording, and the web viewer's page server while it is served.
 fn open(sink: &Sink) -> Result<(RecordingStream, Option<web::Page>), ViewerError> {
     let builder = rerun::RecordingStreamBuilder::new("eha-rig").with_blueprint(blueprint::live());
-    if let Sink::Web {
-        bind,
-        web_port,
-        grpc_port,
-    } = sink
-    {
-        return web::serve(builder, bind, *web_port, *grpc_port).map(|(r, p)| (r, Some(p)));
-    }
     let rec = match sink {
         // With its footer, the index of every chunk that `rerun rrd verify` and a fast open
         // need. The index grows with the chunks the file holds (about 320 B each), which is
@@ -398,7 +390,13 @@ fn open(sink: &Sink) -> Result<(RecordingStream, Option<web::Page>), ViewerError
         Sink::Save(path) => builder.save(path).map_err(rr),
         Sink::Spawn => builder.spawn().map_err(rr),
         Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(rr),
-        Sink::Web { .. } => unreachable!("served above"),
+        Sink::Web {
+            bind,
+            web_port,
+            grpc_port,
+        } => {
+            return web::serve(builder, bind, *web_port, *grpc_port).map(|(r, p)| (r, Some(p)));
+        }
     }?;
     Ok((rec, None))
 }
@@ -478,8 +476,7 @@ pub fn run(
     shutdown: &Shutdown,
     on_ready: impl FnOnce(),
 ) -> Result<ViewerReport, ViewerError> {
-    let bus_err = |e: eha_bridge::BridgeError| ViewerError::Rerun(e.to_string());
-    let mut source = BusSource::for_view(bus).map_err(bus_err)?;
+    let mut source = BusSource::for_view(bus)?;
     view(&mut source, opts, shutdown, on_ready)
 }
 
@@ -557,13 +554,11 @@ pub fn view(
         let finishing = shutdown.requested() || source.ended();
         let declared = source.channel_names();
         let mut failed = None;
-        let got = source
-            .drain(finishing, &mut |s| {
-                if let Err(e) = view.take(s, &declared) {
-                    failed.get_or_insert(e);
-                }
-            })
-            .map_err(|e| ViewerError::Rerun(e.to_string()))?;
+        let got = source.drain(finishing, &mut |s| {
+            if let Err(e) = view.take(s, &declared) {
+                failed.get_or_insert(e);
+            }
+        })?;
         if let Some(e) = failed {
             return Err(e);
         }
