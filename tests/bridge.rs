@@ -202,6 +202,23 @@ fn remote_tools_refuse_bad_endpoints_and_foreign_layouts() {
         assert!(stderr(&o).contains(bad), "{}", stderr(&o));
         assert_eq!(stderr(&o).trim().lines().count(), 1, "{}", stderr(&o));
     }
+    // A rig file whose bridge cannot work: refused before anything starts.
+    for (listen, says) in [
+        ("[\"bogus\"]", "endpoint bogus: not an endpoint"),
+        (
+            "[\"tls/127.0.0.1:7999\"]",
+            "TLS needs the certificate authority",
+        ),
+        ("[]", "neither listen nor connect"),
+    ] {
+        let listen = format!("bridge.listen={listen}");
+        let o = w.up("never", &["--set", "bridge.enabled=true", "--set", &listen]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{listen}: {err}");
+        assert!(err.contains(says), "{listen}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{listen}: {err}");
+        assert!(!w.out("never").exists(), "{listen}: a run was started");
+    }
     let nobody = free_endpoint();
     for args in [
         vec!["status"],

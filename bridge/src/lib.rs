@@ -99,7 +99,9 @@ impl Link {
         }
     }
 
-    fn config(&self) -> Result<zenoh::Config, BridgeError> {
+    /// What can be told before a session opens: the endpoints' form, and for `tls/` ones the
+    /// TLS files, there.
+    pub fn check(&self) -> Result<(), BridgeError> {
         for e in self.listen.iter().chain(&self.connect) {
             check_endpoint(e)?;
             if e.starts_with("tls/") && self.tls.is_none() {
@@ -108,6 +110,25 @@ impl Link {
                 )));
             }
         }
+        let Some(tls) = &self.tls else {
+            return Ok(());
+        };
+        for (what, path) in [
+            ("certificate authority", &tls.root_ca_certificate),
+            ("certificate", &tls.certificate),
+            ("private key", &tls.private_key),
+        ] {
+            if !path.is_empty() && !std::path::Path::new(path).is_file() {
+                return Err(BridgeError::Usage(format!(
+                    "TLS {what} {path}: no such file"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    fn config(&self) -> Result<zenoh::Config, BridgeError> {
+        self.check()?;
         let mut c = zenoh::Config::default();
         let mut set = |key: &str, value: String| {
             c.insert_json5(key, &value)
@@ -197,5 +218,28 @@ mod tests {
                 "{e}"
             );
         }
+    }
+
+    #[test]
+    fn tls_without_its_files_is_named_before_a_session_opens() {
+        let mut link = Link {
+            listen: vec!["tls/127.0.0.1:7447".into()],
+            ..Default::default()
+        };
+        let e = link.check().unwrap_err().to_string();
+        assert!(e.contains("needs the certificate authority"), "{e}");
+        link.tls = Some(eha_config::TlsConfig {
+            root_ca_certificate: "/no/such/ca.pem".into(),
+            ..Default::default()
+        });
+        let e = link.check().unwrap_err().to_string();
+        assert_eq!(e, "TLS certificate authority /no/such/ca.pem: no such file");
+        link.tls = Some(eha_config::TlsConfig {
+            root_ca_certificate: env!("CARGO_MANIFEST_PATH").into(),
+            certificate: "/no/such/rig.pem".into(),
+            ..Default::default()
+        });
+        let e = link.check().unwrap_err().to_string();
+        assert!(e.contains("certificate /no/such/rig.pem"), "{e}");
     }
 }

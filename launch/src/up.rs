@@ -270,12 +270,9 @@ pub fn check_bridge(rig: &RigFile) -> Result<(), Failure> {
             "bridge: neither listen nor connect names an endpoint".into(),
         ));
     }
-    for (key, list) in [("bridge.listen", &b.listen), ("bridge.connect", &b.connect)] {
-        for e in list {
-            eha_bridge::check_endpoint(e).map_err(|e| Failure::Usage(format!("{key}: {e}")))?;
-        }
-    }
-    Ok(())
+    eha_bridge::Link::bridge(b)
+        .check()
+        .map_err(|e| Failure::Usage(format!("bridge: {e}")))
 }
 
 /// The observers' programs, resolved like the external controller's, by name.
