@@ -1,9 +1,8 @@
 //! The live view in a browser: rerun's own web viewer (its HTML, JS and Wasm, which the
 //! `re_web_viewer_server` crate carries and embeds in the binary; nothing is downloaded at
-//! run time) served beside
-//! a gRPC server that holds the recording, so a page opened late still gets the run. The page
-//! server is this module's own (tiny_http, as rerun's is) so that the plain address opens
-//! the rig's view rather than rerun's welcome screen.
+//! run time) served beside a gRPC server that holds the recording, so a page opened late
+//! still gets the run. The page server is this module's own (tiny_http, as rerun's is) so
+//! that the plain address opens the rig's view rather than rerun's welcome screen.
 
 use rerun::RecordingStream;
 use std::str::FromStr;
@@ -29,10 +28,14 @@ impl Drop for Page {
     }
 }
 
+fn is_loopback(bind: &str) -> bool {
+    matches!(bind, "127.0.0.1" | "localhost" | "::1")
+}
+
 /// The address a browser uses for `bind`: this machine's name for every interface.
 fn host_for(bind: &str) -> String {
     match bind {
-        "127.0.0.1" | "localhost" | "::1" => "localhost".into(),
+        b if is_loopback(b) => "localhost".into(),
         "0.0.0.0" | "::" => std::fs::read_to_string("/proc/sys/kernel/hostname")
             .map(|h| h.trim().to_string())
             .unwrap_or_else(|_| "localhost".into()),
@@ -57,11 +60,10 @@ pub fn serve(
     web_port: u16,
     grpc_port: u16,
 ) -> Result<(RecordingStream, Page), ViewerError> {
-    let loopback = matches!(bind, "127.0.0.1" | "localhost" | "::1");
     let options = rerun::ServerOptions {
         memory_limit: rerun::MemoryLimit::parse(HISTORY).map_err(rr)?,
         // A page served from another host name than localhost reads the data from there too.
-        cors_allowed_origins: if loopback {
+        cors_allowed_origins: if is_loopback(bind) {
             Vec::new()
         } else {
             vec![format!("http://*:{web_port}")]
@@ -111,7 +113,8 @@ fn respond(
 ) -> std::io::Result<()> {
     let url = request.url().to_string();
     let (path, query) = url.split_once('?').unwrap_or((&url, ""));
-    let header = |h: &str| tiny_http::Header::from_str(h).expect("a header of this file");
+    // Of this file's text, or of a request's Host, which tiny_http took only in ASCII.
+    let header = |h: &str| tiny_http::Header::from_str(h).expect("an ASCII header");
     if path == "/" && !query.contains("url=") {
         // The gRPC server is on the machine the browser reached, under the name it used.
         let host = request
@@ -146,4 +149,41 @@ fn respond(
         .with_header(header(&format!("Content-Type: {mime}")))
         .with_header(header(&format!("rerun-final-length: {}", bytes.len())));
     request.respond(response)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{Read, Write};
+
+    fn get(port: u16, host: &[u8]) -> String {
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+        s.write_all(b"GET / HTTP/1.1\r\nConnection: close\r\nHost: ")
+            .unwrap();
+        s.write_all(host).unwrap();
+        s.write_all(b"\r\n\r\n").unwrap();
+        let mut out = Vec::new();
+        s.read_to_end(&mut out).unwrap();
+        String::from_utf8_lossy(&out).into_owned()
+    }
+
+    /// The plain address goes on to the view at the name the browser used; a request with a
+    /// name that is not ASCII gets no view, and the page server serves on.
+    #[test]
+    fn the_plain_address_leads_to_the_view_and_a_foreign_host_name_does_not_stop_the_server() {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let _page = serve_page("127.0.0.1", port, 9877).unwrap();
+        let bad = get(port, "lab-pc-\u{fc}:80".as_bytes());
+        assert!(!bad.contains("Location"), "{bad}");
+        let good = get(port, b"lab-pc:9090");
+        assert!(good.starts_with("HTTP/1.1 302"), "{good}");
+        assert!(
+            good.contains("Location: /?url=rerun%2Bhttp://lab-pc:9877/proxy"),
+            "{good}"
+        );
+    }
 }
