@@ -270,10 +270,10 @@ impl Joiner {
 /// Where rows go: the files, and the running statistics.
 struct Sink {
     writer: log::RotatingWriter,
-    /// The controller's newest channel declaration, which the first batch takes (the
-    /// controller declares before its first command, and a batch holds rows that have
-    /// commands or waited long).
-    names: Option<ChannelNames>,
+    /// The controller's newest channel declaration as of the rows being joined, which the
+    /// first batch takes (the controller declares before its first command, and a batch
+    /// holds rows that have commands or waited long).
+    names: ChannelNames,
     /// The declaration the log's columns are of, once the first batch is written.
     declared: Option<ChannelNames>,
     columns: table::ColumnBuffers,
@@ -346,7 +346,7 @@ impl Sink {
     /// The channels the log has columns for: at the first batch, those declared then (and the
     /// files' schema with them); a later declaration that differs is warned of, not logged.
     fn channels(&mut self) -> usize {
-        let Some(now) = self.names else { return 0 };
+        let now = self.names;
         match &self.declared {
             None => {
                 let channels = now.channels().unwrap_or_else(|e| {
@@ -432,7 +432,7 @@ pub fn record(
             opts.max_file_bytes,
             opts.max_file_rows,
         )?,
-        names: Some(ChannelNames::default()),
+        names: ChannelNames::default(),
         declared: None,
         columns: Default::default(),
         report: RecorderReport::default(),
@@ -440,13 +440,19 @@ pub fn record(
         failure: None,
     };
     let mut joiner = Joiner::new(opts.batch_rows);
+    // A pass's samples, joined once the declaration of the channels they carry is known: a
+    // batch may be written in the middle of them.
+    let mut pass = Vec::with_capacity(4096);
     on_ready();
 
     loop {
         // After a shutdown request, one more pass takes what is still queued.
         let finishing = shutdown.requested() || source.ended();
-        let got = source.drain(finishing, &mut |s| joiner.take(s, &mut sink))?;
-        sink.names = Some(source.channel_names());
+        let got = source.drain(finishing, &mut |s| pass.push(s))?;
+        sink.names = source.channel_names();
+        for s in pass.drain(..) {
+            joiner.take(s, &mut sink);
+        }
         joiner.drain(&mut sink, finishing);
         if finishing {
             break;
@@ -527,7 +533,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("eha-sink-{}", std::process::id()));
         let mut sink = Sink {
             writer: log::RotatingWriter::new(&dir, table::schema(&[]), 1 << 20, 1 << 20).unwrap(),
-            names: None,
+            names: ChannelNames::default(),
             declared: None,
             columns: Default::default(),
             report: RecorderReport::default(),
