@@ -227,8 +227,6 @@ fn the_live_reader_reads_what_the_log_holds() {
     let mut a = World::external(&[&pid]);
     a.extend(["--duration".into(), "120".into()]);
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
-    let mut up = Launched(w.spawn_up("run", &a));
-    w.wait_running(&w.rig_id());
     let script = "import json, sys, time\nfrom eha_rig.live import Live\n\
         got, end = {}, time.monotonic() + 60\n\
         enough = lambda: all(len(got.get(t, [])) >= 2000 for t in ('sensor', 'telemetry', 'channels'))\n\
@@ -238,28 +236,35 @@ fn the_live_reader_reads_what_the_log_holds() {
                 got.setdefault(topic, []).extend(zip(rows['seq'].tolist(), rows[field].view('<u8').tolist()))\n    \
             got['missed'] = live.missed\n\
         json.dump(got, open(sys.argv[2], 'w'))\n";
-    let example = w
-        .beside(&python)
-        .args([
-            "examples/python/live_reader.py",
-            "--rig-id",
-            &w.rig_id(),
-            "--seconds",
-            "2",
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = w.dir.join("live.json");
-    let o = w
-        .beside(&python)
-        .args(["-c", script, &w.rig_id(), &out.display().to_string()])
-        .output()
-        .unwrap();
+    // Two Python processes start beside a real-time rig: on a loaded machine that can trip
+    // the deadline-miss detector, which is not what this test is about.
+    let ((o, example, (status, err), out), dir) = untripped("live reader", |k| {
+        let run = format!("run{k}");
+        let mut up = Launched(w.spawn_up(&run, &a));
+        w.wait_running(&w.rig_id());
+        let example = w
+            .beside(&python)
+            .args([
+                "examples/python/live_reader.py",
+                "--rig-id",
+                &w.rig_id(),
+                "--seconds",
+                "2",
+            ])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let out = w.dir.join(format!("live{k}.json"));
+        let o = w
+            .beside(&python)
+            .args(["-c", script, &w.rig_id(), &out.display().to_string()])
+            .output()
+            .unwrap();
+        let example = example.wait_with_output().unwrap();
+        ((o, example, up.stop(), out), w.out(&run))
+    });
     assert!(o.status.success(), "{}", stderr(&o));
-    let example = example.wait_with_output().unwrap();
-    let (status, err) = up.stop();
     assert!(status.success(), "{err}");
     let printed = String::from_utf8_lossy(&example.stdout);
     assert!(
@@ -269,7 +274,7 @@ fn the_live_reader_reads_what_the_log_holds() {
     );
     let got: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-    let log = read_log(&w.out("run")).unwrap();
+    let log = read_log(&dir).unwrap();
     let seq = column_u64(&log, "sensor.seq", "log").unwrap();
     let row_of: std::collections::HashMap<u64, usize> = seq
         .iter()
